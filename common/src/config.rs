@@ -1,0 +1,492 @@
+//! The run configuration: every setting of the method, with defaults per environment and a
+//! validation that names the offending field and its allowed range.
+//!
+//! Settings the seed leaves open (policy σ, batch size, meta discount γ̃, damping, the
+//! zero-gradient guard; see the project's method notes) are fields here, never constants in
+//! code, so that presets and ablations can set them and reports can state them.
+
+use crate::env::{EnvKind, EnvParams};
+use crate::policy::InitDist;
+use crate::trees::{ExtraTreesParams, MinSamplesSplit};
+use crate::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::str::FromStr;
+
+/// Which quantities form the meta state x (seed §4.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MetaStateKind {
+    /// x = ⟨θ, ∇J, c⟩ (the seed's default).
+    ThetaGradContext,
+    /// x = ⟨θ, ∇J⟩: the task is seen only through the gradient.
+    ThetaGrad,
+    /// x = ⟨θ, c⟩.
+    ThetaContext,
+}
+
+impl MetaStateKind {
+    /// All kinds, in a fixed order.
+    pub const ALL: [MetaStateKind; 3] = [
+        MetaStateKind::ThetaGradContext,
+        MetaStateKind::ThetaGrad,
+        MetaStateKind::ThetaContext,
+    ];
+
+    /// The name used on the command line and in configs.
+    pub fn name(self) -> &'static str {
+        match self {
+            MetaStateKind::ThetaGradContext => "theta-grad-context",
+            MetaStateKind::ThetaGrad => "theta-grad",
+            MetaStateKind::ThetaContext => "theta-context",
+        }
+    }
+
+    /// Whether the gradient is part of x.
+    pub fn has_grad(self) -> bool {
+        !matches!(self, MetaStateKind::ThetaContext)
+    }
+
+    /// Whether the context is part of x.
+    pub fn has_context(self) -> bool {
+        !matches!(self, MetaStateKind::ThetaGrad)
+    }
+
+    /// Dimension of x for `n_params` policy parameters and a context of `context_dim`.
+    pub fn dim(self, n_params: usize, context_dim: usize) -> usize {
+        n_params
+            + if self.has_grad() { n_params } else { 0 }
+            + if self.has_context() { context_dim } else { 0 }
+    }
+
+    /// Builds x = ⟨θ, ∇J, c⟩ (or its selected parts), in that order.
+    pub fn build(self, theta: &[f64], grad: &[f64], context: &[f64]) -> Vec<f64> {
+        let mut x = Vec::with_capacity(self.dim(theta.len(), context.len()));
+        x.extend_from_slice(theta);
+        if self.has_grad() {
+            x.extend_from_slice(grad);
+        }
+        if self.has_context() {
+            x.extend_from_slice(context);
+        }
+        x
+    }
+
+    /// Names of the meta-state features, in the order of [`MetaStateKind::build`].
+    pub fn feature_names(self, n_params: usize, context_dim: usize) -> Vec<String> {
+        let mut names: Vec<String> = (0..n_params).map(|i| format!("theta{i}")).collect();
+        if self.has_grad() {
+            names.extend((0..n_params).map(|i| format!("grad{i}")));
+        }
+        if self.has_context() {
+            names.extend((0..context_dim).map(|i| format!("c{i}")));
+        }
+        names
+    }
+}
+
+impl fmt::Display for MetaStateKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for MetaStateKind {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        MetaStateKind::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| {
+                Error::config(
+                    "meta.meta_state",
+                    format!(
+                        "must be one of theta-grad-context, theta-grad, theta-context, got `{s}`"
+                    ),
+                )
+            })
+    }
+}
+
+/// The policy of the inner task.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicyConfig {
+    /// σ of the linear-Gaussian policy (unused by CartPole's logistic policy). With actions
+    /// clipped, a small σ saturates after one large step and the gradient becomes round-off.
+    pub sigma: f64,
+    /// Distribution of the initial θ of each meta-episode.
+    pub init: InitDist,
+}
+
+/// One natural policy gradient update (seed §5.1, eq. 5.4, normalized).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NpgConfig {
+    /// Trajectories per batch, N.
+    pub batch_size: usize,
+    /// Damping δ added to the Fisher diagonal before solving `(F + δI) x = ∇J`.
+    pub damping: f64,
+    /// Below this L2 norm of the natural gradient no step is taken (and it is counted):
+    /// normalizing round-off would make a unit step in a random direction.
+    pub guard: f64,
+    /// Largest number of conjugate-gradient iterations.
+    pub cg_iterations: usize,
+}
+
+/// The meta-MDP's state and action.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MetaConfig {
+    /// The features of x.
+    pub meta_state: MetaStateKind,
+    /// Smallest step size h.
+    pub h_min: f64,
+    /// Largest step size h.
+    pub h_max: f64,
+}
+
+/// Phase 1 data generation (seed Algorithm 10).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataConfig {
+    /// Number of meta-episodes n.
+    pub meta_episodes: usize,
+    /// Meta-steps per meta-episode T.
+    pub meta_horizon: usize,
+}
+
+/// Fitted Q Iteration with double clipping (seed Algorithm 11, §4.4.2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FqiConfig {
+    /// Number of FQI iterations K (iteration 1 fits L).
+    pub iterations: usize,
+    /// Weight λ of min(Q₁, Q₂) in the target; must be in (0.5, 1].
+    pub lambda: f64,
+    /// Meta discount γ̃ in [0, 1).
+    pub gamma: f64,
+    /// The ExtraTrees regressor of each ensemble.
+    pub trees: ExtraTreesParams,
+}
+
+/// Phase 3: evaluation on held-out contexts (seed Algorithm 12).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalConfig {
+    /// Number of held-out contexts.
+    pub contexts: usize,
+    /// Meta-steps per evaluation meta-episode.
+    pub meta_horizon: usize,
+    /// Fixed step sizes α of the baselines.
+    pub fixed_alphas: Vec<f64>,
+    /// α of the α/t baseline.
+    pub decreasing_alpha: f64,
+}
+
+/// Everything a run of the method needs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Config {
+    /// The task family.
+    pub env: EnvKind,
+    /// Environment parameters that are not part of the context.
+    #[serde(default)]
+    pub env_params: EnvParams,
+    /// Root seed of every random stream.
+    pub seed: u64,
+    /// The inner policy.
+    pub policy: PolicyConfig,
+    /// The NPG update.
+    pub npg: NpgConfig,
+    /// Meta state and step-size range.
+    pub meta: MetaConfig,
+    /// Phase 1.
+    pub data: DataConfig,
+    /// Phase 2.
+    pub fqi: FqiConfig,
+    /// Phase 3.
+    pub eval: EvalConfig,
+}
+
+impl Config {
+    /// Defaults for `env`, following the seed where it states a value (h range, trees, min
+    /// split, initial θ) and the method notes where it does not (σ ≈ 1, γ̃ = 0.5).
+    pub fn for_env(env: EnvKind) -> Self {
+        let (h_max, n_trees, min_split, init, fixed_alphas, decreasing_alpha) = match env {
+            EnvKind::Nav2d => (
+                8.0,
+                50,
+                0.01,
+                InitDist::Normal {
+                    mean: 0.0,
+                    std: 0.1,
+                },
+                vec![1.0, 2.0, 5.0, 8.0],
+                8.0,
+            ),
+            EnvKind::Minigolf => (
+                1.0,
+                50,
+                0.01,
+                InitDist::Uniform {
+                    low: vec![-1.0, -2.0],
+                    high: vec![2.0, 3.5],
+                },
+                vec![0.05, 0.1, 0.5, 1.0],
+                1.0,
+            ),
+            EnvKind::Cartpole => (
+                10.0,
+                150,
+                0.025,
+                InitDist::Normal {
+                    mean: 0.0,
+                    std: 0.1,
+                },
+                vec![1.0, 2.5, 5.0, 7.5, 10.0],
+                10.0,
+            ),
+        };
+        Config {
+            env,
+            env_params: EnvParams::default(),
+            seed: 0,
+            policy: PolicyConfig { sigma: 1.0, init },
+            npg: NpgConfig {
+                batch_size: 30,
+                damping: 1e-3,
+                guard: 1e-8,
+                cg_iterations: 50,
+            },
+            meta: MetaConfig {
+                meta_state: MetaStateKind::ThetaGradContext,
+                h_min: 0.0,
+                h_max,
+            },
+            data: DataConfig {
+                meta_episodes: 100,
+                meta_horizon: 10,
+            },
+            fqi: FqiConfig {
+                iterations: 5,
+                lambda: 0.75,
+                gamma: 0.5,
+                trees: ExtraTreesParams {
+                    n_trees,
+                    min_samples_split: MinSamplesSplit::Fraction(min_split),
+                    max_features: None,
+                },
+            },
+            eval: EvalConfig {
+                contexts: 20,
+                meta_horizon: 20,
+                fixed_alphas,
+                decreasing_alpha,
+            },
+        }
+    }
+
+    /// Checks every field; the error names the first field out of range.
+    pub fn validate(&self) -> Result<()> {
+        fn positive(field: &str, v: f64) -> Result<()> {
+            if v.is_finite() && v > 0.0 {
+                Ok(())
+            } else {
+                Err(Error::config(
+                    field,
+                    format!("must be finite and > 0, got {v}"),
+                ))
+            }
+        }
+        fn at_least(field: &str, v: usize, min: usize) -> Result<()> {
+            if v >= min {
+                Ok(())
+            } else {
+                Err(Error::config(field, format!("must be >= {min}, got {v}")))
+            }
+        }
+        self.env_params.validate()?;
+        positive("policy.sigma", self.policy.sigma)?;
+        match &self.policy.init {
+            InitDist::Normal { mean, std } => {
+                if !mean.is_finite() {
+                    return Err(Error::config(
+                        "policy.init.mean",
+                        format!("must be finite, got {mean}"),
+                    ));
+                }
+                if !(std.is_finite() && *std >= 0.0) {
+                    return Err(Error::config(
+                        "policy.init.std",
+                        format!("must be finite and >= 0, got {std}"),
+                    ));
+                }
+            }
+            InitDist::Uniform { low, high } => {
+                let n = crate::npg::n_params(self.env);
+                if low.len() != n || high.len() != n {
+                    return Err(Error::config(
+                        "policy.init",
+                        format!(
+                            "uniform bounds must have {n} components for {}, got {} and {}",
+                            self.env,
+                            low.len(),
+                            high.len()
+                        ),
+                    ));
+                }
+                if let Some(i) = (0..n)
+                    .find(|&i| !(low[i].is_finite() && high[i].is_finite() && low[i] <= high[i]))
+                {
+                    return Err(Error::config(
+                        "policy.init",
+                        format!(
+                            "need finite low[{i}] <= high[{i}], got {} and {}",
+                            low[i], high[i]
+                        ),
+                    ));
+                }
+            }
+        }
+        at_least("npg.batch_size", self.npg.batch_size, 1)?;
+        if !(self.npg.damping.is_finite() && self.npg.damping >= 0.0) {
+            return Err(Error::config(
+                "npg.damping",
+                format!("must be finite and >= 0, got {}", self.npg.damping),
+            ));
+        }
+        if !(self.npg.guard.is_finite() && self.npg.guard >= 0.0) {
+            return Err(Error::config(
+                "npg.guard",
+                format!("must be finite and >= 0, got {}", self.npg.guard),
+            ));
+        }
+        at_least("npg.cg_iterations", self.npg.cg_iterations, 1)?;
+        if !(self.meta.h_min.is_finite() && self.meta.h_min >= 0.0) {
+            return Err(Error::config(
+                "meta.h_min",
+                format!("must be finite and >= 0, got {}", self.meta.h_min),
+            ));
+        }
+        if !(self.meta.h_max.is_finite() && self.meta.h_max > self.meta.h_min) {
+            return Err(Error::config(
+                "meta.h_max",
+                format!(
+                    "must be finite and > meta.h_min = {}, got {}",
+                    self.meta.h_min, self.meta.h_max
+                ),
+            ));
+        }
+        at_least("data.meta_episodes", self.data.meta_episodes, 1)?;
+        at_least("data.meta_horizon", self.data.meta_horizon, 1)?;
+        at_least("fqi.iterations", self.fqi.iterations, 1)?;
+        if !(self.fqi.lambda > 0.5 && self.fqi.lambda <= 1.0) {
+            return Err(Error::config(
+                "fqi.lambda",
+                format!("must be in (0.5, 1], got {}", self.fqi.lambda),
+            ));
+        }
+        if !(self.fqi.gamma >= 0.0 && self.fqi.gamma < 1.0) {
+            return Err(Error::config(
+                "fqi.gamma",
+                format!("must be in [0, 1), got {}", self.fqi.gamma),
+            ));
+        }
+        self.fqi.trees.validate("fqi.trees")?;
+        at_least("eval.contexts", self.eval.contexts, 1)?;
+        at_least("eval.meta_horizon", self.eval.meta_horizon, 1)?;
+        if let Some(a) = self
+            .eval
+            .fixed_alphas
+            .iter()
+            .find(|a| !(a.is_finite() && **a >= 0.0))
+        {
+            return Err(Error::config(
+                "eval.fixed_alphas",
+                format!("every α must be finite and >= 0, got {a}"),
+            ));
+        }
+        positive("eval.decreasing_alpha", self.eval.decreasing_alpha)?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn field_of(c: &Config) -> String {
+        match c.validate() {
+            Err(Error::Config { field, .. }) => field,
+            other => panic!("expected a config error, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn defaults_are_valid() {
+        for env in EnvKind::ALL {
+            Config::for_env(env).validate().unwrap();
+        }
+    }
+
+    #[test]
+    fn invalid_values_name_their_field() {
+        let base = Config::for_env(EnvKind::Nav2d);
+        let mut c = base.clone();
+        c.meta.h_max = c.meta.h_min;
+        assert_eq!(field_of(&c), "meta.h_max");
+        let mut c = base.clone();
+        c.npg.batch_size = 0;
+        assert_eq!(field_of(&c), "npg.batch_size");
+        let mut c = base.clone();
+        c.fqi.lambda = 0.5;
+        assert_eq!(field_of(&c), "fqi.lambda");
+        let mut c = base.clone();
+        c.fqi.gamma = 1.0;
+        assert_eq!(field_of(&c), "fqi.gamma");
+        let mut c = base.clone();
+        c.policy.sigma = f64::NAN;
+        assert_eq!(field_of(&c), "policy.sigma");
+        let mut c = base.clone();
+        c.fqi.trees.n_trees = 0;
+        assert_eq!(field_of(&c), "fqi.trees.n_trees");
+        let mut c = base;
+        c.fqi.trees.min_samples_split = MinSamplesSplit::Fraction(1.5);
+        assert_eq!(field_of(&c), "fqi.trees.min_samples_split");
+        let msg = Error::config("fqi.lambda", "must be in (0.5, 1], got 0.5").to_string();
+        assert!(msg.contains("fqi.lambda") && msg.contains("(0.5, 1]"));
+    }
+
+    #[test]
+    fn unknown_env_is_a_clear_error() {
+        let e = "pong".parse::<EnvKind>().unwrap_err().to_string();
+        assert!(
+            e.contains("`env`") && e.contains("pong") && e.contains("nav2d"),
+            "{e}"
+        );
+        assert_eq!("minigolf".parse::<EnvKind>().unwrap(), EnvKind::Minigolf);
+    }
+
+    #[test]
+    fn meta_state_layout() {
+        let (t, g, c) = ([1.0, 2.0], [3.0, 4.0], [5.0]);
+        assert_eq!(
+            MetaStateKind::ThetaGradContext.build(&t, &g, &c),
+            vec![1.0, 2.0, 3.0, 4.0, 5.0]
+        );
+        assert_eq!(
+            MetaStateKind::ThetaGrad.build(&t, &g, &c),
+            vec![1.0, 2.0, 3.0, 4.0]
+        );
+        assert_eq!(
+            MetaStateKind::ThetaContext.build(&t, &g, &c),
+            vec![1.0, 2.0, 5.0]
+        );
+        for k in MetaStateKind::ALL {
+            assert_eq!(k.dim(2, 1), k.build(&t, &g, &c).len());
+            assert_eq!(k.feature_names(2, 1).len(), k.dim(2, 1));
+            assert_eq!(k.name().parse::<MetaStateKind>().unwrap(), k);
+        }
+    }
+}

@@ -1,0 +1,124 @@
+//! CartPole (seed §5.5) with gymnasium's `CartPole-v1` dynamics, bit for bit in the order of
+//! operations, so that recorded gymnasium trajectories replay to round-off.
+
+use super::{ActionSpace, ContextSpace, Env, Transition};
+use crate::rng::Rng;
+use rand::Rng as _;
+
+/// Integration step τ (s).
+pub const TAU: f64 = 0.02;
+/// Magnitude of the push (N).
+pub const FORCE_MAG: f64 = 10.0;
+/// Cart mass (kg).
+pub const MASS_CART: f64 = 1.0;
+/// Half the pole length (m), gymnasium's `length`.
+pub const HALF_LENGTH: f64 = 0.5;
+/// Pole angle beyond which the episode fails: 12° as gymnasium computes it.
+pub const THETA_THRESHOLD: f64 = 12.0 * 2.0 * std::f64::consts::PI / 360.0;
+/// Cart position beyond which the episode fails.
+pub const X_THRESHOLD: f64 = 2.4;
+/// Horizon H of the seed.
+pub const HORIZON: usize = 100;
+
+/// Cart-pole balancing; context `c = (g, m_pole)`: gravity `~ U(9.8, 12.8)` and pole mass
+/// `~ U(0.1, 3.0)`. Action 0 pushes left, 1 pushes right; reward +1 on every step, the
+/// failing one included.
+#[derive(Debug, Clone)]
+pub struct CartPole {
+    gravity: f64,
+    mass_pole: f64,
+    state: [f64; 4],
+}
+
+impl Default for CartPole {
+    fn default() -> Self {
+        CartPole {
+            gravity: 9.8,
+            mass_pole: 0.1,
+            state: [0.0; 4],
+        }
+    }
+}
+
+impl CartPole {
+    /// A new environment (call [`Env::reset`] before stepping).
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Sets the physical state `(x, ẋ, θ, θ̇)` (for replaying recordings).
+    pub fn set_state(&mut self, state: [f64; 4]) {
+        self.state = state;
+    }
+
+    /// The physical state `(x, ẋ, θ, θ̇)`.
+    pub fn state(&self) -> [f64; 4] {
+        self.state
+    }
+
+    /// One step of the dynamics with a push to the right when `right` (gymnasium's `step`).
+    #[inline]
+    pub fn push(&mut self, right: bool) -> Transition {
+        let [x, x_dot, theta, theta_dot] = self.state;
+        let total_mass = self.mass_pole + MASS_CART;
+        let polemass_length = self.mass_pole * HALF_LENGTH;
+        let force = if right { FORCE_MAG } else { -FORCE_MAG };
+        let costheta = theta.cos();
+        let sintheta = theta.sin();
+        let temp = (force + polemass_length * theta_dot * theta_dot * sintheta) / total_mass;
+        let thetaacc = (self.gravity * sintheta - costheta * temp)
+            / (HALF_LENGTH * (4.0 / 3.0 - self.mass_pole * costheta * costheta / total_mass));
+        let xacc = temp - polemass_length * thetaacc * costheta / total_mass;
+        // Explicit Euler, as gymnasium's default `kinematics_integrator = "euler"`.
+        let x = x + TAU * x_dot;
+        let x_dot = x_dot + TAU * xacc;
+        let theta = theta + TAU * theta_dot;
+        let theta_dot = theta_dot + TAU * thetaacc;
+        self.state = [x, x_dot, theta, theta_dot];
+        let done = x < -X_THRESHOLD
+            || x > X_THRESHOLD
+            || theta < -THETA_THRESHOLD
+            || theta > THETA_THRESHOLD;
+        Transition { reward: 1.0, done }
+    }
+
+    /// Sets the context `(g, m_pole)` without touching the state.
+    pub fn set_context(&mut self, context: &[f64]) {
+        self.gravity = context[0];
+        self.mass_pole = context[1];
+    }
+}
+
+impl Env for CartPole {
+    fn obs_dim(&self) -> usize {
+        4
+    }
+    fn action_space(&self) -> ActionSpace {
+        ActionSpace::Discrete { n: 2 }
+    }
+    fn horizon(&self) -> usize {
+        HORIZON
+    }
+    fn discount(&self) -> f64 {
+        // The seed's optimum is J = 100 over H = 100: an undiscounted return.
+        1.0
+    }
+    fn context_space(&self) -> ContextSpace {
+        ContextSpace {
+            low: vec![9.8, 0.1],
+            high: vec![12.8, 3.0],
+        }
+    }
+    fn reset(&mut self, context: &[f64], rng: &mut Rng) {
+        self.set_context(context);
+        for s in &mut self.state {
+            *s = rng.random_range(-0.05..0.05);
+        }
+    }
+    fn step(&mut self, action: &[f64], _rng: &mut Rng) -> Transition {
+        self.push(action[0] >= 0.5)
+    }
+    fn observation(&self) -> &[f64] {
+        &self.state
+    }
+}

@@ -1,0 +1,343 @@
+//! Fitted Q Iteration with double clipping (seed Algorithm 11, §4.4.2).
+//!
+//! Two ExtraTrees ensembles Q₁, Q₂ are fit, each on its own half of the meta-episodes (split
+//! by episode, so that the two halves are independent samples of the meta-MDP). Iteration 1
+//! fits L; iteration n fits
+//!
+//! `L + γ̃ · max_h [λ·min(Q₁, Q₂)(x′, h) + (1 − λ)·max(Q₁, Q₂)(x′, h)]`
+//!
+//! with the previous iteration's pair. The greedy rule takes the argmax of the same
+//! combination. The max over h is exact over `[h_min, h_max]`: with x fixed each tree is a
+//! piecewise-constant function of h (see [`Tree::pieces_along`]), so the combination is too,
+//! and its maximum is found on the merged breakpoints of all trees of both ensembles.
+
+use crate::config::FqiConfig;
+use crate::matrix::Matrix;
+use crate::rng::{self, purpose};
+use crate::trees::{ExtraTrees, Tree};
+use crate::tuple::Dataset;
+use crate::{Error, Result};
+use rand::seq::SliceRandom;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// The two ensembles of one FQI iteration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct DoubleQ {
+    /// Fit on the first half of the meta-episodes.
+    pub q1: ExtraTrees,
+    /// Fit on the second half.
+    pub q2: ExtraTrees,
+}
+
+/// The greedy choice at one meta state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GreedyChoice {
+    /// h* = argmax_h Q(x, h).
+    pub h: f64,
+    /// max_h Q(x, h).
+    pub value: f64,
+}
+
+/// `λ·min(a, b) + (1 − λ)·max(a, b)`.
+#[inline]
+fn clip(lambda: f64, a: f64, b: f64) -> f64 {
+    lambda * a.min(b) + (1.0 - lambda) * a.max(b)
+}
+
+/// Reusable buffers for [`DoubleQ::pieces`].
+#[derive(Default)]
+pub struct PieceScratch {
+    row: Vec<f64>,
+    tree_pieces: Vec<(f64, f64)>,
+    /// (breakpoint, which ensemble, change of the tree sum at it)
+    events: Vec<(f64, u8, f64)>,
+}
+
+impl DoubleQ {
+    /// Q(x, h) = λ·min(Q₁, Q₂) + (1 − λ)·max(Q₁, Q₂) at one h, by the trees' own predict.
+    pub fn q(&self, lambda: f64, x: &[f64], h: f64) -> f64 {
+        let mut row = Vec::with_capacity(x.len() + 1);
+        row.extend_from_slice(x);
+        row.push(h);
+        clip(lambda, self.q1.predict(&row), self.q2.predict(&row))
+    }
+
+    /// Q(x, ·) over `[lo, hi]` as pieces `(right end, value)` in increasing h: the first
+    /// piece is `[lo, b₀]`, each next one `(b_{k−1}, b_k]`, the last ends at `hi`.
+    ///
+    /// Each tree contributes its pieces as changes of its value at its breakpoints; the
+    /// changes of all trees are sorted and swept once, so the cost is O(B log B) in the
+    /// number B of breakpoints instead of a prediction per grid point.
+    pub fn pieces(
+        &self,
+        lambda: f64,
+        x: &[f64],
+        lo: f64,
+        hi: f64,
+        s: &mut PieceScratch,
+    ) -> Vec<(f64, f64)> {
+        let hf = x.len();
+        s.row.clear();
+        s.row.extend_from_slice(x);
+        s.row.push(lo);
+        s.events.clear();
+        let mut base = [0.0f64; 2];
+        for (e, ens) in [&self.q1, &self.q2].into_iter().enumerate() {
+            for tree in ens.trees() {
+                tree_changes(
+                    tree,
+                    &s.row,
+                    hf,
+                    lo,
+                    hi,
+                    e as u8,
+                    &mut base[e],
+                    &mut s.tree_pieces,
+                    &mut s.events,
+                );
+            }
+        }
+        s.events.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+        let (n1, n2) = (self.q1.trees().len() as f64, self.q2.trees().len() as f64);
+        let mut sums = base;
+        let mut out = Vec::with_capacity(s.events.len() + 1);
+        let mut k = 0;
+        while k < s.events.len() {
+            let t = s.events[k].0;
+            out.push((t, clip(lambda, sums[0] / n1, sums[1] / n2)));
+            while k < s.events.len() && s.events[k].0 == t {
+                sums[s.events[k].1 as usize] += s.events[k].2;
+                k += 1;
+            }
+        }
+        out.push((hi, clip(lambda, sums[0] / n1, sums[1] / n2)));
+        out
+    }
+
+    /// The exact maximum of Q(x, ·) over `[lo, hi]` and its argmax.
+    ///
+    /// Tie rule: among pieces of equal value the one of smallest h wins (the more cautious
+    /// step), and h* is the midpoint of that piece, the point farthest from the breakpoints
+    /// that the trees placed at random thresholds. The value returned is recomputed at h* by
+    /// the trees' own predict, so it is exactly Q(x, h*).
+    pub fn max_over_h(
+        &self,
+        lambda: f64,
+        x: &[f64],
+        lo: f64,
+        hi: f64,
+        s: &mut PieceScratch,
+    ) -> GreedyChoice {
+        let pieces = self.pieces(lambda, x, lo, hi, s);
+        let mut best = 0;
+        for (k, p) in pieces.iter().enumerate() {
+            if p.1 > pieces[best].1 {
+                best = k;
+            }
+        }
+        let left = if best == 0 { lo } else { pieces[best - 1].0 };
+        let h = 0.5 * (left + pieces[best].0);
+        GreedyChoice {
+            h,
+            value: self.q(lambda, x, h),
+        }
+    }
+}
+
+/// Appends one tree's breakpoints as value changes, and adds its first value to `base`.
+#[allow(clippy::too_many_arguments)]
+fn tree_changes(
+    tree: &Tree,
+    row: &[f64],
+    hf: usize,
+    lo: f64,
+    hi: f64,
+    ensemble: u8,
+    base: &mut f64,
+    pieces: &mut Vec<(f64, f64)>,
+    events: &mut Vec<(f64, u8, f64)>,
+) {
+    pieces.clear();
+    tree.pieces_along(row, hf, lo, hi, pieces);
+    *base += pieces[0].1;
+    for w in pieces.windows(2) {
+        events.push((w[0].0, ensemble, w[1].1 - w[0].1));
+    }
+}
+
+/// Every iteration's pair of ensembles, with what the greedy rule needs.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FqiModel {
+    iterations: Vec<DoubleQ>,
+    lambda: f64,
+    h_min: f64,
+    h_max: f64,
+    meta_state_dim: usize,
+}
+
+impl FqiModel {
+    /// Runs `config.iterations` iterations of double-clipped FQI on `data`, keeping each
+    /// iteration's model. Needs at least two meta-episodes (one per ensemble).
+    pub fn fit(data: &Dataset, config: &FqiConfig, h_range: (f64, f64), seed: u64) -> Result<Self> {
+        let _span = tracing::info_span!("fqi", tuples = data.len(), iterations = config.iterations)
+            .entered();
+        config.trees.validate("fqi.trees")?;
+        if !(config.lambda >= 0.0 && config.lambda <= 1.0) {
+            return Err(Error::config(
+                "fqi.lambda",
+                format!("must be in [0, 1], got {}", config.lambda),
+            ));
+        }
+        let (halves, inputs) = split_halves(data, seed)?;
+        let sub = |rows: &[usize]| {
+            let d = inputs.cols();
+            let mut m = Matrix::with_cols(d);
+            rows.iter().for_each(|&r| m.push_row(inputs.row(r)));
+            m
+        };
+        let x_halves = [sub(&halves[0]), sub(&halves[1])];
+        let mut model = FqiModel {
+            iterations: Vec::with_capacity(config.iterations),
+            lambda: config.lambda,
+            h_min: h_range.0,
+            h_max: h_range.1,
+            meta_state_dim: data.dim(),
+        };
+        let mut target = data.reward.clone();
+        for it in 0..config.iterations {
+            let _span = tracing::info_span!("iteration", it = it + 1).entered();
+            if let Some(prev) = model.iterations.last() {
+                let v = model.values_with(prev, &data.x_next);
+                target = data
+                    .reward
+                    .iter()
+                    .zip(&v)
+                    .map(|(l, v)| l + config.gamma * v)
+                    .collect();
+            }
+            let fit_half = |j: usize| {
+                let y: Vec<f64> = halves[j].iter().map(|&r| target[r]).collect();
+                let s = rng::derive_seed(seed, &[purpose::TREES, it as u64, j as u64]);
+                ExtraTrees::fit(&x_halves[j], &y, &config.trees, s)
+            };
+            let (q1, q2) = rayon::join(|| fit_half(0), || fit_half(1));
+            model.iterations.push(DoubleQ { q1: q1?, q2: q2? });
+            tracing::debug!(it = it + 1, "fitted");
+        }
+        Ok(model)
+    }
+
+    /// Checks a model that came from outside (see [`ExtraTrees::check`]) and its settings.
+    pub fn check(&self) -> std::result::Result<(), String> {
+        if self.iterations.is_empty() {
+            return Err("model without iterations".into());
+        }
+        if !(self.lambda >= 0.0 && self.lambda <= 1.0) {
+            return Err(format!("lambda {} outside [0, 1]", self.lambda));
+        }
+        if !(self.h_min.is_finite() && self.h_max.is_finite() && self.h_min < self.h_max) {
+            return Err(format!("step-size range [{}, {}]", self.h_min, self.h_max));
+        }
+        for (i, q) in self.iterations.iter().enumerate() {
+            for e in [&q.q1, &q.q2] {
+                if e.n_features() != self.meta_state_dim + 1 {
+                    return Err(format!(
+                        "iteration {i}: {} features for meta state {} + h",
+                        e.n_features(),
+                        self.meta_state_dim
+                    ));
+                }
+                e.check().map_err(|m| format!("iteration {i}: {m}"))?;
+            }
+        }
+        Ok(())
+    }
+
+    /// The iterations' models, first to last.
+    pub fn iterations(&self) -> &[DoubleQ] {
+        &self.iterations
+    }
+
+    /// λ of the double clipping.
+    pub fn lambda(&self) -> f64 {
+        self.lambda
+    }
+
+    /// The step-size range the max is taken over.
+    pub fn h_range(&self) -> (f64, f64) {
+        (self.h_min, self.h_max)
+    }
+
+    /// Dimension of the meta state the model takes.
+    pub fn meta_state_dim(&self) -> usize {
+        self.meta_state_dim
+    }
+
+    /// The greedy choice of iteration `iteration` (0-based) at meta state `x`.
+    pub fn greedy(&self, iteration: usize, x: &[f64]) -> GreedyChoice {
+        let mut s = PieceScratch::default();
+        self.iterations[iteration].max_over_h(self.lambda, x, self.h_min, self.h_max, &mut s)
+    }
+
+    /// max_h Q(x, h) of the last iteration for every row of `x` (rows in parallel).
+    pub fn values(&self, x: &Matrix) -> Vec<f64> {
+        self.values_with(
+            self.iterations
+                .last()
+                .expect("a fitted model has an iteration"),
+            x,
+        )
+    }
+
+    fn values_with(&self, q: &DoubleQ, x: &Matrix) -> Vec<f64> {
+        (0..x.rows())
+            .into_par_iter()
+            .map_init(PieceScratch::default, |s, i| {
+                q.max_over_h(self.lambda, x.row(i), self.h_min, self.h_max, s)
+                    .value
+            })
+            .collect()
+    }
+
+    /// Feature importances of iteration `iteration`: the mean of both ensembles'. The last
+    /// feature is h.
+    pub fn feature_importances(&self, iteration: usize) -> Vec<f64> {
+        let q = &self.iterations[iteration];
+        q.q1.feature_importances()
+            .iter()
+            .zip(q.q2.feature_importances())
+            .map(|(a, b)| 0.5 * (a + b))
+            .collect()
+    }
+}
+
+/// Splits the rows by meta-episode into two halves (a seeded shuffle of the episode keys) and
+/// builds the regression inputs `[x, h]`.
+fn split_halves(data: &Dataset, seed: u64) -> Result<([Vec<usize>; 2], Matrix)> {
+    let mut episodes: Vec<u64> = data.episode.clone();
+    episodes.sort_unstable();
+    episodes.dedup();
+    if episodes.len() < 2 {
+        return Err(Error::Shape(format!(
+            "FQI needs at least 2 meta-episodes (one per ensemble), got {}",
+            episodes.len()
+        )));
+    }
+    episodes.shuffle(&mut rng::derive(seed, &[purpose::SPLIT]));
+    let mut first: Vec<u64> = episodes[..episodes.len() / 2].to_vec();
+    first.sort_unstable();
+    let mut halves = [Vec::new(), Vec::new()];
+    for (r, e) in data.episode.iter().enumerate() {
+        halves[usize::from(first.binary_search(e).is_err())].push(r);
+    }
+    let mut inputs = Matrix::with_cols(data.dim() + 1);
+    let mut row = Vec::with_capacity(data.dim() + 1);
+    for (r, x) in data.x.iter_rows().enumerate() {
+        row.clear();
+        row.extend_from_slice(x);
+        row.push(data.h[r]);
+        inputs.push_row(&row);
+    }
+    Ok((halves, inputs))
+}

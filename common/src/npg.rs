@@ -1,0 +1,688 @@
+//! One natural policy gradient meta-step (seed §4.4, §5.1).
+//!
+//! A batch of N trajectories at θ gives, at no extra cost, the return estimate Ĵ(θ), the
+//! GPOMDP gradient ∇J with a per-step, per-component variance-minimizing baseline, and the
+//! Fisher matrix F. The natural gradient solves `(F + δI) x = ∇J` by conjugate gradient and is
+//! divided by its L2 norm (seed §5.1), so that the step size h alone sets the step length:
+//! `θ′ = θ + h · x/‖x‖`. The batch drawn at θ′ then gives Ĵ(θ′), hence the meta reward
+//! `L = Ĵ(θ′) − Ĵ(θ)` (seed eq. 4.2), and the next meta state — one batch per meta-step.
+
+use crate::config::Config;
+use crate::env::{Env, EnvKind, EnvParams};
+use crate::policy::{self, Policy};
+use crate::rng::Rng;
+use crate::{Error, Result};
+use rand::{Rng as _, SeedableRng};
+
+/// An environment with the policy that acts in it.
+pub struct Task {
+    /// The environment.
+    pub env: Box<dyn Env>,
+    /// The policy acting in it.
+    pub policy: Box<dyn Policy>,
+}
+
+impl Task {
+    /// The task of `config.env`, with the policy that fits its action space.
+    pub fn new(config: &Config) -> Self {
+        Self::of_kind(config.env, &config.env_params, config.policy.sigma)
+    }
+
+    /// The task of `kind` with a policy of standard deviation `sigma`.
+    pub fn of_kind(kind: EnvKind, params: &EnvParams, sigma: f64) -> Self {
+        let env = kind.make(params);
+        let policy = policy::for_action_space(env.obs_dim(), env.action_space(), sigma);
+        Task { env, policy }
+    }
+}
+
+/// Number of policy parameters |θ| for `kind`.
+pub fn n_params(kind: EnvKind) -> usize {
+    Task::of_kind(kind, &EnvParams::default(), 1.0)
+        .policy
+        .n_params()
+}
+
+/// The trajectories of one batch, kept in the form the estimators need.
+///
+/// Trajectories that end before the horizon are padded to H with reward 0 and a frozen
+/// cumulative score: they stay in the baseline's average. Averaging only over trajectories
+/// still alive would make the baseline equal the reward in CartPole (+1 on every alive step)
+/// and the gradient exactly zero.
+#[derive(Debug, Clone, Default)]
+pub struct Batch {
+    n: usize,
+    horizon: usize,
+    n_params: usize,
+    /// γᵗ r_t, trajectory-major, `n × H`.
+    disc_rewards: Vec<f64>,
+    /// Σ_{k≤t} ∇log π(a_k|s_k), `n × H × p`.
+    cum_scores: Vec<f64>,
+    /// Discounted return of each trajectory.
+    returns: Vec<f64>,
+    /// Σ over every visited (s, a) of ∇log π ∇log πᵀ, `p × p`.
+    fisher_sum: Vec<f64>,
+    /// Number of visited (s, a) pairs.
+    steps: usize,
+}
+
+impl Batch {
+    /// Draws `n` trajectories of the task at `theta` in `context`, reusing this buffer.
+    pub fn sample(
+        &mut self,
+        task: &mut Task,
+        context: &[f64],
+        theta: &[f64],
+        n: usize,
+        rng: &mut Rng,
+    ) {
+        let env = task.env.as_mut();
+        let policy = task.policy.as_ref();
+        let (h, p) = (env.horizon(), policy.n_params());
+        let gamma = env.discount();
+        let act_dim = match env.action_space() {
+            crate::env::ActionSpace::Continuous { dim } => dim,
+            crate::env::ActionSpace::Discrete { .. } => 1,
+        };
+        self.n = n;
+        self.horizon = h;
+        self.n_params = p;
+        self.disc_rewards.clear();
+        self.disc_rewards.resize(n * h, 0.0);
+        self.cum_scores.clear();
+        self.cum_scores.resize(n * h * p, 0.0);
+        self.returns.clear();
+        self.fisher_sum.clear();
+        self.fisher_sum.resize(p * p, 0.0);
+        self.steps = 0;
+        let mut action = vec![0.0; act_dim];
+        let mut score = vec![0.0; p];
+        let mut cum = vec![0.0; p];
+        for i in 0..n {
+            // Each trajectory draws from its own sub-stream: a trajectory that ends earlier
+            // under another θ does not shift the random numbers of the ones after it, which
+            // keeps common random numbers coupled across methods.
+            let mut rng = Rng::from_seed(rng.random());
+            let rng = &mut rng;
+            env.reset(context, rng);
+            cum.iter_mut().for_each(|c| *c = 0.0);
+            let mut discount = 1.0;
+            let mut ret = 0.0;
+            let mut t = 0;
+            while t < h {
+                let obs = env.observation();
+                policy.sample(theta, obs, rng, &mut action);
+                policy.grad_log_prob(theta, obs, &action, &mut score);
+                let tr = env.step(&action, rng);
+                for (c, s) in cum.iter_mut().zip(&score) {
+                    *c += s;
+                }
+                for a in 0..p {
+                    let row = &mut self.fisher_sum[a * p..(a + 1) * p];
+                    for (b, f) in row.iter_mut().enumerate() {
+                        *f += score[a] * score[b];
+                    }
+                }
+                self.steps += 1;
+                let dr = discount * tr.reward;
+                self.disc_rewards[i * h + t] = dr;
+                self.cum_scores[(i * h + t) * p..(i * h + t + 1) * p].copy_from_slice(&cum);
+                ret += dr;
+                discount *= gamma;
+                t += 1;
+                if tr.done {
+                    break;
+                }
+            }
+            for pad in t..h {
+                self.cum_scores[(i * h + pad) * p..(i * h + pad + 1) * p].copy_from_slice(&cum);
+            }
+            self.returns.push(ret);
+        }
+    }
+
+    /// Discounted return of each trajectory.
+    pub fn returns(&self) -> &[f64] {
+        &self.returns
+    }
+
+    /// Ĵ(θ), ∇J by GPOMDP with baseline, and F, from this batch; an error if any is not finite.
+    ///
+    /// GPOMDP: `∇J = (1/N) Σ_i Σ_t (Σ_{k≤t} ∇log π_k)(γᵗ r_t − b_t)`, with the component-wise
+    /// variance-minimizing baseline `b_t = Σ_i c_{i,t}² γᵗ r_{i,t} / Σ_i c_{i,t}²` where
+    /// `c_{i,t}` is the cumulative score. Fisher: `F = (1/M) Σ ∇log π ∇log πᵀ` over the M
+    /// visited (s, a) pairs.
+    pub fn estimate(&self) -> Result<Estimate> {
+        let (n, h, p) = (self.n, self.horizon, self.n_params);
+        let j = self.returns.iter().sum::<f64>() / n as f64;
+        if !j.is_finite() {
+            return Err(Error::NonFinite { what: "return" });
+        }
+        let mut grad = vec![0.0; p];
+        let mut num = vec![0.0; p];
+        let mut den = vec![0.0; p];
+        for t in 0..h {
+            num.iter_mut().for_each(|v| *v = 0.0);
+            den.iter_mut().for_each(|v| *v = 0.0);
+            for i in 0..n {
+                let r = self.disc_rewards[i * h + t];
+                let c = &self.cum_scores[(i * h + t) * p..(i * h + t + 1) * p];
+                for k in 0..p {
+                    let c2 = c[k] * c[k];
+                    num[k] += c2 * r;
+                    den[k] += c2;
+                }
+            }
+            for i in 0..n {
+                let r = self.disc_rewards[i * h + t];
+                let c = &self.cum_scores[(i * h + t) * p..(i * h + t + 1) * p];
+                for k in 0..p {
+                    let b = if den[k] > 0.0 { num[k] / den[k] } else { 0.0 };
+                    grad[k] += c[k] * (r - b);
+                }
+            }
+        }
+        grad.iter_mut().for_each(|g| *g /= n as f64);
+        if grad.iter().any(|g| !g.is_finite()) {
+            return Err(Error::NonFinite { what: "gradient" });
+        }
+        let m = self.steps.max(1) as f64;
+        let fisher: Vec<f64> = self.fisher_sum.iter().map(|f| f / m).collect();
+        if fisher.iter().any(|f| !f.is_finite()) {
+            return Err(Error::NonFinite { what: "fisher" });
+        }
+        Ok(Estimate { j, grad, fisher })
+    }
+}
+
+/// What one batch estimates at θ.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Estimate {
+    /// Ĵ(θ): mean discounted return.
+    pub j: f64,
+    /// ∇J (GPOMDP with baseline).
+    pub grad: Vec<f64>,
+    /// Fisher information matrix, `p × p` row-major.
+    pub fisher: Vec<f64>,
+}
+
+/// Solves `(A + δI) x = b` for a symmetric positive semi-definite `A` (`p × p` row-major) by
+/// conjugate gradient, stopping after `max_iter` iterations or when ‖r‖² ≤ 1e-20·‖b‖².
+pub fn conjugate_gradient(a: &[f64], b: &[f64], damping: f64, max_iter: usize) -> Vec<f64> {
+    let p = b.len();
+    let apply = |v: &[f64], out: &mut [f64]| {
+        for (i, o) in out.iter_mut().enumerate() {
+            *o = damping * v[i]
+                + a[i * p..(i + 1) * p]
+                    .iter()
+                    .zip(v)
+                    .map(|(x, y)| x * y)
+                    .sum::<f64>();
+        }
+    };
+    let dot = |u: &[f64], v: &[f64]| u.iter().zip(v).map(|(x, y)| x * y).sum::<f64>();
+    let mut x = vec![0.0; p];
+    let mut r = b.to_vec();
+    let mut d = r.clone();
+    let mut ad = vec![0.0; p];
+    let mut rr = dot(&r, &r);
+    let stop = 1e-20 * rr;
+    for _ in 0..max_iter {
+        if rr <= stop || rr == 0.0 {
+            break;
+        }
+        apply(&d, &mut ad);
+        let dad = dot(&d, &ad);
+        if dad <= 0.0 {
+            break;
+        }
+        let alpha = rr / dad;
+        for i in 0..p {
+            x[i] += alpha * d[i];
+            r[i] -= alpha * ad[i];
+        }
+        let rr_new = dot(&r, &r);
+        let beta = rr_new / rr;
+        rr = rr_new;
+        for i in 0..p {
+            d[i] = r[i] + beta * d[i];
+        }
+    }
+    x
+}
+
+/// The update direction of one meta-step.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Direction {
+    /// The normalized natural gradient `x/‖x‖`.
+    Step(Vec<f64>),
+    /// ‖x‖ fell below the guard: no step is taken.
+    Guarded {
+        /// The norm that was too small.
+        norm: f64,
+    },
+}
+
+/// The normalized natural gradient of `est`, or [`Direction::Guarded`] below `guard`.
+pub fn natural_direction(
+    est: &Estimate,
+    damping: f64,
+    guard: f64,
+    cg_iterations: usize,
+) -> Result<Direction> {
+    let x = conjugate_gradient(&est.fisher, &est.grad, damping, cg_iterations);
+    let norm = x.iter().map(|v| v * v).sum::<f64>().sqrt();
+    if !norm.is_finite() {
+        return Err(Error::NonFinite {
+            what: "natural gradient",
+        });
+    }
+    if norm <= guard || norm == 0.0 {
+        return Ok(Direction::Guarded { norm });
+    }
+    Ok(Direction::Step(x.into_iter().map(|v| v / norm).collect()))
+}
+
+/// What one meta-step produced: the meta transition and the returns around it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MetaStep {
+    /// Meta state before the step.
+    pub x: Vec<f64>,
+    /// The step size chosen.
+    pub h: f64,
+    /// Meta state after the step.
+    pub x_next: Vec<f64>,
+    /// Meta reward L = Ĵ(θ′) − Ĵ(θ).
+    pub reward: f64,
+    /// Ĵ(θ).
+    pub j: f64,
+    /// Ĵ(θ′).
+    pub j_next: f64,
+    /// The guard held the step back (θ′ = θ).
+    pub guarded: bool,
+}
+
+/// A meta-episode: NPG on one task, one meta-step per call of [`MetaEpisode::step`].
+pub struct MetaEpisode<'c> {
+    config: &'c Config,
+    task: Task,
+    context: Vec<f64>,
+    theta: Vec<f64>,
+    estimate: Estimate,
+    direction: Direction,
+    batch: Batch,
+    rng: Rng,
+    guarded_steps: usize,
+}
+
+impl<'c> MetaEpisode<'c> {
+    /// Starts on the task of `context`: draws θ₀ from the configured distribution and
+    /// samples the first batch, all from `rng`.
+    pub fn start(config: &'c Config, context: Vec<f64>, mut rng: Rng) -> Result<Self> {
+        let mut task = Task::new(config);
+        let theta = config.policy.init.sample(task.policy.n_params(), &mut rng);
+        let mut batch = Batch::default();
+        batch.sample(&mut task, &context, &theta, config.npg.batch_size, &mut rng);
+        let estimate = batch.estimate()?;
+        let direction = natural_direction(
+            &estimate,
+            config.npg.damping,
+            config.npg.guard,
+            config.npg.cg_iterations,
+        )?;
+        Ok(MetaEpisode {
+            config,
+            task,
+            context,
+            theta,
+            estimate,
+            direction,
+            batch,
+            rng,
+            guarded_steps: 0,
+        })
+    }
+
+    /// The current meta state x.
+    pub fn meta_state(&self) -> Vec<f64> {
+        self.config
+            .meta
+            .meta_state
+            .build(&self.theta, &self.estimate.grad, &self.context)
+    }
+
+    /// Current policy parameters θ.
+    pub fn theta(&self) -> &[f64] {
+        &self.theta
+    }
+
+    /// The task's context c.
+    pub fn context(&self) -> &[f64] {
+        &self.context
+    }
+
+    /// What the last batch estimated at θ.
+    pub fn estimate(&self) -> &Estimate {
+        &self.estimate
+    }
+
+    /// How many steps the guard held back so far.
+    pub fn guarded_steps(&self) -> usize {
+        self.guarded_steps
+    }
+
+    /// Applies step size `h`: θ′ = θ + h·ĝ (θ′ = θ when guarded), samples the batch at θ′ and
+    /// returns the meta transition. On error (a non-finite estimate) the episode is left at θ
+    /// and should be abandoned by the caller, which counts it.
+    pub fn step(&mut self, h: f64) -> Result<MetaStep> {
+        if !h.is_finite() {
+            return Err(Error::NonFinite { what: "step size" });
+        }
+        let x = self.meta_state();
+        let (theta_next, guarded) = match &self.direction {
+            Direction::Step(dir) => (
+                self.theta.iter().zip(dir).map(|(t, d)| t + h * d).collect(),
+                false,
+            ),
+            Direction::Guarded { .. } => (self.theta.clone(), true),
+        };
+        if theta_next.iter().any(|t: &f64| !t.is_finite()) {
+            return Err(Error::NonFinite {
+                what: "policy parameters",
+            });
+        }
+        self.batch.sample(
+            &mut self.task,
+            &self.context,
+            &theta_next,
+            self.config.npg.batch_size,
+            &mut self.rng,
+        );
+        let estimate = self.batch.estimate()?;
+        let direction = natural_direction(
+            &estimate,
+            self.config.npg.damping,
+            self.config.npg.guard,
+            self.config.npg.cg_iterations,
+        )?;
+        let reward = estimate.j - self.estimate.j;
+        let j = self.estimate.j;
+        self.theta = theta_next;
+        self.estimate = estimate;
+        self.direction = direction;
+        self.guarded_steps += usize::from(guarded);
+        Ok(MetaStep {
+            x,
+            h,
+            x_next: self.meta_state(),
+            reward,
+            j,
+            j_next: self.estimate.j,
+            guarded,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::{ActionSpace, ContextSpace, Transition};
+    use crate::rng::derive;
+
+    #[test]
+    fn conjugate_gradient_matches_direct_solve() {
+        let mut rng = derive(5, &[]);
+        for p in [1, 2, 5, 6, 9] {
+            let m = crate::policy::InitDist::Normal {
+                mean: 0.0,
+                std: 1.0,
+            }
+            .sample(p * p, &mut rng);
+            let mat = nalgebra::DMatrix::from_row_slice(p, p, &m);
+            let spd = &mat * mat.transpose() + nalgebra::DMatrix::identity(p, p) * 0.1;
+            let b = crate::policy::InitDist::Normal {
+                mean: 0.0,
+                std: 1.0,
+            }
+            .sample(p, &mut rng);
+            let damping = 1e-3;
+            let a: Vec<f64> = (0..p * p).map(|k| spd[(k / p, k % p)]).collect();
+            let x = conjugate_gradient(&a, &b, damping, 10 * p);
+            let direct = (spd + nalgebra::DMatrix::identity(p, p) * damping)
+                .lu()
+                .solve(&nalgebra::DVector::from_column_slice(&b))
+                .unwrap();
+            for i in 0..p {
+                assert!(
+                    (x[i] - direct[i]).abs() < 1e-8 * (1.0 + direct[i].abs()),
+                    "p={p}: {x:?} vs {direct}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn natural_direction_has_unit_norm_and_guard_holds_round_off() {
+        let est = Estimate {
+            j: 0.0,
+            grad: vec![0.3, -2.0, 0.7],
+            fisher: vec![2.0, 0.1, 0.0, 0.1, 1.0, 0.2, 0.0, 0.2, 0.5],
+        };
+        match natural_direction(&est, 1e-3, 1e-8, 50).unwrap() {
+            Direction::Step(d) => {
+                assert!((d.iter().map(|v| v * v).sum::<f64>().sqrt() - 1.0).abs() < 1e-12)
+            }
+            other => panic!("expected a step, got {other:?}"),
+        }
+        let tiny = Estimate {
+            grad: vec![1e-16, 0.0, -1e-16],
+            ..est.clone()
+        };
+        assert!(matches!(
+            natural_direction(&tiny, 1e-3, 1e-8, 50).unwrap(),
+            Direction::Guarded { .. }
+        ));
+        let nan = Estimate {
+            grad: vec![f64::NAN, 0.0, 0.0],
+            ..est
+        };
+        assert!(matches!(
+            natural_direction(&nan, 1e-3, 1e-8, 50),
+            Err(Error::NonFinite { .. })
+        ));
+    }
+
+    /// A one-step bandit with `J(θ) = E[−(a − 1)²] = −(θ₁ − 1)² − σ²` for `a ~ N(θ₁, σ²)`
+    /// (obs 0, so only the bias θ₁ acts; θ₀ has no effect and ∂J/∂θ₀ = 0).
+    struct Bandit;
+    impl Env for Bandit {
+        fn obs_dim(&self) -> usize {
+            1
+        }
+        fn action_space(&self) -> ActionSpace {
+            ActionSpace::Continuous { dim: 1 }
+        }
+        fn horizon(&self) -> usize {
+            1
+        }
+        fn discount(&self) -> f64 {
+            1.0
+        }
+        fn context_space(&self) -> ContextSpace {
+            ContextSpace {
+                low: vec![],
+                high: vec![],
+            }
+        }
+        fn reset(&mut self, _: &[f64], _: &mut Rng) {}
+        fn step(&mut self, a: &[f64], _: &mut Rng) -> Transition {
+            Transition {
+                reward: -(a[0] - 1.0).powi(2),
+                done: true,
+            }
+        }
+        fn observation(&self) -> &[f64] {
+            &[0.0]
+        }
+    }
+
+    #[test]
+    fn gpomdp_matches_closed_form_gradient() {
+        let sigma = 0.5;
+        let mut task = Task {
+            env: Box::new(Bandit),
+            policy: Box::new(crate::policy::LinearGaussian {
+                obs_dim: 1,
+                act_dim: 1,
+                sigma,
+            }),
+        };
+        let theta = [0.0, -0.5];
+        let mut batch = Batch::default();
+        batch.sample(&mut task, &[], &theta, 200_000, &mut derive(11, &[]));
+        let est = batch.estimate().unwrap();
+        // J = −(−0.5 − 1)² − 0.25 = −2.5; ∂J/∂θ₁ = −2(θ₁ − 1) = 3.
+        assert!((est.j + 2.5).abs() < 0.02, "{}", est.j);
+        assert_eq!(est.grad[0], 0.0);
+        assert!((est.grad[1] - 3.0).abs() < 0.03, "{:?}", est.grad);
+        // Fisher of N(θ₁, σ²) in θ₁ is 1/σ² = 4.
+        assert!((est.fisher[3] - 4.0).abs() < 0.05, "{:?}", est.fisher);
+    }
+
+    /// A goal out of reach in H = 10 steps of at most 0.1: no trajectory ends early, so the
+    /// sample-path J has no jumps.
+    const GOAL: &[f64] = &[1.5, -1.2];
+
+    /// J(θ) on Nav2D by Monte Carlo with common random numbers (the same stream for every θ),
+    /// so that finite differences see the smooth sample-path J.
+    fn nav2d_j(config: &Config, theta: &[f64], n: usize) -> f64 {
+        let mut task = Task::new(config);
+        let mut batch = Batch::default();
+        batch.sample(&mut task, GOAL, theta, n, &mut derive(21, &[]));
+        batch.estimate().unwrap().j
+    }
+
+    #[test]
+    fn gpomdp_matches_finite_differences_of_j_on_nav2d() {
+        // Low noise: σ = 0.05 and a θ whose mean actions stay inside the ±0.1 clip.
+        let mut config = Config::for_env(EnvKind::Nav2d);
+        config.policy.sigma = 0.05;
+        let theta = [0.1, 0.0, 0.04, 0.0, 0.1, -0.03];
+        let mut task = Task::new(&config);
+        let mut batch = Batch::default();
+        batch.sample(&mut task, GOAL, &theta, 100_000, &mut derive(22, &[]));
+        let est = batch.estimate().unwrap();
+        let eps = 1e-5;
+        let fd: Vec<f64> = (0..theta.len())
+            .map(|i| {
+                let mut tp = theta.to_vec();
+                let mut tm = theta.to_vec();
+                tp[i] += eps;
+                tm[i] -= eps;
+                (nav2d_j(&config, &tp, 20_000) - nav2d_j(&config, &tm, 20_000)) / (2.0 * eps)
+            })
+            .collect();
+        let err = est
+            .grad
+            .iter()
+            .zip(&fd)
+            .map(|(g, f)| (g - f).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        let size = fd.iter().map(|f| f * f).sum::<f64>().sqrt();
+        assert!(
+            err < 0.05 * size,
+            "GPOMDP {:?} vs finite differences {fd:?}",
+            est.grad
+        );
+    }
+
+    #[test]
+    fn cartpole_gradient_is_not_zero() {
+        // With the baseline over alive trajectories only, every CartPole gradient is exactly 0.
+        let config = Config::for_env(EnvKind::Cartpole);
+        let mut task = Task::new(&config);
+        let mut batch = Batch::default();
+        batch.sample(&mut task, &[9.8, 1.0], &[0.0; 5], 100, &mut derive(1, &[]));
+        let est = batch.estimate().unwrap();
+        assert!(
+            est.grad.iter().map(|g| g.abs()).sum::<f64>() > 1.0,
+            "{:?}",
+            est.grad
+        );
+    }
+
+    /// An environment whose reward is NaN, as a corrupted simulator would give.
+    struct NanEnv;
+    impl Env for NanEnv {
+        fn obs_dim(&self) -> usize {
+            1
+        }
+        fn action_space(&self) -> ActionSpace {
+            ActionSpace::Continuous { dim: 1 }
+        }
+        fn horizon(&self) -> usize {
+            3
+        }
+        fn discount(&self) -> f64 {
+            1.0
+        }
+        fn context_space(&self) -> ContextSpace {
+            ContextSpace {
+                low: vec![],
+                high: vec![],
+            }
+        }
+        fn reset(&mut self, _: &[f64], _: &mut Rng) {}
+        fn step(&mut self, _: &[f64], _: &mut Rng) -> Transition {
+            Transition {
+                reward: f64::NAN,
+                done: false,
+            }
+        }
+        fn observation(&self) -> &[f64] {
+            &[1.0]
+        }
+    }
+
+    #[test]
+    fn non_finite_return_is_an_error() {
+        let mut task = Task {
+            env: Box::new(NanEnv),
+            policy: Box::new(crate::policy::LinearGaussian {
+                obs_dim: 1,
+                act_dim: 1,
+                sigma: 1.0,
+            }),
+        };
+        let mut batch = Batch::default();
+        batch.sample(&mut task, &[], &[0.0, 0.0], 4, &mut derive(0, &[]));
+        assert!(matches!(
+            batch.estimate(),
+            Err(Error::NonFinite { what: "return" })
+        ));
+    }
+
+    #[test]
+    fn meta_step_reward_is_the_gain_and_state_moves_by_h() {
+        let config = Config::for_env(EnvKind::Nav2d);
+        let mut ep = MetaEpisode::start(&config, vec![0.5, 0.5], derive(3, &[])).unwrap();
+        let theta0 = ep.theta().to_vec();
+        let s = ep.step(2.0).unwrap();
+        assert!((s.reward - (s.j_next - s.j)).abs() < 1e-12);
+        assert_eq!(s.x.len(), 6 + 6 + 2);
+        assert_eq!(&s.x[..6], &theta0[..]);
+        assert_eq!(&s.x_next[..6], ep.theta());
+        let moved = theta0
+            .iter()
+            .zip(ep.theta())
+            .map(|(a, b)| (a - b).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        assert!((moved - 2.0).abs() < 1e-12, "step length {moved}");
+        assert!(matches!(
+            ep.step(f64::NAN),
+            Err(Error::NonFinite { what: "step size" })
+        ));
+    }
+}

@@ -1,0 +1,636 @@
+//! Extremely randomized trees for regression (Geurts, Ernst and Wehenkel 2006), built as
+//! scikit-learn's `ExtraTreesRegressor` builds them: no bootstrap; at each node each of
+//! `max_features` non-constant features draws one threshold uniformly in the node's
+//! `[min, max)`; the candidate with the largest variance reduction wins; a node with fewer
+//! than `min_samples_split` rows, or zero variance, is a leaf holding the mean.
+//!
+//! Trees fit in parallel, each from its own random stream, and predictions sum the trees in
+//! index order: a seed gives the same model and the same bits whatever the thread count.
+
+use crate::matrix::Matrix;
+use crate::rng::{self, Rng};
+use crate::{Error, Result};
+use rand::Rng as _;
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+/// Features whose range in a node is at most this are constant there (scikit-learn's
+/// `FEATURE_THRESHOLD`).
+const FEATURE_THRESHOLD: f64 = 1e-7;
+/// Marks a leaf in [`Node::feature`].
+const LEAF: u32 = u32::MAX;
+
+/// The smallest node that may be split.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum MinSamplesSplit {
+    /// An absolute number of rows (≥ 2).
+    Count(usize),
+    /// A fraction of the training rows in (0, 1]: `ceil(f · n)`, at least 2.
+    Fraction(f64),
+}
+
+impl MinSamplesSplit {
+    /// The row count for `n` training rows.
+    pub fn resolve(self, n: usize) -> usize {
+        match self {
+            MinSamplesSplit::Count(c) => c.max(2),
+            MinSamplesSplit::Fraction(f) => ((f * n as f64).ceil() as usize).max(2),
+        }
+    }
+}
+
+/// Hyper-parameters of an ensemble.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExtraTreesParams {
+    /// Number of trees.
+    pub n_trees: usize,
+    /// Smallest node that may be split.
+    pub min_samples_split: MinSamplesSplit,
+    /// Features drawn at each node; `None` means all (scikit-learn's default for regression).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub max_features: Option<usize>,
+}
+
+impl ExtraTreesParams {
+    /// Checks the ranges; `prefix` is the config path for error messages.
+    pub fn validate(&self, prefix: &str) -> Result<()> {
+        if self.n_trees == 0 {
+            return Err(Error::config(
+                format!("{prefix}.n_trees"),
+                "must be >= 1, got 0",
+            ));
+        }
+        match self.min_samples_split {
+            MinSamplesSplit::Count(c) if c < 2 => {
+                return Err(Error::config(
+                    format!("{prefix}.min_samples_split"),
+                    format!("a count must be >= 2, got {c}"),
+                ))
+            }
+            MinSamplesSplit::Fraction(f) if !(f > 0.0 && f <= 1.0) => {
+                return Err(Error::config(
+                    format!("{prefix}.min_samples_split"),
+                    format!("a fraction must be in (0, 1], got {f}"),
+                ))
+            }
+            _ => {}
+        }
+        if self.max_features == Some(0) {
+            return Err(Error::config(
+                format!("{prefix}.max_features"),
+                "must be >= 1, got 0",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A node of a tree, in pre-order: a split's left child is the next node.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Node {
+    /// The split feature, or `u32::MAX` for a leaf.
+    feature: u32,
+    /// Index of the right child (unused in a leaf).
+    right: u32,
+    /// The threshold (`x[feature] <= threshold` goes left), or the leaf's value.
+    value: f64,
+}
+
+/// One regression tree.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Tree {
+    nodes: Vec<Node>,
+    /// Unnormalized impurity decrease per feature (Σ over splits of n·Δvariance).
+    importances: Vec<f64>,
+}
+
+impl Tree {
+    /// The tree's prediction for `row`.
+    #[inline]
+    pub fn predict(&self, row: &[f64]) -> f64 {
+        let nodes = &self.nodes[..];
+        let mut i = 0usize;
+        loop {
+            let n = nodes[i];
+            if n.feature == LEAF {
+                return n.value;
+            }
+            i = if row[n.feature as usize] <= n.value {
+                i + 1
+            } else {
+                n.right as usize
+            };
+        }
+    }
+
+    /// Number of nodes.
+    pub fn len(&self) -> usize {
+        self.nodes.len()
+    }
+
+    /// Whether the tree is a single leaf.
+    pub fn is_empty(&self) -> bool {
+        self.nodes.len() <= 1
+    }
+
+    /// The tree as a piecewise-constant function of feature `h_feature` over `[lo, hi]`, the
+    /// other features fixed by `row`: appends `(right end, value)` pieces in increasing order
+    /// of h. A split on h sends `h <= t` left, so pieces are `(a, b]` except the first,
+    /// `[lo, b]`.
+    ///
+    /// Only splits on h branch; every other split follows `row`, so one walk visits each leaf
+    /// reachable for this `row` once.
+    pub fn pieces_along(
+        &self,
+        row: &[f64],
+        h_feature: usize,
+        lo: f64,
+        hi: f64,
+        out: &mut Vec<(f64, f64)>,
+    ) {
+        self.walk_pieces(0, row, h_feature, (lo, false), hi, out);
+    }
+
+    /// Walks the subtree at `i` over the h-interval from `lo` (excluded when `lo.1`) to `hi`
+    /// (included). Excluding a left-open end matters when a descendant splits on the same
+    /// threshold again: its left side `(t, t]` is empty and must not become a piece.
+    fn walk_pieces(
+        &self,
+        mut i: usize,
+        row: &[f64],
+        hf: usize,
+        lo: (f64, bool),
+        hi: f64,
+        out: &mut Vec<(f64, f64)>,
+    ) {
+        loop {
+            let n = self.nodes[i];
+            if n.feature == LEAF {
+                out.push((hi, n.value));
+                return;
+            }
+            let f = n.feature as usize;
+            if f != hf {
+                i = if row[f] <= n.value {
+                    i + 1
+                } else {
+                    n.right as usize
+                };
+                continue;
+            }
+            let t = n.value;
+            if t >= hi {
+                i += 1; // the whole interval goes left
+            } else if t < lo.0 || (t == lo.0 && lo.1) {
+                i = n.right as usize; // the whole interval goes right
+            } else {
+                self.walk_pieces(i + 1, row, hf, lo, t, out);
+                return self.walk_pieces(n.right as usize, row, hf, (t, true), hi, out);
+            }
+        }
+    }
+}
+
+/// An ensemble of extremely randomized regression trees.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExtraTrees {
+    trees: Vec<Tree>,
+    n_features: usize,
+}
+
+/// Per-node scratch space reused across the nodes of one tree.
+struct Scratch {
+    xbuf: Vec<f64>,
+    ybuf: Vec<f64>,
+    features: Vec<usize>,
+}
+
+impl ExtraTrees {
+    /// Fits `params.n_trees` trees on rows `x` and targets `y`, seeded by `seed`.
+    pub fn fit(x: &Matrix, y: &[f64], params: &ExtraTreesParams, seed: u64) -> Result<Self> {
+        params.validate("trees")?;
+        if x.rows() != y.len() {
+            return Err(Error::Shape(format!(
+                "{} rows but {} targets",
+                x.rows(),
+                y.len()
+            )));
+        }
+        if x.rows() == 0 {
+            return Err(Error::Shape("no training rows".into()));
+        }
+        if let Some(i) = y.iter().position(|v| !v.is_finite()) {
+            return Err(Error::Shape(format!("target {i} is not finite: {}", y[i])));
+        }
+        let cols = x.columns();
+        let min_split = params.min_samples_split.resolve(x.rows());
+        let max_features = params.max_features.unwrap_or(x.cols()).min(x.cols());
+        let trees = (0..params.n_trees)
+            .into_par_iter()
+            .map(|t| {
+                let mut rng = rng::derive(seed, &[rng::purpose::TREES, t as u64]);
+                build_tree(&cols, y, min_split, max_features, &mut rng)
+            })
+            .collect();
+        Ok(ExtraTrees {
+            trees,
+            n_features: x.cols(),
+        })
+    }
+
+    /// Number of input features.
+    pub fn n_features(&self) -> usize {
+        self.n_features
+    }
+
+    /// The trees, in order.
+    pub fn trees(&self) -> &[Tree] {
+        &self.trees
+    }
+
+    /// The mean of the trees' predictions for `row`, summed in tree order.
+    #[inline]
+    pub fn predict(&self, row: &[f64]) -> f64 {
+        let mut s = 0.0;
+        for t in &self.trees {
+            s += t.predict(row);
+        }
+        s / self.trees.len() as f64
+    }
+
+    /// Predictions for every row of `x` (rows in parallel; each row's sum in tree order).
+    pub fn predict_many(&self, x: &Matrix) -> Vec<f64> {
+        (0..x.rows())
+            .into_par_iter()
+            .map(|i| self.predict(x.row(i)))
+            .collect()
+    }
+
+    /// Checks the structure of a model that came from outside (a file, a message): at least
+    /// one tree, every split's feature in range, children inside the tree and after their
+    /// parent (so every walk ends), finite thresholds and values. Walking a model that passes
+    /// cannot panic or loop.
+    pub fn check(&self) -> std::result::Result<(), String> {
+        if self.trees.is_empty() {
+            return Err("ensemble without trees".into());
+        }
+        for (k, t) in self.trees.iter().enumerate() {
+            let len = t.nodes.len();
+            if len == 0 {
+                return Err(format!("tree {k} has no nodes"));
+            }
+            if t.importances.len() != self.n_features {
+                return Err(format!(
+                    "tree {k}: {} importances for {} features",
+                    t.importances.len(),
+                    self.n_features
+                ));
+            }
+            for (i, n) in t.nodes.iter().enumerate() {
+                if !n.value.is_finite() {
+                    return Err(format!("tree {k} node {i}: non-finite value"));
+                }
+                if n.feature == LEAF {
+                    continue;
+                }
+                let right = n.right as usize;
+                if n.feature as usize >= self.n_features
+                    || i + 1 >= len
+                    || right <= i + 1
+                    || right >= len
+                {
+                    return Err(format!("tree {k} node {i}: malformed split"));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Impurity-based feature importances, normalized as scikit-learn does: each tree's
+    /// importances sum to 1 (single-leaf trees are left out), the mean over trees is taken,
+    /// and normalized again.
+    pub fn feature_importances(&self) -> Vec<f64> {
+        let mut mean = vec![0.0; self.n_features];
+        let mut counted = 0usize;
+        for t in self.trees.iter().filter(|t| !t.is_empty()) {
+            let total: f64 = t.importances.iter().sum();
+            if total > 0.0 {
+                for (m, v) in mean.iter_mut().zip(&t.importances) {
+                    *m += v / total;
+                }
+            }
+            counted += 1;
+        }
+        if counted == 0 {
+            return mean;
+        }
+        let total: f64 = mean.iter().sum();
+        if total > 0.0 {
+            mean.iter_mut().for_each(|m| *m /= total);
+        }
+        mean
+    }
+}
+
+/// A pending node of the depth-first build: rows `samples[start..end]`, and the parent whose
+/// `right` must point at it (`None` for the root and for left children, which follow their
+/// parent).
+struct Pending {
+    start: usize,
+    end: usize,
+    patch_parent: Option<usize>,
+}
+
+fn build_tree(
+    cols: &[Vec<f64>],
+    y: &[f64],
+    min_split: usize,
+    max_features: usize,
+    rng: &mut Rng,
+) -> Tree {
+    let n = y.len();
+    let d = cols.len();
+    let mut samples: Vec<u32> = (0..n as u32).collect();
+    let mut nodes: Vec<Node> = Vec::with_capacity(2 * n / min_split.max(1) + 1);
+    let mut importances = vec![0.0; d];
+    let mut scratch = Scratch {
+        xbuf: Vec::with_capacity(n),
+        ybuf: Vec::with_capacity(n),
+        features: (0..d).collect(),
+    };
+    let mut stack = vec![Pending {
+        start: 0,
+        end: n,
+        patch_parent: None,
+    }];
+    while let Some(p) = stack.pop() {
+        let index = nodes.len();
+        if let Some(parent) = p.patch_parent {
+            nodes[parent].right = index as u32;
+        }
+        let rows = &mut samples[p.start..p.end];
+        let count = rows.len();
+        scratch.ybuf.clear();
+        scratch.ybuf.extend(rows.iter().map(|&r| y[r as usize]));
+        let (sum, sum_sq) = scratch
+            .ybuf
+            .iter()
+            .fold((0.0, 0.0), |(s, q), &v| (s + v, q + v * v));
+        let mean = sum / count as f64;
+        let variance = sum_sq / count as f64 - mean * mean;
+        let split = if count >= min_split && variance > f64::EPSILON {
+            find_split(cols, rows, sum, max_features, &mut scratch, rng)
+        } else {
+            None
+        };
+        let Some((feature, threshold, proxy)) = split else {
+            nodes.push(Node {
+                feature: LEAF,
+                right: 0,
+                value: mean,
+            });
+            continue;
+        };
+        // n·Var(node) − n_l·Var(left) − n_r·Var(right) = Σ_l²/n_l + Σ_r²/n_r − Σ²/n.
+        importances[feature] += (proxy - sum * sum / count as f64).max(0.0);
+        let col = &cols[feature];
+        let mut left = 0;
+        for k in 0..count {
+            if col[rows[k] as usize] <= threshold {
+                rows.swap(left, k);
+                left += 1;
+            }
+        }
+        nodes.push(Node {
+            feature: feature as u32,
+            right: 0,
+            value: threshold,
+        });
+        let mid = p.start + left;
+        stack.push(Pending {
+            start: mid,
+            end: p.end,
+            patch_parent: Some(index),
+        });
+        stack.push(Pending {
+            start: p.start,
+            end: mid,
+            patch_parent: None,
+        });
+    }
+    Tree { nodes, importances }
+}
+
+/// Draws up to `max_features` non-constant features in random order, one uniform threshold
+/// each, and returns the best `(feature, threshold, Σ_l²/n_l + Σ_r²/n_r)`.
+fn find_split(
+    cols: &[Vec<f64>],
+    rows: &[u32],
+    sum: f64,
+    max_features: usize,
+    scratch: &mut Scratch,
+    rng: &mut Rng,
+) -> Option<(usize, f64, f64)> {
+    let d = cols.len();
+    let count = rows.len() as f64;
+    let mut best: Option<(usize, f64, f64)> = None;
+    let mut evaluated = 0;
+    // Partial Fisher–Yates over the feature indices: features[..k] are the ones drawn.
+    for k in 0..d {
+        if evaluated == max_features {
+            break;
+        }
+        let j = rng.random_range(k..d);
+        scratch.features.swap(k, j);
+        let f = scratch.features[k];
+        let col = &cols[f];
+        scratch.xbuf.clear();
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for &r in rows {
+            let v = col[r as usize];
+            lo = lo.min(v);
+            hi = hi.max(v);
+            scratch.xbuf.push(v);
+        }
+        if hi <= lo + FEATURE_THRESHOLD {
+            continue; // constant in this node: does not count against max_features
+        }
+        evaluated += 1;
+        let mut t = lo + (hi - lo) * rng.random::<f64>();
+        if t >= hi {
+            t = lo;
+        }
+        let (mut sl, mut nl) = (0.0, 0.0);
+        for (&xv, &yv) in scratch.xbuf.iter().zip(&scratch.ybuf) {
+            let m = if xv <= t { 1.0 } else { 0.0 };
+            sl += m * yv;
+            nl += m;
+        }
+        let nr = count - nl;
+        if nl == 0.0 || nr == 0.0 {
+            continue;
+        }
+        let sr = sum - sl;
+        let proxy = sl * sl / nl + sr * sr / nr;
+        if best.is_none_or(|(_, _, b)| proxy > b) {
+            best = Some((f, t, proxy));
+        }
+    }
+    best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::derive;
+
+    fn params(n_trees: usize, split: MinSamplesSplit) -> ExtraTreesParams {
+        ExtraTreesParams {
+            n_trees,
+            min_samples_split: split,
+            max_features: None,
+        }
+    }
+
+    /// Friedman #1 data (scikit-learn's `make_friedman1`); with d < 5 features indices wrap.
+    pub(crate) fn friedman(n: usize, d: usize, noise: f64, rng: &mut Rng) -> (Matrix, Vec<f64>) {
+        use rand_distr::{Distribution, StandardNormal};
+        let mut x = Matrix::with_cols(d);
+        let mut y = Vec::with_capacity(n);
+        for _ in 0..n {
+            let r: Vec<f64> = (0..d).map(|_| rng.random::<f64>()).collect();
+            let z: f64 = StandardNormal.sample(rng);
+            let pi = std::f64::consts::PI;
+            y.push(
+                10.0 * (pi * r[0] * r[1 % d]).sin()
+                    + 20.0 * (r[2 % d] - 0.5).powi(2)
+                    + 10.0 * r[3 % d]
+                    + 5.0 * r[4 % d]
+                    + noise * z,
+            );
+            x.push_row(&r);
+        }
+        (x, y)
+    }
+
+    fn r2(pred: &[f64], y: &[f64]) -> f64 {
+        let mean = y.iter().sum::<f64>() / y.len() as f64;
+        let ss_res: f64 = pred.iter().zip(y).map(|(p, t)| (p - t).powi(2)).sum();
+        let ss_tot: f64 = y.iter().map(|t| (t - mean).powi(2)).sum();
+        1.0 - ss_res / ss_tot
+    }
+
+    #[test]
+    fn same_seed_same_model_whatever_the_thread_count() {
+        let (x, y) = friedman(500, 6, 1.0, &mut derive(1, &[]));
+        let p = params(20, MinSamplesSplit::Count(2));
+        let a = ExtraTrees::fit(&x, &y, &p, 42).unwrap();
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .unwrap();
+        let b = pool.install(|| ExtraTrees::fit(&x, &y, &p, 42).unwrap());
+        assert_eq!(a, b);
+        let c = ExtraTrees::fit(&x, &y, &p, 43).unwrap();
+        assert_ne!(a, c);
+        let pa = a.predict_many(&x);
+        let pb = pool.install(|| b.predict_many(&x));
+        assert!(pa.iter().zip(&pb).all(|(u, v)| u.to_bits() == v.to_bits()));
+    }
+
+    #[test]
+    fn fits_a_constant_exactly() {
+        let (x, _) = friedman(200, 3, 0.0, &mut derive(2, &[]));
+        let y = vec![3.25; 200];
+        let m = ExtraTrees::fit(&x, &y, &params(5, MinSamplesSplit::Count(2)), 0).unwrap();
+        assert!(
+            m.trees().iter().all(|t| t.len() == 1),
+            "a constant needs no split"
+        );
+        assert!(x.iter_rows().all(|r| m.predict(r) == 3.25));
+        assert_eq!(m.predict(&[100.0, -100.0, 0.5]), 3.25);
+    }
+
+    #[test]
+    fn fits_a_step_exactly() {
+        let mut rng = derive(3, &[]);
+        let mut x = Matrix::with_cols(2);
+        let mut y = Vec::new();
+        for _ in 0..300 {
+            let r = [rng.random::<f64>(), rng.random::<f64>()];
+            y.push(if r[0] > 0.4 { 5.0 } else { -1.0 });
+            x.push_row(&r);
+        }
+        let m = ExtraTrees::fit(&x, &y, &params(10, MinSamplesSplit::Count(2)), 0).unwrap();
+        // Fully grown trees end in pure leaves: the training rows are reproduced exactly.
+        assert!(x.iter_rows().zip(&y).all(|(r, &t)| m.predict(r) == t));
+        // Far from the step every tree agrees.
+        assert_eq!(m.predict(&[0.05, 0.5]), -1.0);
+        assert_eq!(m.predict(&[0.95, 0.5]), 5.0);
+    }
+
+    #[test]
+    fn ranks_informative_features_first_and_importances_sum_to_one() {
+        // Friedman: x0..x4 matter, x5..x9 are noise features.
+        let (x, y) = friedman(2000, 10, 0.5, &mut derive(4, &[]));
+        let m = ExtraTrees::fit(&x, &y, &params(50, MinSamplesSplit::Fraction(0.01)), 0).unwrap();
+        let imp = m.feature_importances();
+        assert!((imp.iter().sum::<f64>() - 1.0).abs() < 1e-12);
+        let min_informative = imp[..5].iter().cloned().fold(f64::INFINITY, f64::min);
+        let max_noise = imp[5..].iter().cloned().fold(0.0, f64::max);
+        assert!(min_informative > max_noise, "{imp:?}");
+        // x3 (weight 10, linear) matters more than x4 (weight 5, linear).
+        assert!(imp[3] > imp[4], "{imp:?}");
+    }
+
+    #[test]
+    fn held_out_r2_on_friedman_is_high() {
+        // With noise σ = 1 the best possible R² is Var(f)/(Var(f) + 1) ≈ 0.96 (Var(f) ≈ 24);
+        // scikit-learn's ExtraTreesRegressor (100 trees, min split 0.01) reaches about 0.90 on
+        // 5 000 rows of this set. We require 0.85: a broken split rule or leaf value falls far
+        // below (a mean predictor gives 0, a single-feature model about 0.3).
+        let mut rng = derive(5, &[]);
+        let (xtr, ytr) = friedman(5000, 10, 1.0, &mut rng);
+        let (xte, yte) = friedman(2000, 10, 1.0, &mut rng);
+        let m =
+            ExtraTrees::fit(&xtr, &ytr, &params(100, MinSamplesSplit::Fraction(0.01)), 0).unwrap();
+        let score = r2(&m.predict_many(&xte), &yte);
+        assert!(score > 0.85, "held-out R² {score}");
+    }
+
+    #[test]
+    fn min_samples_split_bounds_leaf_parents() {
+        let (x, y) = friedman(1000, 4, 1.0, &mut derive(6, &[]));
+        let big = ExtraTrees::fit(&x, &y, &params(5, MinSamplesSplit::Fraction(0.2)), 0).unwrap();
+        let small = ExtraTrees::fit(&x, &y, &params(5, MinSamplesSplit::Count(2)), 0).unwrap();
+        let nodes = |m: &ExtraTrees| m.trees().iter().map(|t| t.len()).sum::<usize>();
+        // A node of < 200 rows is never split: at most 2·1000/200 leaves per tree, roughly.
+        assert!(nodes(&big) < 5 * 30, "{}", nodes(&big));
+        assert!(nodes(&small) > 10 * nodes(&big));
+        assert_eq!(MinSamplesSplit::Fraction(0.01).resolve(20_000), 200);
+        assert_eq!(MinSamplesSplit::Fraction(0.01).resolve(50), 2);
+    }
+
+    #[test]
+    fn pieces_along_h_agree_with_predict() {
+        let (x, y) = friedman(800, 4, 0.5, &mut derive(7, &[]));
+        let m = ExtraTrees::fit(&x, &y, &params(10, MinSamplesSplit::Count(5)), 0).unwrap();
+        let mut rng = derive(8, &[]);
+        let mut pieces = Vec::new();
+        for tree in m.trees() {
+            let mut row: Vec<f64> = (0..4).map(|_| rng.random::<f64>()).collect();
+            pieces.clear();
+            tree.pieces_along(&row, 3, 0.0, 1.0, &mut pieces);
+            assert!(pieces.windows(2).all(|w| w[0].0 < w[1].0), "pieces ordered");
+            assert_eq!(pieces.last().unwrap().0, 1.0);
+            for k in 0..=200 {
+                let h = k as f64 / 200.0;
+                row[3] = h;
+                let piece = pieces.iter().find(|p| h <= p.0).unwrap();
+                assert_eq!(piece.1, tree.predict(&row), "h = {h}");
+            }
+        }
+    }
+}

@@ -1,0 +1,233 @@
+//! Meta-tuples `(x, h, x′, L)` and the dataset FQI learns from (seed §4.4.1).
+
+use crate::matrix::Matrix;
+use crate::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::io::{BufRead, Write};
+use std::path::Path;
+
+/// Where a meta-tuple came from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+pub struct Provenance {
+    /// The sampler that made it.
+    pub sampler_id: u32,
+    /// The sampler's meta-episode index.
+    pub meta_episode: u64,
+    /// Meta-step within the meta-episode (0-based).
+    pub step: u32,
+    /// The sampler's sequence number: dense, from 0, in the order the sampler made tuples.
+    pub seq: u64,
+    /// The Q-model version that chose h, or `None` when h was drawn at random.
+    pub model_version: Option<u64>,
+}
+
+impl Provenance {
+    /// One key per meta-episode across samplers, used to split episodes between the two
+    /// Q ensembles.
+    pub fn episode_key(&self) -> u64 {
+        (u64::from(self.sampler_id) << 40) | (self.meta_episode & ((1 << 40) - 1))
+    }
+}
+
+/// One meta transition: meta state x, step size h, next meta state x′ and meta reward L.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MetaTuple {
+    /// Meta state before the step.
+    pub x: Vec<f64>,
+    /// Step size applied.
+    pub h: f64,
+    /// Meta state after the step.
+    pub x_next: Vec<f64>,
+    /// Meta reward L = Ĵ(θ′) − Ĵ(θ).
+    pub reward: f64,
+    /// The zero-gradient guard held the step back (θ′ = θ).
+    pub guarded: bool,
+    /// Where it came from.
+    pub provenance: Provenance,
+}
+
+impl MetaTuple {
+    /// Checks that every value is finite and that x and x′ have the same dimension.
+    pub fn validate(&self) -> Result<()> {
+        if self.x.len() != self.x_next.len() || self.x.is_empty() {
+            return Err(Error::Shape(format!(
+                "meta state dimensions {} and {}",
+                self.x.len(),
+                self.x_next.len()
+            )));
+        }
+        if !self.x.iter().chain(&self.x_next).all(|v| v.is_finite()) {
+            return Err(Error::NonFinite { what: "meta state" });
+        }
+        if !self.h.is_finite() {
+            return Err(Error::NonFinite { what: "step size" });
+        }
+        if !self.reward.is_finite() {
+            return Err(Error::NonFinite {
+                what: "meta reward",
+            });
+        }
+        Ok(())
+    }
+}
+
+/// The tuples in the column form the regressors take.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Dataset {
+    /// Meta states, one row per tuple.
+    pub x: Matrix,
+    /// Step sizes.
+    pub h: Vec<f64>,
+    /// Meta rewards.
+    pub reward: Vec<f64>,
+    /// Next meta states.
+    pub x_next: Matrix,
+    /// Meta-episode of each tuple ([`Provenance::episode_key`]).
+    pub episode: Vec<u64>,
+}
+
+impl Dataset {
+    /// An empty dataset of meta-state dimension `dim`.
+    pub fn new(dim: usize) -> Self {
+        Dataset {
+            x: Matrix::with_cols(dim),
+            h: Vec::new(),
+            reward: Vec::new(),
+            x_next: Matrix::with_cols(dim),
+            episode: Vec::new(),
+        }
+    }
+
+    /// Builds a dataset from validated tuples of one dimension.
+    pub fn from_tuples<'a>(tuples: impl IntoIterator<Item = &'a MetaTuple>) -> Result<Self> {
+        let mut it = tuples.into_iter().peekable();
+        let dim = it.peek().map_or(0, |t| t.x.len());
+        let mut d = Dataset::new(dim);
+        for t in it {
+            d.push(t)?;
+        }
+        Ok(d)
+    }
+
+    /// Appends one tuple after validating it.
+    pub fn push(&mut self, t: &MetaTuple) -> Result<()> {
+        t.validate()?;
+        if t.x.len() != self.x.cols() {
+            return Err(Error::Shape(format!(
+                "tuple of dimension {} in a dataset of dimension {}",
+                t.x.len(),
+                self.x.cols()
+            )));
+        }
+        self.x.push_row(&t.x);
+        self.h.push(t.h);
+        self.reward.push(t.reward);
+        self.x_next.push_row(&t.x_next);
+        self.episode.push(t.provenance.episode_key());
+        Ok(())
+    }
+
+    /// Number of tuples.
+    pub fn len(&self) -> usize {
+        self.h.len()
+    }
+
+    /// Whether there are no tuples.
+    pub fn is_empty(&self) -> bool {
+        self.h.is_empty()
+    }
+
+    /// Meta-state dimension.
+    pub fn dim(&self) -> usize {
+        self.x.cols()
+    }
+
+    /// Writes the tuples CSV: header `episode,x0..,h,L,xn0..`, one tuple a row, numbers in
+    /// shortest round-trip form (the format of the project's benchmark scripts).
+    pub fn write_csv(&self, mut w: impl Write) -> std::io::Result<()> {
+        let d = self.dim();
+        let mut header = vec!["episode".to_string()];
+        header.extend((0..d).map(|i| format!("x{i}")));
+        header.extend(["h".to_string(), "L".to_string()]);
+        header.extend((0..d).map(|i| format!("xn{i}")));
+        writeln!(w, "{}", header.join(","))?;
+        for i in 0..self.len() {
+            write!(w, "{}", self.episode[i])?;
+            for v in self.x.row(i) {
+                write!(w, ",{v}")?;
+            }
+            write!(w, ",{},{}", self.h[i], self.reward[i])?;
+            for v in self.x_next.row(i) {
+                write!(w, ",{v}")?;
+            }
+            writeln!(w)?;
+        }
+        Ok(())
+    }
+
+    /// Reads a tuples CSV as [`Dataset::write_csv`] writes it (extra columns are an error).
+    pub fn read_csv(path: &Path) -> Result<Self> {
+        let io = |source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        };
+        let parse_err = |line: usize, message: String| Error::Parse {
+            path: path.to_path_buf(),
+            line,
+            message,
+        };
+        let file = std::fs::File::open(path).map_err(io)?;
+        let mut lines = std::io::BufReader::new(file).lines();
+        let header = lines
+            .next()
+            .ok_or_else(|| parse_err(1, "empty file".into()))?
+            .map_err(io)?;
+        let cols: Vec<&str> = header.trim().split(',').collect();
+        let d = cols
+            .iter()
+            .filter(|c| c.starts_with('x') && !c.starts_with("xn"))
+            .count();
+        let mut expected = vec!["episode".to_string()];
+        expected.extend((0..d).map(|i| format!("x{i}")));
+        expected.extend(["h".to_string(), "L".to_string()]);
+        expected.extend((0..d).map(|i| format!("xn{i}")));
+        if cols != expected {
+            return Err(parse_err(
+                1,
+                format!("header must be `{}`", expected.join(",")),
+            ));
+        }
+        let mut data = Dataset::new(d);
+        let mut row = Vec::with_capacity(2 * d + 3);
+        for (k, line) in lines.enumerate() {
+            let line = line.map_err(io)?;
+            if line.trim().is_empty() {
+                continue;
+            }
+            row.clear();
+            for field in line.trim().split(',') {
+                row.push(
+                    field
+                        .trim()
+                        .parse::<f64>()
+                        .map_err(|e| parse_err(k + 2, format!("`{field}`: {e}")))?,
+                );
+            }
+            if row.len() != 2 * d + 3 {
+                return Err(parse_err(
+                    k + 2,
+                    format!("{} fields, expected {}", row.len(), 2 * d + 3),
+                ));
+            }
+            if !row.iter().all(|v| v.is_finite()) {
+                return Err(parse_err(k + 2, "non-finite value".into()));
+            }
+            data.x.push_row(&row[1..1 + d]);
+            data.h.push(row[1 + d]);
+            data.reward.push(row[2 + d]);
+            data.x_next.push_row(&row[3 + d..]);
+            data.episode.push(row[0] as u64);
+        }
+        Ok(data)
+    }
+}
