@@ -287,6 +287,17 @@ impl Config {
         }
     }
 
+    /// Names of the regression inputs: the meta-state features, then `h`.
+    pub fn feature_names(&self) -> Vec<String> {
+        let task = crate::npg::Task::new(self);
+        let mut names = self
+            .meta
+            .meta_state
+            .feature_names(task.policy.n_params(), task.env.context_space().dim());
+        names.push("h".into());
+        names
+    }
+
     /// Checks every field; the error names the first field out of range.
     pub fn validate(&self) -> Result<()> {
         fn positive(field: &str, v: f64) -> Result<()> {

@@ -98,7 +98,8 @@ impl DoubleQ {
                 );
             }
         }
-        s.events.sort_unstable_by(|a, b| a.0.total_cmp(&b.0));
+        // Each tree's changes arrive sorted: the stable sort merges those runs.
+        s.events.sort_by(|a, b| a.0.total_cmp(&b.0));
         let (n1, n2) = (self.q1.trees().len() as f64, self.q2.trees().len() as f64);
         let mut sums = base;
         let mut out = Vec::with_capacity(s.events.len() + 1);

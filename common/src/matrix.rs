@@ -1,6 +1,9 @@
 //! A dense row-major matrix of `f64`: the regressors' input.
 
+use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
+use std::io::BufRead;
+use std::path::Path;
 
 /// Dense row-major matrix.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
@@ -68,5 +71,74 @@ impl Matrix {
                     .collect()
             })
             .collect()
+    }
+}
+
+impl Matrix {
+    /// Reads a numeric CSV with a header row: returns the column names and the rows. Every
+    /// field must parse as a finite number and every row must have the header's width; the
+    /// error names the file and line.
+    pub fn read_csv(path: &Path) -> Result<(Vec<String>, Matrix)> {
+        let io = |source| Error::Io {
+            path: path.to_path_buf(),
+            source,
+        };
+        let parse_err = |line: usize, message: String| Error::Parse {
+            path: path.to_path_buf(),
+            line,
+            message,
+        };
+        let file = std::fs::File::open(path).map_err(io)?;
+        let mut lines = std::io::BufReader::new(file).lines();
+        let header = lines
+            .next()
+            .ok_or_else(|| parse_err(1, "empty file".into()))?
+            .map_err(io)?;
+        let names: Vec<String> = header
+            .trim()
+            .split(',')
+            .map(|c| c.trim().to_string())
+            .collect();
+        let mut m = Matrix::with_cols(names.len());
+        let mut row = Vec::with_capacity(names.len());
+        for (k, line) in lines.enumerate() {
+            let line = line.map_err(io)?;
+            if line.trim().is_empty() {
+                continue;
+            }
+            row.clear();
+            for field in line.trim().split(',') {
+                let v = field
+                    .trim()
+                    .parse::<f64>()
+                    .map_err(|e| parse_err(k + 2, format!("`{field}`: {e}")))?;
+                if !v.is_finite() {
+                    return Err(parse_err(k + 2, format!("non-finite value `{field}`")));
+                }
+                row.push(v);
+            }
+            if row.len() != names.len() {
+                return Err(parse_err(
+                    k + 2,
+                    format!("{} fields, header has {}", row.len(), names.len()),
+                ));
+            }
+            m.push_row(&row);
+        }
+        Ok((names, m))
+    }
+
+    /// Columns `range` of every row, as a new matrix.
+    pub fn select_cols(&self, range: std::ops::Range<usize>) -> Matrix {
+        let mut m = Matrix::with_cols(range.len());
+        for r in self.iter_rows() {
+            m.push_row(&r[range.clone()]);
+        }
+        m
+    }
+
+    /// Column `j` as a vector.
+    pub fn col(&self, j: usize) -> Vec<f64> {
+        self.iter_rows().map(|r| r[j]).collect()
     }
 }

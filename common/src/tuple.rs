@@ -3,7 +3,7 @@
 use crate::matrix::Matrix;
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
-use std::io::{BufRead, Write};
+use std::io::Write;
 use std::path::Path;
 
 /// Where a meta-tuple came from.
@@ -145,12 +145,7 @@ impl Dataset {
     /// Writes the tuples CSV: header `episode,x0..,h,L,xn0..`, one tuple a row, numbers in
     /// shortest round-trip form (the format of the project's benchmark scripts).
     pub fn write_csv(&self, mut w: impl Write) -> std::io::Result<()> {
-        let d = self.dim();
-        let mut header = vec!["episode".to_string()];
-        header.extend((0..d).map(|i| format!("x{i}")));
-        header.extend(["h".to_string(), "L".to_string()]);
-        header.extend((0..d).map(|i| format!("xn{i}")));
-        writeln!(w, "{}", header.join(","))?;
+        writeln!(w, "{}", Self::csv_header(self.dim()).join(","))?;
         for i in 0..self.len() {
             write!(w, "{}", self.episode[i])?;
             for v in self.x.row(i) {
@@ -165,69 +160,108 @@ impl Dataset {
         Ok(())
     }
 
-    /// Reads a tuples CSV as [`Dataset::write_csv`] writes it (extra columns are an error).
+    /// Reads a tuples CSV as [`Dataset::write_csv`] writes it.
     pub fn read_csv(path: &Path) -> Result<Self> {
-        let io = |source| Error::Io {
-            path: path.to_path_buf(),
-            source,
-        };
-        let parse_err = |line: usize, message: String| Error::Parse {
-            path: path.to_path_buf(),
-            line,
-            message,
-        };
-        let file = std::fs::File::open(path).map_err(io)?;
-        let mut lines = std::io::BufReader::new(file).lines();
-        let header = lines
-            .next()
-            .ok_or_else(|| parse_err(1, "empty file".into()))?
-            .map_err(io)?;
-        let cols: Vec<&str> = header.trim().split(',').collect();
+        let (cols, m) = Matrix::read_csv(path)?;
         let d = cols
             .iter()
             .filter(|c| c.starts_with('x') && !c.starts_with("xn"))
             .count();
-        let mut expected = vec!["episode".to_string()];
-        expected.extend((0..d).map(|i| format!("x{i}")));
-        expected.extend(["h".to_string(), "L".to_string()]);
-        expected.extend((0..d).map(|i| format!("xn{i}")));
+        let expected = Self::csv_header(d);
         if cols != expected {
-            return Err(parse_err(
-                1,
-                format!("header must be `{}`", expected.join(",")),
-            ));
+            return Err(Error::Parse {
+                path: path.to_path_buf(),
+                line: 1,
+                message: format!("header must be `{}`", expected.join(",")),
+            });
         }
-        let mut data = Dataset::new(d);
-        let mut row = Vec::with_capacity(2 * d + 3);
-        for (k, line) in lines.enumerate() {
-            let line = line.map_err(io)?;
-            if line.trim().is_empty() {
-                continue;
-            }
-            row.clear();
-            for field in line.trim().split(',') {
-                row.push(
-                    field
-                        .trim()
-                        .parse::<f64>()
-                        .map_err(|e| parse_err(k + 2, format!("`{field}`: {e}")))?,
-                );
-            }
-            if row.len() != 2 * d + 3 {
-                return Err(parse_err(
-                    k + 2,
-                    format!("{} fields, expected {}", row.len(), 2 * d + 3),
-                ));
-            }
-            if !row.iter().all(|v| v.is_finite()) {
-                return Err(parse_err(k + 2, "non-finite value".into()));
-            }
-            data.x.push_row(&row[1..1 + d]);
-            data.h.push(row[1 + d]);
-            data.reward.push(row[2 + d]);
-            data.x_next.push_row(&row[3 + d..]);
-            data.episode.push(row[0] as u64);
-        }
-        Ok(data)
+        Ok(Dataset {
+            x: m.select_cols(1..1 + d),
+            h: m.col(1 + d),
+            reward: m.col(2 + d),
+            x_next: m.select_cols(3 + d..3 + 2 * d),
+            episode: m.iter_rows().map(|r| r[0] as u64).collect(),
+        })
+    }
+
+    /// The CSV columns for meta-state dimension `d`: `episode,x0..,h,L,xn0..`.
+    fn csv_header(d: usize) -> Vec<String> {
+        let mut header = vec!["episode".to_string()];
+        header.extend((0..d).map(|i| format!("x{i}")));
+        header.extend(["h".to_string(), "L".to_string()]);
+        header.extend((0..d).map(|i| format!("xn{i}")));
+        header
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn csv_round_trip_is_exact() {
+        let tuples: Vec<MetaTuple> = (0..5u64)
+            .map(|i| MetaTuple {
+                x: vec![0.1 * i as f64, -1.0 / 3.0],
+                h: 7.0 / (i + 1) as f64,
+                x_next: vec![1e-17, std::f64::consts::PI],
+                reward: -(i as f64).sqrt(),
+                guarded: false,
+                provenance: Provenance {
+                    sampler_id: 1,
+                    meta_episode: i / 2,
+                    step: (i % 2) as u32,
+                    seq: i,
+                    model_version: None,
+                },
+            })
+            .collect();
+        let data = Dataset::from_tuples(&tuples).unwrap();
+        let path = std::env::temp_dir().join(format!("metastep-csv-{}.csv", std::process::id()));
+        data.write_csv(std::fs::File::create(&path).unwrap())
+            .unwrap();
+        let back = Dataset::read_csv(&path).unwrap();
+        std::fs::remove_file(&path).unwrap();
+        assert_eq!(back, data);
+    }
+
+    #[test]
+    fn bad_csv_names_file_and_line() {
+        let path = std::env::temp_dir().join(format!("metastep-badcsv-{}.csv", std::process::id()));
+        std::fs::write(&path, "episode,x0,h,L,xn0\n0,1,2,3,4\n0,1,oops,3,4\n").unwrap();
+        let err = Dataset::read_csv(&path).unwrap_err().to_string();
+        std::fs::write(&path, "episode,x0,h,xn0\n").unwrap();
+        let header_err = Dataset::read_csv(&path).unwrap_err().to_string();
+        std::fs::remove_file(&path).unwrap();
+        assert!(err.contains("line 3") && err.contains("oops"), "{err}");
+        assert!(
+            header_err.contains("line 1") && header_err.contains("episode,x0,h,L,xn0"),
+            "{header_err}"
+        );
+    }
+
+    #[test]
+    fn non_finite_tuples_are_refused() {
+        let mut t = MetaTuple {
+            x: vec![1.0],
+            h: 1.0,
+            x_next: vec![1.0],
+            reward: 0.0,
+            guarded: false,
+            provenance: Provenance {
+                sampler_id: 0,
+                meta_episode: 0,
+                step: 0,
+                seq: 0,
+                model_version: None,
+            },
+        };
+        t.x_next[0] = f64::INFINITY;
+        let mut d = Dataset::new(1);
+        assert!(matches!(
+            d.push(&t),
+            Err(Error::NonFinite { what: "meta state" })
+        ));
+        assert!(d.is_empty());
     }
 }

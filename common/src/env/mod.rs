@@ -5,7 +5,7 @@
 //! task instance is fully determined by `(c, rng)`: that is what lets every method in an
 //! evaluation face the same tasks and the same trajectories (common random numbers).
 
-mod cartpole;
+pub mod cartpole;
 mod minigolf;
 mod nav2d;
 

@@ -1,0 +1,191 @@
+//! Double-clipped FQI on meta-MDPs whose optimal Q is known, and the exact max over h.
+
+use metastep_common::config::FqiConfig;
+use metastep_common::fqi::{FqiModel, PieceScratch};
+use metastep_common::rng::derive;
+use metastep_common::trees::{ExtraTreesParams, MinSamplesSplit};
+use metastep_common::tuple::{Dataset, MetaTuple, Provenance};
+use rand::Rng;
+
+fn tuple(episode: u64, step: u32, x: f64, h: f64, reward: f64, x_next: f64) -> MetaTuple {
+    MetaTuple {
+        x: vec![x],
+        h,
+        x_next: vec![x_next],
+        reward,
+        guarded: false,
+        provenance: Provenance {
+            sampler_id: 0,
+            meta_episode: episode,
+            step,
+            seq: episode * 100 + u64::from(step),
+            model_version: None,
+        },
+    }
+}
+
+fn config(iterations: usize, lambda: f64, gamma: f64) -> FqiConfig {
+    FqiConfig {
+        iterations,
+        lambda,
+        gamma,
+        trees: ExtraTreesParams {
+            n_trees: 50,
+            min_samples_split: MinSamplesSplit::Count(10),
+            max_features: None,
+        },
+    }
+}
+
+/// A meta-MDP whose state never changes: x ∈ [0, 1] is fixed per meta-episode, h ∈ [0, 1],
+/// and L(x, h) = x − (h − x)², deterministic. Then max_h L = x at h = x, and the optimal
+/// Q is Q*(x, h) = x − (h − x)² + γ̃·x/(1 − γ̃).
+fn stationary_meta_mdp(episodes: u64, steps: u32) -> Dataset {
+    let mut rng = derive(100, &[]);
+    let mut tuples = Vec::new();
+    for e in 0..episodes {
+        let x: f64 = rng.random();
+        for s in 0..steps {
+            let h: f64 = rng.random();
+            tuples.push(tuple(e, s, x, h, x - (h - x).powi(2), x));
+        }
+    }
+    Dataset::from_tuples(&tuples).unwrap()
+}
+
+#[test]
+fn converges_to_the_closed_form_optimal_q() {
+    let gamma = 0.5;
+    let data = stationary_meta_mdp(400, 20);
+    let model = FqiModel::fit(&data, &config(12, 0.75, gamma), (0.0, 1.0), 1).unwrap();
+    let q_star = |x: f64, h: f64| x - (h - x).powi(2) + gamma * x / (1.0 - gamma);
+    let last = model.iterations().len() - 1;
+    let mut worst: f64 = 0.0;
+    let mut worst_h: f64 = 0.0;
+    let mut s = PieceScratch::default();
+    for i in 1..20 {
+        let x = i as f64 / 20.0;
+        for j in 0..=10 {
+            let h = j as f64 / 10.0;
+            let q = model.iterations()[last].q(model.lambda(), &[x], h);
+            worst = worst.max((q - q_star(x, h)).abs());
+        }
+        let g = model.iterations()[last].max_over_h(model.lambda(), &[x], 0.0, 1.0, &mut s);
+        worst_h = worst_h.max((g.h - x).abs());
+        // V*(x) = x/(1 − γ̃)
+        assert!(
+            (g.value - x / (1.0 - gamma)).abs() < 0.05,
+            "x = {x}: V {} vs {}",
+            g.value,
+            x / (1.0 - gamma)
+        );
+    }
+    // Q* spans [−1, 2] here; the trees are fit on 8000 noise-free tuples.
+    assert!(worst < 0.08, "max |Q − Q*| = {worst}");
+    assert!(worst_h < 0.1, "max |h* − x| = {worst_h}");
+    // Early iterations stop short of Q*: iteration 1 is L alone, V = x.
+    let g1 = model.greedy(0, &[0.8]);
+    assert!(
+        (g1.value - 0.8).abs() < 0.05,
+        "iteration 1 value {}",
+        g1.value
+    );
+}
+
+#[test]
+fn stronger_clipping_gives_lower_values() {
+    // Noisy rewards make the two ensembles disagree; λ = 1 takes their minimum.
+    let mut rng = derive(7, &[]);
+    let mut tuples = Vec::new();
+    for e in 0..200u64 {
+        let mut x: f64 = rng.random();
+        for s in 0..10 {
+            let h: f64 = rng.random();
+            let noise: f64 = rng.random::<f64>() - 0.5;
+            let next = (x + 0.1 * (h - 0.5)).clamp(0.0, 1.0);
+            tuples.push(tuple(e, s, x, h, x * h + noise, next));
+            x = next;
+        }
+    }
+    let data = Dataset::from_tuples(&tuples).unwrap();
+    let strict = FqiModel::fit(&data, &config(2, 1.0, 0.9), (0.0, 1.0), 3).unwrap();
+    let loose = FqiModel::fit(&data, &config(2, 0.5, 0.9), (0.0, 1.0), 3).unwrap();
+    // Iteration 1 fits L alone: the same trees for both.
+    assert_eq!(strict.iterations()[0], loose.iterations()[0]);
+    // The targets of iteration 2 are lower for λ = 1 at every row, hence so is the mean of
+    // the fitted values over the training rows (a leaf is the mean of its rows' targets).
+    let mut s = PieceScratch::default();
+    let q1 = &strict.iterations()[0];
+    for i in 0..data.len() {
+        let xn = data.x_next.row(i);
+        let v_strict = q1.max_over_h(1.0, xn, 0.0, 1.0, &mut s).value;
+        let v_loose = q1.max_over_h(0.5, xn, 0.0, 1.0, &mut s).value;
+        assert!(v_strict <= v_loose, "row {i}: {v_strict} > {v_loose}");
+    }
+    let mean_v = |m: &FqiModel| m.values(&data.x).iter().sum::<f64>() / data.len() as f64;
+    assert!(
+        mean_v(&strict) < mean_v(&loose),
+        "{} vs {}",
+        mean_v(&strict),
+        mean_v(&loose)
+    );
+}
+
+#[test]
+fn exact_max_is_at_least_any_grid_and_equal_on_the_breakpoints() {
+    let data = stationary_meta_mdp(60, 10);
+    let model = FqiModel::fit(&data, &config(3, 0.75, 0.5), (0.0, 1.0), 5).unwrap();
+    let q = model.iterations().last().unwrap();
+    let lambda = model.lambda();
+    let mut s = PieceScratch::default();
+    let mut rng = derive(8, &[]);
+    for _ in 0..50 {
+        let x = [rng.random::<f64>()];
+        let exact = q.max_over_h(lambda, &x, 0.0, 1.0, &mut s);
+        assert!(
+            (exact.value - q.q(lambda, &x, exact.h)).abs() == 0.0,
+            "value is Q at h*"
+        );
+        // Any grid: the exact max is at least its max. The sweep adds the trees' changes in
+        // another order than predict sums them, so the two may differ by round-off (1e-12).
+        for m in [2, 7, 30, 101] {
+            let grid_max = (0..m)
+                .map(|k| q.q(lambda, &x, k as f64 / (m - 1) as f64))
+                .fold(f64::NEG_INFINITY, f64::max);
+            assert!(
+                exact.value >= grid_max - 1e-12,
+                "grid of {m}: {grid_max} > exact {}",
+                exact.value
+            );
+        }
+        // A grid holding every breakpoint (each piece's right end) attains the exact max.
+        let pieces = q.pieces(lambda, &x, 0.0, 1.0, &mut s);
+        let on_breakpoints = pieces
+            .iter()
+            .map(|p| q.q(lambda, &x, p.0))
+            .fold(f64::NEG_INFINITY, f64::max);
+        assert!(
+            (exact.value - on_breakpoints).abs() <= 1e-12,
+            "{} vs {on_breakpoints}",
+            exact.value
+        );
+        // And the pieces are Q itself: each piece's value at its right end.
+        for p in &pieces {
+            assert!((p.1 - q.q(lambda, &x, p.0)).abs() <= 1e-12);
+        }
+    }
+}
+
+#[test]
+fn needs_two_meta_episodes() {
+    let data = Dataset::from_tuples(&[
+        tuple(0, 0, 0.5, 0.5, 1.0, 0.5),
+        tuple(0, 1, 0.5, 0.2, 1.0, 0.5),
+    ])
+    .unwrap();
+    let err = FqiModel::fit(&data, &config(1, 0.75, 0.5), (0.0, 1.0), 0).unwrap_err();
+    assert!(
+        err.to_string().contains("at least 2 meta-episodes"),
+        "{err}"
+    );
+}

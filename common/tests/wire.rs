@@ -1,0 +1,197 @@
+//! Round trips and rejection of bad bytes for every format of the `wire` module.
+
+use metastep_common::config::FqiConfig;
+use metastep_common::fqi::FqiModel;
+use metastep_common::trees::{ExtraTreesParams, MinSamplesSplit};
+use metastep_common::tuple::{Dataset, MetaTuple, Provenance};
+use metastep_common::wire::{self, ModelBlob, WireError};
+use proptest::prelude::*;
+
+fn sample_tuple() -> MetaTuple {
+    MetaTuple {
+        x: vec![0.1, -2.5, 1e-300, 3.0],
+        h: 4.25,
+        x_next: vec![0.2, -2.0, 0.0, -7.5],
+        reward: -0.125,
+        guarded: true,
+        provenance: Provenance {
+            sampler_id: 3,
+            meta_episode: 17,
+            step: 4,
+            seq: 1234,
+            model_version: Some(9),
+        },
+    }
+}
+
+fn sample_model() -> FqiModel {
+    let tuples: Vec<MetaTuple> = (0..40u64)
+        .map(|i| {
+            let mut t = sample_tuple();
+            t.provenance.meta_episode = i / 5;
+            t.x[0] = i as f64 / 40.0;
+            t.h = (i % 7) as f64;
+            t.reward = (i as f64).sin();
+            t
+        })
+        .collect();
+    let data = Dataset::from_tuples(&tuples).unwrap();
+    let cfg = FqiConfig {
+        iterations: 2,
+        lambda: 0.75,
+        gamma: 0.5,
+        trees: ExtraTreesParams {
+            n_trees: 4,
+            min_samples_split: MinSamplesSplit::Count(2),
+            max_features: None,
+        },
+    };
+    FqiModel::fit(&data, &cfg, (0.0, 8.0), 1).unwrap()
+}
+
+#[test]
+fn tuple_round_trip() {
+    let t = sample_tuple();
+    assert_eq!(wire::decode_tuple(&wire::encode_tuple(&t)).unwrap(), t);
+}
+
+#[test]
+fn model_round_trip_keeps_header_and_predictions() {
+    let blob = ModelBlob {
+        version: 42,
+        dataset_size: 40,
+        model: sample_model(),
+    };
+    let bytes = wire::encode_model(&blob);
+    let back = wire::decode_model(&bytes).unwrap();
+    assert_eq!(back, blob);
+    assert_eq!(
+        back.model.greedy(1, &[0.3, -2.5, 0.0, 3.0]),
+        blob.model.greedy(1, &[0.3, -2.5, 0.0, 3.0])
+    );
+}
+
+#[test]
+fn tuple_rejections_say_why() {
+    let good = wire::encode_tuple(&sample_tuple());
+    assert!(matches!(
+        wire::decode_tuple(&good[..3]),
+        Err(WireError::Truncated { .. })
+    ));
+    assert!(matches!(
+        wire::decode_tuple(&good[..good.len() - 1]),
+        Err(WireError::Decode(_))
+    ));
+    let mut bad = good.clone();
+    bad[0] = b'X';
+    assert!(matches!(
+        wire::decode_tuple(&bad),
+        Err(WireError::BadMagic(_))
+    ));
+    let mut bad = good.clone();
+    bad[4] = 99;
+    assert!(matches!(
+        wire::decode_tuple(&bad),
+        Err(WireError::Version(99))
+    ));
+    let mut long = good.clone();
+    long.push(0);
+    assert!(matches!(
+        wire::decode_tuple(&long),
+        Err(WireError::Trailing(1))
+    ));
+    let huge = vec![0u8; wire::MAX_TUPLE_BYTES + 1];
+    assert!(matches!(
+        wire::decode_tuple(&huge),
+        Err(WireError::Oversized { .. })
+    ));
+    let mut nan = sample_tuple();
+    nan.reward = f64::NAN;
+    assert!(matches!(
+        wire::decode_tuple(&wire::encode_tuple(&nan)),
+        Err(WireError::Invalid(_))
+    ));
+    let mut ragged = sample_tuple();
+    ragged.x_next.pop();
+    assert!(matches!(
+        wire::decode_tuple(&wire::encode_tuple(&ragged)),
+        Err(WireError::Invalid(_))
+    ));
+    // A vector length prefix claiming far more elements than the bytes hold.
+    let mut lying = good[..6].to_vec();
+    lying.extend_from_slice(&[0xfd, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x0f]);
+    assert!(wire::decode_tuple(&lying).is_err());
+}
+
+#[test]
+fn model_rejections_say_why() {
+    let good = wire::encode_model(&ModelBlob {
+        version: 1,
+        dataset_size: 40,
+        model: sample_model(),
+    });
+    let mut flipped = good.clone();
+    let last = flipped.len() - 1;
+    flipped[last] ^= 0x55;
+    assert!(matches!(
+        wire::decode_model(&flipped),
+        Err(WireError::Checksum { .. })
+    ));
+    assert!(matches!(
+        wire::decode_model(&good[..good.len() - 10]),
+        Err(WireError::Truncated { .. })
+    ));
+    let mut oversized = good.clone();
+    oversized[22..30].copy_from_slice(&u64::MAX.to_le_bytes());
+    assert!(matches!(
+        wire::decode_model(&oversized),
+        Err(WireError::Oversized { .. })
+    ));
+    assert!(matches!(
+        wire::decode_model(b"MSTT\x01\x00"),
+        Err(WireError::Truncated { .. })
+    ));
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 2000, ..ProptestConfig::default() })]
+
+    #[test]
+    fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..512)) {
+        let _ = wire::decode_tuple(&bytes);
+        let _ = wire::decode_model(&bytes);
+    }
+
+    #[test]
+    fn random_bytes_after_a_valid_header_never_panic(tail in proptest::collection::vec(any::<u8>(), 0..512)) {
+        let mut t = b"MSTT\x01\x00".to_vec();
+        t.extend_from_slice(&tail);
+        let _ = wire::decode_tuple(&t);
+        let mut m = b"MSTQ\x01\x00".to_vec();
+        m.extend_from_slice(&[0u8; 16]);
+        m.extend_from_slice(&(tail.len() as u64).to_le_bytes());
+        m.extend_from_slice(&crc32fast::hash(&tail).to_le_bytes());
+        m.extend_from_slice(&tail);
+        let _ = wire::decode_model(&m);
+    }
+
+    #[test]
+    fn corrupted_models_are_rejected_or_safe(pos in 0usize..4096, byte in any::<u8>()) {
+        // Flip one payload byte and fix the checksum, as a hostile writer could: the decoder
+        // must reject the structure or return a model whose walks are safe.
+        let good = wire::encode_model(&ModelBlob { version: 1, dataset_size: 40, model: sample_model() });
+        let mut m = good.clone();
+        let header = 34;
+        let i = header + pos % (m.len() - header);
+        m[i] = byte;
+        let crc = crc32fast::hash(&m[header..]);
+        m[30..34].copy_from_slice(&crc.to_le_bytes());
+        if let Ok(blob) = wire::decode_model(&m) {
+            let x = [0.3, -2.5, 0.0, 3.0];
+            for it in 0..blob.model.iterations().len() {
+                let g = blob.model.greedy(it, &x);
+                prop_assert!(g.h.is_finite());
+            }
+        }
+    }
+}
