@@ -318,8 +318,17 @@ pub struct MetaEpisode<'c> {
 impl<'c> MetaEpisode<'c> {
     /// Starts on the task of `context`: draws θ₀ from the configured distribution and
     /// samples the first batch, all from `rng`.
-    pub fn start(config: &'c Config, context: Vec<f64>, mut rng: Rng) -> Result<Self> {
-        let mut task = Task::new(config);
+    pub fn start(config: &'c Config, context: Vec<f64>, rng: Rng) -> Result<Self> {
+        Self::with_task(config, Task::new(config), context, rng)
+    }
+
+    /// As [`MetaEpisode::start`], on a task of the caller's (an environment of its own).
+    pub fn with_task(
+        config: &'c Config,
+        mut task: Task,
+        context: Vec<f64>,
+        mut rng: Rng,
+    ) -> Result<Self> {
         let theta = config.policy.init.sample(task.policy.n_params(), &mut rng);
         let mut batch = Batch::default();
         batch.sample(&mut task, &context, &theta, config.npg.batch_size, &mut rng);
@@ -661,6 +670,39 @@ mod tests {
             batch.estimate(),
             Err(Error::NonFinite { what: "return" })
         ));
+    }
+
+    #[test]
+    fn trajectories_stop_at_the_horizon() {
+        // Minigolf with ω clipped to 1e-5: every shot is weak (−1) and the ball never drops,
+        // so every trajectory runs exactly H = 20 steps and returns −Σ_{t<20} 0.99ᵗ.
+        let mut config = Config::for_env(EnvKind::Minigolf);
+        config.env_params.minigolf_noise_std = 0.0;
+        config.policy.sigma = 1e-3;
+        let mut task = Task::new(&config);
+        let mut batch = Batch::default();
+        batch.sample(&mut task, &[0.8, 0.1], &[0.0, -5.0], 7, &mut derive(2, &[]));
+        assert_eq!(batch.steps, 7 * 20);
+        let expected = -(0..20).map(|t| 0.99f64.powi(t)).sum::<f64>();
+        assert!(
+            batch.returns().iter().all(|r| (r - expected).abs() < 1e-12),
+            "{:?}",
+            batch.returns()
+        );
+        // Nav2D with the goal out of reach: exactly H = 10 steps each.
+        let config = Config::for_env(EnvKind::Nav2d);
+        let mut task = Task::new(&config);
+        batch.sample(&mut task, GOAL, &[0.0; 6], 5, &mut derive(2, &[]));
+        assert_eq!(batch.steps, 5 * 10);
+        // CartPole: episodes end at the failing step (+1 included), never past H = 100.
+        let config = Config::for_env(EnvKind::Cartpole);
+        let mut task = Task::new(&config);
+        batch.sample(&mut task, &[9.8, 0.5], &[0.0; 5], 50, &mut derive(2, &[]));
+        assert!(batch
+            .returns()
+            .iter()
+            .all(|&r| (1.0..=100.0).contains(&r) && r.fract() == 0.0));
+        assert_eq!(batch.steps as f64, batch.returns().iter().sum::<f64>());
     }
 
     #[test]

@@ -7,7 +7,7 @@
 //! numbers for its batches (common random numbers), as the seed's comparisons do (§5.2).
 
 use crate::config::Config;
-use crate::npg::MetaEpisode;
+use crate::npg::{MetaEpisode, Task};
 use crate::rng::{self, purpose, Rng};
 use crate::schedule::{StepSizeRule, Uniform};
 use crate::tuple::{MetaTuple, Provenance};
@@ -40,7 +40,28 @@ pub fn run_meta_episode(
     rule_rng: &mut Rng,
     meta_horizon: usize,
 ) -> Trace {
-    let mut ep = match MetaEpisode::start(config, context.clone(), env_rng) {
+    run_meta_episode_on(
+        config,
+        Task::new(config),
+        context,
+        env_rng,
+        rule,
+        rule_rng,
+        meta_horizon,
+    )
+}
+
+/// As [`run_meta_episode`], on a task of the caller's.
+pub fn run_meta_episode_on(
+    config: &Config,
+    task: Task,
+    context: Vec<f64>,
+    env_rng: Rng,
+    rule: &dyn StepSizeRule,
+    rule_rng: &mut Rng,
+    meta_horizon: usize,
+) -> Trace {
+    let mut ep = match MetaEpisode::with_task(config, task, context.clone(), env_rng) {
         Ok(ep) => ep,
         Err(e) => {
             return Trace {
@@ -98,7 +119,7 @@ pub fn generate(config: &Config, sampler_id: u32, episodes: std::ops::Range<u64>
         h_min: config.meta.h_min,
         h_max: config.meta.h_max,
     };
-    let space = crate::npg::Task::new(config).env.context_space();
+    let space = Task::new(config).env.context_space();
     let traces: Vec<(u64, Trace)> = episodes
         .into_par_iter()
         .map(|e| {
@@ -189,7 +210,7 @@ pub struct Evaluation {
 
 /// The `k`-th held-out context of the run.
 pub fn held_out_context(config: &Config, k: usize) -> Vec<f64> {
-    let space = crate::npg::Task::new(config).env.context_space();
+    let space = Task::new(config).env.context_space();
     space.sample(&mut rng::derive(config.seed, &[purpose::EVAL, k as u64]))
 }
 

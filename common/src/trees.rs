@@ -587,10 +587,10 @@ mod tests {
 
     #[test]
     fn held_out_r2_on_friedman_is_high() {
-        // With noise σ = 1 the best possible R² is Var(f)/(Var(f) + 1) ≈ 0.96 (Var(f) ≈ 24);
-        // scikit-learn's ExtraTreesRegressor (100 trees, min split 0.01) reaches about 0.90 on
-        // 5 000 rows of this set. We require 0.85: a broken split rule or leaf value falls far
-        // below (a mean predictor gives 0, a single-feature model about 0.3).
+        // With noise σ = 1 the best possible R² is Var(f)/(Var(f) + 1) ≈ 0.96 (Var(f) ≈ 23.8).
+        // scikit-learn 1.x's ExtraTreesRegressor (100 trees, min split 0.01) scores 0.860–0.862
+        // on 5 000 rows of this set (3 seeds); we require 0.85, about 0.01 below it. A broken
+        // split rule or leaf value falls far below (a mean predictor scores 0).
         let mut rng = derive(5, &[]);
         let (xtr, ytr) = friedman(5000, 10, 1.0, &mut rng);
         let (xte, yte) = friedman(2000, 10, 1.0, &mut rng);
