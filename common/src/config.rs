@@ -184,6 +184,96 @@ pub struct EvalConfig {
     pub decreasing_alpha: f64,
 }
 
+/// How a sampler picks h while collecting tuples.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Explore {
+    /// h ~ U(h_min, h_max), as the seed does.
+    Uniform,
+    /// The latest model's greedy h with probability 1 − ε, a uniform h otherwise.
+    EpsilonGreedy(f64),
+}
+
+impl fmt::Display for Explore {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Explore::Uniform => f.write_str("uniform"),
+            Explore::EpsilonGreedy(e) => write!(f, "epsilon-greedy:{e}"),
+        }
+    }
+}
+
+impl FromStr for Explore {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        let bad = || {
+            Error::config(
+                "run.explore",
+                format!("must be `uniform` or `epsilon-greedy:EPS` with EPS in [0, 1], got `{s}`"),
+            )
+        };
+        if s == "uniform" {
+            return Ok(Explore::Uniform);
+        }
+        let eps: f64 = s
+            .strip_prefix("epsilon-greedy:")
+            .ok_or_else(bad)?
+            .parse()
+            .map_err(|_| bad())?;
+        if (0.0..=1.0).contains(&eps) {
+            Ok(Explore::EpsilonGreedy(eps))
+        } else {
+            Err(bad())
+        }
+    }
+}
+
+impl Serialize for Explore {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> std::result::Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
+impl<'de> Deserialize<'de> for Explore {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> std::result::Result<Self, D::Error> {
+        let s = String::deserialize(d)?;
+        s.parse().map_err(serde::de::Error::custom)
+    }
+}
+
+/// The process system: how many samplers, when the learner refits, how samplers explore.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RunSettings {
+    /// Samplers the launcher starts; `data.meta_episodes` is split among them (an attached
+    /// sampler runs one share as well).
+    pub samplers: usize,
+    /// The learner refits whenever the dataset has grown by this many tuples, and once at
+    /// the end.
+    pub refit_every: usize,
+    /// How samplers pick h.
+    pub explore: Explore,
+    /// How long a sampler waits for acknowledgements without progress before it gives up.
+    pub ack_timeout_s: f64,
+}
+
+impl Default for RunSettings {
+    fn default() -> Self {
+        RunSettings {
+            samplers: 2,
+            refit_every: 2500,
+            explore: Explore::Uniform,
+            ack_timeout_s: 60.0,
+        }
+    }
+}
+
+impl RunSettings {
+    /// Meta-episodes of one sampler's share of `total`.
+    pub fn episodes_per_sampler(&self, total: usize) -> u64 {
+        total.div_ceil(self.samplers.max(1)) as u64
+    }
+}
+
 /// Everything a run of the method needs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -207,6 +297,9 @@ pub struct Config {
     pub fqi: FqiConfig,
     /// Phase 3.
     pub eval: EvalConfig,
+    /// The process system.
+    #[serde(default)]
+    pub run: RunSettings,
 }
 
 impl Config {
@@ -265,7 +358,7 @@ impl Config {
                 h_max,
             },
             data: DataConfig {
-                meta_episodes: 100,
+                meta_episodes: 1000,
                 meta_horizon: 10,
             },
             fqi: FqiConfig {
@@ -284,6 +377,7 @@ impl Config {
                 fixed_alphas,
                 decreasing_alpha,
             },
+            run: RunSettings::default(),
         }
     }
 
@@ -419,6 +513,28 @@ impl Config {
             ));
         }
         positive("eval.decreasing_alpha", self.eval.decreasing_alpha)?;
+        if !(1..=64).contains(&self.run.samplers) {
+            return Err(Error::config(
+                "run.samplers",
+                format!("must be in [1, 64], got {}", self.run.samplers),
+            ));
+        }
+        at_least("run.refit_every", self.run.refit_every, 1)?;
+        positive("run.ack_timeout_s", self.run.ack_timeout_s)?;
+        if let Explore::EpsilonGreedy(e) = self.run.explore {
+            if !(0.0..=1.0).contains(&e) {
+                return Err(Error::config(
+                    "run.explore",
+                    format!("epsilon must be in [0, 1], got {e}"),
+                ));
+            }
+        }
+        if self.seed > i64::MAX as u64 {
+            return Err(Error::config(
+                "seed",
+                format!("must be at most {}, got {}", i64::MAX, self.seed),
+            ));
+        }
         Ok(())
     }
 }
@@ -467,6 +583,26 @@ mod tests {
         assert_eq!(field_of(&c), "fqi.trees.min_samples_split");
         let msg = Error::config("fqi.lambda", "must be in (0.5, 1], got 0.5").to_string();
         assert!(msg.contains("fqi.lambda") && msg.contains("(0.5, 1]"));
+    }
+
+    #[test]
+    fn explore_parses_and_round_trips_through_toml() {
+        assert_eq!("uniform".parse::<Explore>().unwrap(), Explore::Uniform);
+        assert_eq!(
+            "epsilon-greedy:0.2".parse::<Explore>().unwrap(),
+            Explore::EpsilonGreedy(0.2)
+        );
+        let e = "epsilon-greedy:2"
+            .parse::<Explore>()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("run.explore"), "{e}");
+        let mut c = Config::for_env(EnvKind::Minigolf);
+        c.run.explore = Explore::EpsilonGreedy(0.25);
+        let text = toml::to_string_pretty(&c).unwrap();
+        assert_eq!(toml::from_str::<Config>(&text).unwrap(), c);
+        let unknown = toml::from_str::<Config>(&text.replace("[npg]", "[npg]\nbogus = 1"));
+        assert!(unknown.unwrap_err().to_string().contains("bogus"));
     }
 
     #[test]

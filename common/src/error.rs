@@ -28,6 +28,15 @@ pub enum Error {
     /// Dimensions that must agree do not (e.g. a meta state against a model's feature count).
     #[error("shape mismatch: {0}")]
     Shape(String),
+    /// An inter-process call failed.
+    #[error(transparent)]
+    Ipc(#[from] crate::ipc::IpcError),
+    /// SIGINT or SIGTERM asked the process to stop.
+    #[error("stopped by a signal")]
+    Stopped,
+    /// A peer process stopped answering.
+    #[error("unresponsive: {0}")]
+    Unresponsive(String),
     /// Bytes that could not be decoded.
     #[error(transparent)]
     Wire(#[from] crate::wire::WireError),

@@ -94,6 +94,37 @@ pub fn run_meta_episode_on(
     trace
 }
 
+/// The task and random streams of meta-episode `episode` of sampler `sampler_id`: split from
+/// the run's root seed, so that every sampler, and an attached one, draws its own tasks.
+pub struct EpisodeStreams {
+    /// The context c ~ U(c_min, c_max).
+    pub context: Vec<f64>,
+    /// Drives θ₀ and every batch.
+    pub env_rng: Rng,
+    /// Drives the step-size rule's choices.
+    pub rule_rng: Rng,
+}
+
+impl EpisodeStreams {
+    /// The streams of one training meta-episode.
+    pub fn new(config: &Config, sampler_id: u32, episode: u64) -> Self {
+        let mut env_rng = rng::derive(
+            config.seed,
+            &[purpose::DATA, u64::from(sampler_id), episode],
+        );
+        let context = Task::new(config).env.context_space().sample(&mut env_rng);
+        let rule_rng = rng::derive(
+            config.seed,
+            &[purpose::EXPLORE, u64::from(sampler_id), episode],
+        );
+        EpisodeStreams {
+            context,
+            env_rng,
+            rule_rng,
+        }
+    }
+}
+
 /// What Phase 1 produced.
 #[derive(Debug, Default)]
 pub struct Generated {

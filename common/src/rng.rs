@@ -23,6 +23,8 @@ pub mod purpose {
     pub const SPLIT: u64 = 4;
     /// Exploration choices (uniform h, epsilon-greedy).
     pub const EXPLORE: u64 = 5;
+    /// The learner's refits (one stream per model version).
+    pub const MODEL: u64 = 6;
 }
 
 /// SplitMix64 step: a bijective mixer with good avalanche, used to fold a path into a key.

@@ -12,11 +12,30 @@ use std::sync::Arc;
 pub trait StepSizeRule: Send + Sync {
     /// A short name for tables and plots, e.g. `fixed(5)`.
     fn name(&self) -> String;
-    /// The step size for meta-step `t` in meta state `x`.
-    fn step_size(&self, t: usize, x: &[f64], rng: &mut Rng) -> f64;
-    /// The Q-model version behind the choice, if any.
-    fn model_version(&self) -> Option<u64> {
-        None
+    /// The step size for meta-step `t` in meta state `x`, with the model that chose it.
+    fn choose(&self, t: usize, x: &[f64], rng: &mut Rng) -> StepChoice;
+    /// The step size alone.
+    fn step_size(&self, t: usize, x: &[f64], rng: &mut Rng) -> f64 {
+        self.choose(t, x, rng).h
+    }
+}
+
+/// A step size and where it came from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StepChoice {
+    /// The step size h.
+    pub h: f64,
+    /// The Q-model version that chose h; `None` for schedules and random draws.
+    pub model_version: Option<u64>,
+}
+
+impl StepChoice {
+    /// A choice made without a model.
+    pub fn plain(h: f64) -> Self {
+        StepChoice {
+            h,
+            model_version: None,
+        }
     }
 }
 
@@ -28,8 +47,8 @@ impl StepSizeRule for Fixed {
     fn name(&self) -> String {
         format!("fixed({})", self.0)
     }
-    fn step_size(&self, _: usize, _: &[f64], _: &mut Rng) -> f64 {
-        self.0
+    fn choose(&self, _: usize, _: &[f64], _: &mut Rng) -> StepChoice {
+        StepChoice::plain(self.0)
     }
 }
 
@@ -41,8 +60,8 @@ impl StepSizeRule for Decreasing {
     fn name(&self) -> String {
         format!("{}/t", self.0)
     }
-    fn step_size(&self, t: usize, _: &[f64], _: &mut Rng) -> f64 {
-        self.0 / t.max(1) as f64
+    fn choose(&self, t: usize, _: &[f64], _: &mut Rng) -> StepChoice {
+        StepChoice::plain(self.0 / t.max(1) as f64)
     }
 }
 
@@ -59,8 +78,8 @@ impl StepSizeRule for Uniform {
     fn name(&self) -> String {
         format!("uniform[{}, {}]", self.h_min, self.h_max)
     }
-    fn step_size(&self, _: usize, _: &[f64], rng: &mut Rng) -> f64 {
-        self.h_min + (self.h_max - self.h_min) * rng.random::<f64>()
+    fn choose(&self, _: usize, _: &[f64], rng: &mut Rng) -> StepChoice {
+        StepChoice::plain(self.h_min + (self.h_max - self.h_min) * rng.random::<f64>())
     }
 }
 
@@ -91,11 +110,36 @@ impl StepSizeRule for Greedy {
     fn name(&self) -> String {
         format!("fqi(it {})", self.iteration + 1)
     }
-    fn step_size(&self, _: usize, x: &[f64], _: &mut Rng) -> f64 {
-        self.model.greedy(self.iteration, x).h
+    fn choose(&self, _: usize, x: &[f64], _: &mut Rng) -> StepChoice {
+        StepChoice {
+            h: self.model.greedy(self.iteration, x).h,
+            model_version: self.version,
+        }
     }
-    fn model_version(&self) -> Option<u64> {
-        self.version
+}
+
+/// With probability 1 − ε the greedy rule of the latest model, otherwise h ~ U(h_min, h_max);
+/// uniform while there is no model yet.
+#[derive(Debug, Clone)]
+pub struct EpsilonGreedy {
+    /// The exploration probability ε.
+    pub epsilon: f64,
+    /// The uniform draw.
+    pub uniform: Uniform,
+    /// The latest model's greedy rule, once one has arrived.
+    pub greedy: Option<Greedy>,
+}
+
+impl StepSizeRule for EpsilonGreedy {
+    fn name(&self) -> String {
+        format!("epsilon-greedy({})", self.epsilon)
+    }
+    fn choose(&self, t: usize, x: &[f64], rng: &mut Rng) -> StepChoice {
+        let explore = rng.random::<f64>() < self.epsilon;
+        match &self.greedy {
+            Some(g) if !explore => g.choose(t, x, rng),
+            _ => self.uniform.choose(t, x, rng),
+        }
     }
 }
 

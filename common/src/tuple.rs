@@ -84,6 +84,8 @@ pub struct Dataset {
     pub x_next: Matrix,
     /// Meta-episode of each tuple ([`Provenance::episode_key`]).
     pub episode: Vec<u64>,
+    /// Sampler sequence number of each tuple (the row number for a CSV without one).
+    pub seq: Vec<u64>,
 }
 
 impl Dataset {
@@ -95,6 +97,7 @@ impl Dataset {
             reward: Vec::new(),
             x_next: Matrix::with_cols(dim),
             episode: Vec::new(),
+            seq: Vec::new(),
         }
     }
 
@@ -124,7 +127,26 @@ impl Dataset {
         self.reward.push(t.reward);
         self.x_next.push_row(&t.x_next);
         self.episode.push(t.provenance.episode_key());
+        self.seq.push(t.provenance.seq);
         Ok(())
+    }
+
+    /// The rows sorted by (sampler, sequence number): the same tuples give the same dataset
+    /// whatever order they arrived in, so a refit does not depend on arrival timing.
+    pub fn canonical(&self) -> Dataset {
+        let mut order: Vec<usize> = (0..self.len()).collect();
+        // The episode key holds the sampler id in its high bits; seq grows within a sampler.
+        order.sort_by_key(|&i| (self.episode[i] >> 40, self.seq[i]));
+        let mut out = Dataset::new(self.dim());
+        for i in order {
+            out.x.push_row(self.x.row(i));
+            out.h.push(self.h[i]);
+            out.reward.push(self.reward[i]);
+            out.x_next.push_row(self.x_next.row(i));
+            out.episode.push(self.episode[i]);
+            out.seq.push(self.seq[i]);
+        }
+        out
     }
 
     /// Number of tuples.
@@ -181,6 +203,7 @@ impl Dataset {
             reward: m.col(2 + d),
             x_next: m.select_cols(3 + d..3 + 2 * d),
             episode: m.iter_rows().map(|r| r[0] as u64).collect(),
+            seq: (0..m.rows() as u64).collect(),
         })
     }
 
@@ -223,6 +246,13 @@ mod tests {
         let back = Dataset::read_csv(&path).unwrap();
         std::fs::remove_file(&path).unwrap();
         assert_eq!(back, data);
+        // Arrival order does not matter after canonical ordering.
+        let mut reversed = tuples.clone();
+        reversed.reverse();
+        assert_eq!(
+            Dataset::from_tuples(&reversed).unwrap().canonical(),
+            data.canonical()
+        );
     }
 
     #[test]

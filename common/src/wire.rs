@@ -7,14 +7,20 @@
 //!
 //! Layouts (little-endian):
 //! - tuple: `b"MSTT"`, format `u16`, then the bincode payload (at most [`MAX_TUPLE_BYTES`]).
+//! - message (acknowledgements, control, scores): `b"MSTM"`, format `u16`, then the bincode
+//!   payload of a [`Message`] (at most [`MAX_MESSAGE_BYTES`]).
 //! - model: `b"MSTQ"`, format `u16`, model version `u64`, dataset size `u64`, payload length
 //!   `u64`, CRC-32 of the payload `u32`, then the payload.
 
 use crate::fqi::FqiModel;
 use crate::tuple::MetaTuple;
+use serde::Deserialize;
 use serde::{de::DeserializeOwned, Serialize};
 
 const TUPLE_MAGIC: &[u8; 4] = b"MSTT";
+const MESSAGE_MAGIC: &[u8; 4] = b"MSTM";
+/// Largest control-plane message accepted (acknowledgement tables, control, scores).
+pub const MAX_MESSAGE_BYTES: usize = 64 * 1024;
 const MODEL_MAGIC: &[u8; 4] = b"MSTQ";
 /// Format version of both layouts.
 pub const FORMAT_VERSION: u16 = 1;
@@ -189,4 +195,95 @@ pub fn decode_model(bytes: &[u8]) -> Result<ModelBlob, WireError> {
         dataset_size,
         model,
     })
+}
+
+/// The learner's acknowledgements: for each sampler, how many of its tuples, counted from
+/// sequence number 0 without a gap, are in the dataset and the tuple log.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct AckTable {
+    /// `(sampler id, contiguous count)`, one entry per sampler seen.
+    pub entries: Vec<(u32, u64)>,
+    /// Tuples in the dataset.
+    pub dataset_size: u64,
+    /// The latest model version published, if any.
+    pub model_version: Option<u64>,
+}
+
+/// A score of one model version on the held-out contexts.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ScoreReport {
+    /// The model version.
+    pub version: u64,
+    /// Tuples it was fit on.
+    pub dataset_size: u64,
+    /// Mean Ĵ over contexts and meta-steps 1..T.
+    pub mean_j: f64,
+    /// Mean Ĵ over contexts at the last meta-step.
+    pub final_j: f64,
+}
+
+/// What the launcher tells the learner and the evaluator.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Control {
+    /// Every sampler has ended: refit once more if the dataset grew, publish, and exit.
+    LearnerFinish,
+    /// Score up to model `final_version`, then exit.
+    EvaluatorFinish {
+        /// The last version the learner published (`None`: it published none).
+        final_version: Option<u64>,
+    },
+}
+
+/// A control-plane message.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum Message {
+    /// Acknowledgements.
+    Acks(AckTable),
+    /// A control command.
+    Control(Control),
+    /// A score.
+    Score(ScoreReport),
+}
+
+/// Encodes a control-plane message.
+pub fn encode_message(m: &Message) -> Vec<u8> {
+    let mut out = Vec::with_capacity(64);
+    out.extend_from_slice(MESSAGE_MAGIC);
+    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    out.extend_from_slice(&encode(m));
+    out
+}
+
+/// Decodes a control-plane message.
+pub fn decode_message(bytes: &[u8]) -> Result<Message, WireError> {
+    if bytes.len() > MAX_MESSAGE_BYTES {
+        return Err(WireError::Oversized {
+            len: bytes.len() as u64,
+            limit: MAX_MESSAGE_BYTES,
+        });
+    }
+    check_magic(bytes, MESSAGE_MAGIC, TUPLE_HEADER)?;
+    let m: Message = decode::<_, MAX_MESSAGE_BYTES>(&bytes[TUPLE_HEADER..])?;
+    if let Message::Score(s) = &m {
+        if !(s.mean_j.is_finite() && s.final_j.is_finite()) {
+            return Err(WireError::Invalid("non-finite score".into()));
+        }
+    }
+    Ok(m)
+}
+
+impl WireError {
+    /// A short stable name of the kind of rejection, for counters.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            WireError::Truncated { .. } => "truncated",
+            WireError::Oversized { .. } => "oversized",
+            WireError::BadMagic(_) => "bad_magic",
+            WireError::Version(_) => "bad_version",
+            WireError::Checksum { .. } => "checksum",
+            WireError::Decode(_) => "undecodable",
+            WireError::Trailing(_) => "trailing_bytes",
+            WireError::Invalid(_) => "invalid_content",
+        }
+    }
 }

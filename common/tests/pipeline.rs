@@ -7,7 +7,7 @@ use metastep_common::npg::{MetaEpisode, Task};
 use metastep_common::pipeline;
 use metastep_common::policy::LinearGaussian;
 use metastep_common::rng::{derive, Rng};
-use metastep_common::schedule::{Decreasing, Fixed, StepSizeRule};
+use metastep_common::schedule::{Decreasing, Fixed, StepChoice, StepSizeRule};
 use metastep_common::Error;
 
 fn small(env: EnvKind) -> Config {
@@ -119,12 +119,8 @@ impl StepSizeRule for Wild {
     fn name(&self) -> String {
         "wild".into()
     }
-    fn step_size(&self, t: usize, _: &[f64], _: &mut Rng) -> f64 {
-        if t == 1 {
-            0.5
-        } else {
-            1e6
-        }
+    fn choose(&self, t: usize, _: &[f64], _: &mut Rng) -> StepChoice {
+        StepChoice::plain(if t == 1 { 0.5 } else { 1e6 })
     }
 }
 

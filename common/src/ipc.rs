@@ -1,0 +1,548 @@
+//! Every inter-process call of metastep, over iceoryx2 shared memory.
+//!
+//! No other module names iceoryx2: moving a run across hosts (iceoryx2's own zenoh tunnel) or
+//! to another transport touches this file only. What travels is bytes made by [`crate::wire`].
+//!
+//! A run is one iceoryx2 *prefix* (`ms<run id>_`), so runs and parallel tests never see each
+//! other's services. The launcher creates every service first, with headroom (64 samplers),
+//! and keeps it open; processes only open. Services:
+//!
+//! | service | pattern | from → to |
+//! | --- | --- | --- |
+//! | `tuples` | pub/sub bytes, no overflow | samplers → learner |
+//! | `acks` | pub/sub bytes, latest only | learner → samplers, launcher |
+//! | `models` | pub/sub bytes, history 1 | learner → evaluator, samplers, launcher |
+//! | `control` | pub/sub bytes, history 4 | launcher → learner, evaluator |
+//! | `scores` | pub/sub bytes | evaluator → launcher |
+//! | `wake/<role>` | event | anyone → the processes of a role |
+//!
+//! Delivery is made reliable above this module (sequence numbers, acknowledgements, an
+//! outbox, dedup): iceoryx2 drops a new publisher's samples until the subscriber has
+//! connected to it, and a full subscriber buffer discards (never blocks) here, so that no
+//! sampler can hang on a dead learner.
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::update_connections::UpdateConnections;
+use iceoryx2::prelude::*;
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+type Svc = ipc::Service;
+
+/// An IPC failure, with what was being done.
+#[derive(Debug, thiserror::Error)]
+#[error("ipc: {action}: {detail}")]
+pub struct IpcError {
+    action: String,
+    detail: String,
+}
+
+fn err(action: impl Into<String>) -> impl FnOnce(&dyn std::fmt::Debug) -> IpcError {
+    let action = action.into();
+    move |e| IpcError {
+        action,
+        detail: format!("{e:?}"),
+    }
+}
+
+macro_rules! ipc_try {
+    ($e:expr, $what:expr) => {
+        $e.map_err(|e| err($what)(&e))?
+    };
+}
+
+/// How many processes of each kind a run's services admit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Limits {
+    /// Samplers at once (each is one tuples publisher).
+    pub max_samplers: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits { max_samplers: 64 }
+    }
+}
+
+impl Limits {
+    /// Nodes that may open a service: every sampler, learner, evaluator, launcher, one attach
+    /// launcher, and spares for tools and restarts.
+    fn max_nodes(self) -> usize {
+        self.max_samplers + 8
+    }
+}
+
+/// The processes a wake-up event addresses.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// The learner: new tuples or a control message.
+    Learner,
+    /// The evaluator: a new model or a control message.
+    Evaluator,
+    /// Samplers: new acknowledgements or a new model.
+    Samplers,
+    /// The launcher: progress to show.
+    Launcher,
+}
+
+impl Role {
+    fn service(self) -> &'static str {
+        match self {
+            Role::Learner => "metastep/wake/learner",
+            Role::Evaluator => "metastep/wake/evaluator",
+            Role::Samplers => "metastep/wake/samplers",
+            Role::Launcher => "metastep/wake/launcher",
+        }
+    }
+}
+
+const TUPLES: &str = "metastep/tuples";
+const ACKS: &str = "metastep/acks";
+const MODELS: &str = "metastep/models";
+const CONTROL: &str = "metastep/control";
+const SCORES: &str = "metastep/scores";
+/// Tuples a learner may hold unread before senders see discards (and resend).
+const TUPLE_BUFFER: usize = 4096;
+
+/// The iceoryx2 prefix of a run.
+pub fn prefix(run_id: &str) -> String {
+    format!("ms{run_id}_")
+}
+
+/// The directory iceoryx2 keeps node and service files in.
+fn root_dir() -> PathBuf {
+    PathBuf::from(Config::default().global.root_path().to_string())
+}
+
+/// Files of a run's prefix in `/dev/shm` and iceoryx2's directory: after a clean end of a
+/// run there are none.
+pub fn leftover_files(run_id: &str) -> Vec<PathBuf> {
+    let p = prefix(run_id);
+    let mut out = Vec::new();
+    fn walk(dir: &Path, prefix: &str, out: &mut Vec<PathBuf>) {
+        let Ok(entries) = std::fs::read_dir(dir) else {
+            return;
+        };
+        for e in entries.flatten() {
+            let path = e.path();
+            if e.file_name().to_string_lossy().starts_with(prefix) {
+                out.push(path);
+            } else if e.file_type().is_ok_and(|t| t.is_dir()) {
+                walk(&path, prefix, out);
+            }
+        }
+    }
+    walk(Path::new("/dev/shm"), &p, &mut out);
+    walk(&root_dir(), &p, &mut out);
+    out
+}
+
+/// Removes what a run's prefix left behind (iceoryx2 keeps one management file per prefix
+/// even after every node has ended cleanly, and everything after a `kill -9`). Call it only
+/// when no process of the run is alive.
+pub fn remove_run_files(run_id: &str) -> usize {
+    let files = leftover_files(run_id);
+    let n = files.len();
+    for f in files {
+        let _ = if f.is_dir() {
+            std::fs::remove_dir_all(&f)
+        } else {
+            std::fs::remove_file(&f)
+        };
+    }
+    n
+}
+
+type PubSub = iceoryx2::service::port_factory::publish_subscribe::PortFactory<Svc, [u8], ()>;
+
+/// The limits of one byte service.
+struct Shape {
+    publishers: usize,
+    subscribers: usize,
+    buffer: usize,
+    history: usize,
+    overflow: bool,
+}
+
+/// One process's membership of a run: its iceoryx2 node.
+pub struct Bus {
+    node: Node<Svc>,
+    limits: Limits,
+}
+
+impl Bus {
+    /// Joins run `run_id` as a node named `name`. Dead nodes of the run are cleaned on the
+    /// way in (iceoryx2 does it on node creation).
+    pub fn join(run_id: &str, name: &str) -> Result<Bus, IpcError> {
+        // Built-in defaults, never a config file found in the working directory.
+        let mut config = Config::default();
+        config.global.prefix = ipc_try!(
+            FileName::new(prefix(run_id).as_bytes()),
+            "run id as a file prefix"
+        );
+        let node = ipc_try!(
+            NodeBuilder::new()
+                .name(&ipc_try!(NodeName::new(name), "node name"))
+                .config(&config)
+                .create::<Svc>(),
+            "create node"
+        );
+        Ok(Bus {
+            node,
+            limits: Limits::default(),
+        })
+    }
+
+    /// Whether SIGINT or SIGTERM arrived (the node installed the handlers). A flag read, no
+    /// system call: cheap enough to ask between meta-steps.
+    pub fn termination_requested(&self) -> bool {
+        iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+    }
+
+    /// Removes the resources of dead nodes of the run (a `kill -9`ed sampler, say), which
+    /// also unblocks anything waiting on them.
+    pub fn cleanup_dead_nodes(&self) {
+        let _ = self.node.try_cleanup_dead_nodes();
+    }
+
+    fn service_name(name: &str) -> Result<ServiceName, IpcError> {
+        Ok(ipc_try!(ServiceName::new(name), "service name"))
+    }
+
+    fn bytes_service(&self, name: &str, shape: Shape) -> Result<PubSub, IpcError> {
+        let mut last = None;
+        // A service being torn down by a previous run's cleanup answers "marked for
+        // destruction" for a moment: retry a few times.
+        for _ in 0..50 {
+            match self
+                .node
+                .service_builder(&Self::service_name(name)?)
+                .publish_subscribe::<[u8]>()
+                .max_publishers(shape.publishers)
+                .max_subscribers(shape.subscribers)
+                .max_nodes(self.limits.max_nodes())
+                .history_size(shape.history)
+                .subscriber_max_buffer_size(shape.buffer)
+                .enable_safe_overflow(shape.overflow)
+                .open_or_create()
+            {
+                Ok(s) => return Ok(s),
+                Err(e) => {
+                    last = Some(format!("{e:?}"));
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+            }
+        }
+        Err(IpcError {
+            action: format!("open service {name}"),
+            detail: last.unwrap_or_default(),
+        })
+    }
+
+    fn event_service(
+        &self,
+        role: Role,
+    ) -> Result<iceoryx2::service::port_factory::event::PortFactory<Svc>, IpcError> {
+        let l = self.limits;
+        Ok(ipc_try!(
+            self.node
+                .service_builder(&Self::service_name(role.service())?)
+                .event()
+                .max_notifiers(l.max_nodes())
+                .max_listeners(l.max_nodes())
+                .max_nodes(l.max_nodes())
+                .open_or_create(),
+            format!("open event {}", role.service())
+        ))
+    }
+
+    // Each service admits the ports it really has: a publisher preallocates
+    // subscribers × (buffer + borrowed) samples, so headroom on the wrong side costs shared
+    // memory (and, on a small /dev/shm, a SIGBUS).
+    fn tuples(&self) -> Result<PubSub, IpcError> {
+        let n = self.limits.max_samplers;
+        self.bytes_service(
+            TUPLES,
+            Shape {
+                publishers: n + 4,
+                subscribers: 2,
+                buffer: TUPLE_BUFFER,
+                history: 0,
+                overflow: false,
+            },
+        )
+    }
+    fn acks(&self) -> Result<PubSub, IpcError> {
+        let n = self.limits.max_samplers;
+        self.bytes_service(
+            ACKS,
+            Shape {
+                publishers: 2,
+                subscribers: n + 8,
+                buffer: 2,
+                history: 1,
+                overflow: true,
+            },
+        )
+    }
+    fn models(&self) -> Result<PubSub, IpcError> {
+        let n = self.limits.max_samplers;
+        self.bytes_service(
+            MODELS,
+            Shape {
+                publishers: 2,
+                subscribers: n + 8,
+                buffer: 1,
+                history: 1,
+                overflow: true,
+            },
+        )
+    }
+    fn control(&self) -> Result<PubSub, IpcError> {
+        self.bytes_service(
+            CONTROL,
+            Shape {
+                publishers: 4,
+                subscribers: 8,
+                buffer: 16,
+                history: 4,
+                overflow: true,
+            },
+        )
+    }
+    fn scores(&self) -> Result<PubSub, IpcError> {
+        self.bytes_service(
+            SCORES,
+            Shape {
+                publishers: 2,
+                subscribers: 4,
+                buffer: 64,
+                history: 0,
+                overflow: true,
+            },
+        )
+    }
+
+    /// Creates every service of the run with its limits; the launcher holds the result for
+    /// the run's lifetime, so that the first creator's limits are always ours.
+    pub fn create_services(&self) -> Result<Services, IpcError> {
+        Ok(Services {
+            _pubsub: vec![
+                self.tuples()?,
+                self.acks()?,
+                self.models()?,
+                self.control()?,
+                self.scores()?,
+            ],
+            _events: [
+                Role::Learner,
+                Role::Evaluator,
+                Role::Samplers,
+                Role::Launcher,
+            ]
+            .into_iter()
+            .map(|r| self.event_service(r))
+            .collect::<Result<_, _>>()?,
+        })
+    }
+
+    fn publisher(
+        &self,
+        factory: &PubSub,
+        initial: usize,
+    ) -> Result<Publisher<Svc, [u8], ()>, IpcError> {
+        Ok(ipc_try!(
+            factory
+                .publisher_builder()
+                .initial_max_slice_len(initial)
+                .allocation_strategy(AllocationStrategy::PowerOfTwo)
+                .backpressure_strategy(BackpressureStrategy::DiscardData)
+                .create(),
+            "create publisher"
+        ))
+    }
+
+    fn subscriber(factory: &PubSub, buffer: usize) -> Result<Subscriber<Svc, [u8], ()>, IpcError> {
+        Ok(ipc_try!(
+            factory.subscriber_builder().buffer_size(buffer).create(),
+            "create subscriber"
+        ))
+    }
+
+    /// A sender of byte messages on the `tuples` service.
+    pub fn tuple_sender(&self) -> Result<Sender, IpcError> {
+        Sender::new(
+            self.publisher(&self.tuples()?, 512)?,
+            self.notifier(Role::Learner)?,
+        )
+    }
+    /// The learner's receiver of the `tuples` service.
+    pub fn tuple_receiver(&self) -> Result<Receiver, IpcError> {
+        Ok(Receiver(Self::subscriber(&self.tuples()?, TUPLE_BUFFER)?))
+    }
+    /// The learner's sender of acknowledgement tables (wakes samplers and the launcher).
+    pub fn ack_sender(&self) -> Result<Sender, IpcError> {
+        Sender::with_extra(
+            self.publisher(&self.acks()?, 1024)?,
+            vec![
+                self.notifier(Role::Samplers)?,
+                self.notifier(Role::Launcher)?,
+            ],
+        )
+    }
+    /// A receiver of acknowledgement tables.
+    pub fn ack_receiver(&self) -> Result<Receiver, IpcError> {
+        Ok(Receiver(Self::subscriber(&self.acks()?, 2)?))
+    }
+    /// The learner's sender of model blobs (wakes the evaluator, samplers and the launcher).
+    pub fn model_sender(&self) -> Result<Sender, IpcError> {
+        Sender::with_extra(
+            self.publisher(&self.models()?, 1 << 20)?,
+            vec![
+                self.notifier(Role::Evaluator)?,
+                self.notifier(Role::Samplers)?,
+                self.notifier(Role::Launcher)?,
+            ],
+        )
+    }
+    /// A receiver of model blobs; a late subscriber gets the latest one (history 1).
+    pub fn model_receiver(&self) -> Result<Receiver, IpcError> {
+        Ok(Receiver(Self::subscriber(&self.models()?, 1)?))
+    }
+    /// The launcher's sender of control messages (wakes the learner and the evaluator).
+    pub fn control_sender(&self) -> Result<Sender, IpcError> {
+        Sender::with_extra(
+            self.publisher(&self.control()?, 256)?,
+            vec![
+                self.notifier(Role::Learner)?,
+                self.notifier(Role::Evaluator)?,
+            ],
+        )
+    }
+    /// A receiver of control messages.
+    pub fn control_receiver(&self) -> Result<Receiver, IpcError> {
+        Ok(Receiver(Self::subscriber(&self.control()?, 16)?))
+    }
+    /// The evaluator's sender of score reports (wakes the launcher).
+    pub fn score_sender(&self) -> Result<Sender, IpcError> {
+        Sender::new(
+            self.publisher(&self.scores()?, 256)?,
+            self.notifier(Role::Launcher)?,
+        )
+    }
+    /// The launcher's receiver of score reports.
+    pub fn score_receiver(&self) -> Result<Receiver, IpcError> {
+        Ok(Receiver(Self::subscriber(&self.scores()?, 64)?))
+    }
+
+    fn notifier(&self, role: Role) -> Result<Notifier<Svc>, IpcError> {
+        Ok(ipc_try!(
+            self.event_service(role)?.notifier_builder().create(),
+            "create notifier"
+        ))
+    }
+
+    /// The wake-up listener of `role`, for [`Waker::wait`].
+    pub fn waker(&self, role: Role) -> Result<Waker, IpcError> {
+        Ok(Waker(ipc_try!(
+            self.event_service(role)?.listener_builder().create(),
+            "create listener"
+        )))
+    }
+
+    /// A notifier that wakes the processes of `role` (for control flows outside a sender).
+    pub fn wake(&self, role: Role) -> Result<Wake, IpcError> {
+        Ok(Wake(self.notifier(role)?))
+    }
+}
+
+/// The services of a run, held open by the launcher.
+pub struct Services {
+    _pubsub: Vec<PubSub>,
+    _events: Vec<iceoryx2::service::port_factory::event::PortFactory<Svc>>,
+}
+
+/// Publishes byte messages and wakes their readers.
+pub struct Sender {
+    publisher: Publisher<Svc, [u8], ()>,
+    notifiers: Vec<Notifier<Svc>>,
+}
+
+impl Sender {
+    fn new(publisher: Publisher<Svc, [u8], ()>, notifier: Notifier<Svc>) -> Result<Self, IpcError> {
+        Self::with_extra(publisher, vec![notifier])
+    }
+    fn with_extra(
+        publisher: Publisher<Svc, [u8], ()>,
+        notifiers: Vec<Notifier<Svc>>,
+    ) -> Result<Self, IpcError> {
+        Ok(Sender {
+            publisher,
+            notifiers,
+        })
+    }
+
+    /// Publishes `bytes`; returns how many subscribers it reached (0 when none is connected
+    /// yet or every buffer is full: the caller's protocol resends). Does not wake anyone.
+    pub fn send(&self, bytes: &[u8]) -> Result<usize, IpcError> {
+        let sample = ipc_try!(self.publisher.loan_slice_uninit(bytes.len()), "loan sample");
+        let sample = sample.write_from_slice(bytes);
+        Ok(ipc_try!(sample.send(), "send sample"))
+    }
+
+    /// Wakes the readers (one event after a burst of sends, not one per message).
+    pub fn wake(&self) {
+        for n in &self.notifiers {
+            let _ = n.notify();
+        }
+    }
+
+    /// Connects to subscribers that appeared since the last send.
+    pub fn update_connections(&self) {
+        let _ = self.publisher.update_connections();
+    }
+}
+
+/// Reads byte messages.
+pub struct Receiver(Subscriber<Svc, [u8], ()>);
+
+impl Receiver {
+    /// Calls `f` on every waiting message; returns how many there were.
+    pub fn drain(&self, mut f: impl FnMut(&[u8])) -> Result<usize, IpcError> {
+        let mut n = 0;
+        while let Some(sample) = ipc_try!(self.0.receive(), "receive") {
+            f(sample.payload());
+            n += 1;
+        }
+        Ok(n)
+    }
+
+    /// Connects to publishers that appeared since the last receive.
+    pub fn update_connections(&self) {
+        let _ = self.0.update_connections();
+    }
+}
+
+/// Wakes the processes of one role.
+pub struct Wake(Notifier<Svc>);
+
+impl Wake {
+    /// Sends the wake-up.
+    pub fn notify(&self) {
+        let _ = self.0.notify();
+    }
+}
+
+/// Waits for a wake-up of its role.
+pub struct Waker(Listener<Svc>);
+
+impl Waker {
+    /// Blocks until woken or `timeout` passes; returns whether it was woken. Every pending
+    /// wake-up is consumed.
+    pub fn wait(&self, timeout: Duration) -> bool {
+        matches!(self.0.timed_wait(|_| {}, timeout), Ok(n) if n > 0)
+    }
+}

@@ -1,0 +1,328 @@
+//! The learner process: the dataset of every sampler's tuples, FQI refits, versioned models.
+//!
+//! A tuple is accepted once: deduplicated by (sampler id, sequence number), appended to the
+//! run's tuple log and flushed before it is acknowledged, so that everything acknowledged
+//! survives a crash of the learner. Refits run on a worker thread while the loop keeps
+//! receiving and acknowledging.
+
+use crate::config::Config;
+use crate::fqi::FqiModel;
+use crate::ipc::{Bus, Receiver, Role, Sender, Waker};
+use crate::rng::{self, purpose};
+use crate::run::{write_atomic, write_json, LearnerStats, RunDir, TupleLog, Who};
+use crate::tuple::Dataset;
+use crate::wire::{self, AckTable, Control, Message, ModelBlob};
+use crate::{Error, Result};
+use std::collections::{BTreeMap, BTreeSet};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+/// Acknowledgements are re-published at least this often (for samplers that missed one).
+const ACK_EVERY: Duration = Duration::from_millis(250);
+/// Dead nodes of the run are cleaned this often.
+const CLEANUP_EVERY: Duration = Duration::from_secs(2);
+/// Stats are written at least this often.
+const STATS_EVERY: Duration = Duration::from_secs(1);
+
+/// What the learner knows of one sampler's sequence.
+#[derive(Debug, Default)]
+struct SeqState {
+    /// Every sequence number below this is accepted.
+    contiguous: u64,
+    /// Accepted sequence numbers above `contiguous` (arrived after a gap).
+    above: BTreeSet<u64>,
+}
+
+impl SeqState {
+    /// Records `seq`; false when it was accepted before.
+    fn accept(&mut self, seq: u64) -> bool {
+        if seq < self.contiguous || !self.above.insert(seq) {
+            return false;
+        }
+        while self.above.remove(&self.contiguous) {
+            self.contiguous += 1;
+        }
+        true
+    }
+}
+
+struct Fit {
+    handle: JoinHandle<Result<FqiModel>>,
+    dataset_size: usize,
+}
+
+struct Learner<'a> {
+    run: &'a RunDir,
+    config: &'a Config,
+    bus: Bus,
+    tuples: Receiver,
+    acks: Sender,
+    models: Sender,
+    control: Receiver,
+    waker: Waker,
+    log: TupleLog,
+    dataset: Dataset,
+    meta_state_dim: usize,
+    seqs: BTreeMap<u32, SeqState>,
+    stats: LearnerStats,
+    fit: Option<Fit>,
+    last_fit_size: usize,
+    finishing: bool,
+    started: Instant,
+}
+
+/// Runs the learner of `run` until the launcher asks it to finish (then it refits once more
+/// if the dataset grew, publishes, and returns) or a signal arrives.
+pub fn run_learner(run: &RunDir) -> Result<LearnerStats> {
+    let config = run.config()?;
+    let _span = tracing::info_span!("learner").entered();
+    let bus = Bus::join(run.run_id(), "learner")?;
+    bus.cleanup_dead_nodes();
+    let task = crate::npg::Task::new(&config);
+    let meta_state_dim = config
+        .meta
+        .meta_state
+        .dim(task.policy.n_params(), task.env.context_space().dim());
+    let mut l = Learner {
+        run,
+        config: &config,
+        tuples: bus.tuple_receiver()?,
+        acks: bus.ack_sender()?,
+        models: bus.model_sender()?,
+        control: bus.control_receiver()?,
+        waker: bus.waker(Role::Learner)?,
+        bus,
+        log: TupleLog::open(&run.tuple_log())?,
+        dataset: Dataset::new(meta_state_dim),
+        meta_state_dim,
+        seqs: BTreeMap::new(),
+        stats: LearnerStats::default(),
+        fit: None,
+        last_fit_size: 0,
+        finishing: false,
+        started: Instant::now(),
+    };
+    let outcome = l.serve();
+    if let Err(e) = &outcome {
+        tracing::error!(%e, "learner stopped");
+    }
+    l.log.flush()?;
+    l.stats.finished = outcome.is_ok();
+    l.write_stats()?;
+    outcome.map(|()| l.stats)
+}
+
+impl Learner<'_> {
+    fn serve(&mut self) -> Result<()> {
+        let (mut last_ack, mut last_cleanup, mut last_stats) =
+            (Instant::now(), Instant::now(), Instant::now());
+        loop {
+            self.waker.wait(Duration::from_millis(100));
+            if self.bus.termination_requested() {
+                return Err(Error::Stopped);
+            }
+            if self.receive()? > 0 || last_ack.elapsed() >= ACK_EVERY {
+                self.publish_acks()?;
+                last_ack = Instant::now();
+            }
+            self.read_control()?;
+            self.collect_fit()?;
+            let grown = self.dataset.len() - self.last_fit_size;
+            if self.fit.is_none() && !self.finishing && grown >= self.config.run.refit_every {
+                self.start_fit();
+            }
+            if self.finishing && self.fit.is_none() {
+                if self.dataset.len() > self.last_fit_size {
+                    self.start_fit();
+                    let fit = self.fit.take().expect("just started");
+                    let model = fit
+                        .handle
+                        .join()
+                        .map_err(|_| Error::Shape("refit panicked".into()))?;
+                    self.publish_model(model, fit.dataset_size)?;
+                }
+                self.receive()?;
+                self.publish_acks()?;
+                return Ok(());
+            }
+            if last_cleanup.elapsed() >= CLEANUP_EVERY {
+                self.bus.cleanup_dead_nodes();
+                self.tuples.update_connections();
+                last_cleanup = Instant::now();
+            }
+            if last_stats.elapsed() >= STATS_EVERY {
+                self.write_stats()?;
+                last_stats = Instant::now();
+            }
+        }
+    }
+
+    /// Takes every waiting tuple; returns how many were accepted.
+    fn receive(&mut self) -> Result<usize> {
+        let mut accepted = 0;
+        let mut failure: Option<Error> = None;
+        let (dataset, seqs, stats, log, dim) = (
+            &mut self.dataset,
+            &mut self.seqs,
+            &mut self.stats,
+            &mut self.log,
+            self.meta_state_dim,
+        );
+        self.tuples.drain(|bytes| {
+            if failure.is_some() {
+                return;
+            }
+            let tuple = match wire::decode_tuple(bytes) {
+                Ok(t) if t.x.len() == dim => t,
+                Ok(t) => {
+                    *stats.rejected.entry("wrong_dimension".into()).or_default() += 1;
+                    tracing::warn!(
+                        dim = t.x.len(),
+                        expected = dim,
+                        "tuple of another meta state"
+                    );
+                    return;
+                }
+                Err(e) => {
+                    *stats.rejected.entry(e.kind().into()).or_default() += 1;
+                    tracing::warn!(%e, "rejected payload");
+                    return;
+                }
+            };
+            let p = tuple.provenance;
+            if !seqs.entry(p.sampler_id).or_default().accept(p.seq) {
+                stats.duplicates += 1;
+                return;
+            }
+            if let Err(e) = log.append(bytes).and_then(|()| dataset.push(&tuple)) {
+                failure = Some(e);
+                return;
+            }
+            *stats.accepted_by_sampler.entry(p.sampler_id).or_default() += 1;
+            stats.tuples_accepted += 1;
+            accepted += 1;
+        })?;
+        if let Some(e) = failure {
+            return Err(e);
+        }
+        if accepted > 0 {
+            // On disk (with the operating system) before it is acknowledged.
+            self.log.flush()?;
+        }
+        Ok(accepted)
+    }
+
+    fn publish_acks(&mut self) -> Result<()> {
+        let table = AckTable {
+            entries: self
+                .seqs
+                .iter()
+                .map(|(&id, s)| (id, s.contiguous))
+                .collect(),
+            dataset_size: self.dataset.len() as u64,
+            model_version: (self.stats.model_versions > 0).then_some(self.stats.model_versions),
+        };
+        self.acks
+            .send(&wire::encode_message(&Message::Acks(table)))?;
+        self.acks.wake();
+        Ok(())
+    }
+
+    fn read_control(&mut self) -> Result<()> {
+        let mut finish = false;
+        self.control
+            .drain(|bytes| match wire::decode_message(bytes) {
+                Ok(Message::Control(Control::LearnerFinish)) => finish = true,
+                Ok(_) => {}
+                Err(e) => tracing::warn!(%e, "undecodable control message"),
+            })?;
+        if finish && !self.finishing {
+            tracing::info!(tuples = self.dataset.len(), "finish requested");
+            self.finishing = true;
+        }
+        Ok(())
+    }
+
+    fn start_fit(&mut self) {
+        let data = self.dataset.canonical();
+        let fqi = self.config.fqi.clone();
+        let range = (self.config.meta.h_min, self.config.meta.h_max);
+        let seed = rng::derive_seed(
+            self.config.seed,
+            &[purpose::MODEL, self.stats.model_versions + 1],
+        );
+        let dataset_size = data.len();
+        tracing::info!(tuples = dataset_size, "refit started");
+        self.last_fit_size = dataset_size;
+        self.fit = Some(Fit {
+            handle: std::thread::spawn(move || FqiModel::fit(&data, &fqi, range, seed)),
+            dataset_size,
+        });
+    }
+
+    fn collect_fit(&mut self) -> Result<()> {
+        if !self.fit.as_ref().is_some_and(|f| f.handle.is_finished()) {
+            return Ok(());
+        }
+        let fit = self.fit.take().expect("checked");
+        let model = fit
+            .handle
+            .join()
+            .map_err(|_| Error::Shape("refit panicked".into()))?;
+        self.publish_model(model, fit.dataset_size)
+    }
+
+    fn publish_model(&mut self, model: Result<FqiModel>, dataset_size: usize) -> Result<()> {
+        let model = match model {
+            Ok(m) => m,
+            Err(e) => {
+                // Too few meta-episodes yet, say: keep collecting.
+                tracing::warn!(%e, "refit failed");
+                return Ok(());
+            }
+        };
+        self.stats.refits += 1;
+        let version = self.stats.model_versions + 1;
+        let bytes = wire::encode_model(&ModelBlob {
+            version,
+            dataset_size: dataset_size as u64,
+            model,
+        });
+        write_atomic(&self.run.model_path(version), &bytes)?;
+        self.models.send(&bytes)?;
+        self.models.wake();
+        self.stats.model_versions = version;
+        self.stats.model_bytes = bytes.len() as u64;
+        tracing::info!(
+            version,
+            tuples = dataset_size,
+            bytes = bytes.len(),
+            "model published"
+        );
+        Ok(())
+    }
+
+    fn write_stats(&mut self) -> Result<()> {
+        self.stats.seconds = self.started.elapsed().as_secs_f64();
+        self.stats.tuples_per_s = self.stats.tuples_accepted as f64 / self.stats.seconds.max(1e-9);
+        write_json(&self.run.stats_path(Who::Learner), &self.stats)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::SeqState;
+
+    #[test]
+    fn sequence_state_dedups_and_tracks_the_contiguous_prefix() {
+        let mut s = SeqState::default();
+        assert!(s.accept(0));
+        assert!(s.accept(2));
+        assert_eq!(s.contiguous, 1);
+        assert!(!s.accept(2), "duplicate above the prefix");
+        assert!(!s.accept(0), "duplicate below the prefix");
+        assert!(s.accept(1));
+        assert_eq!(s.contiguous, 3);
+        assert!(s.above.is_empty());
+    }
+}

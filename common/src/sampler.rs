@@ -1,0 +1,320 @@
+//! The sampler process: meta-episodes on tasks of the CMDP, each meta-tuple published as soon
+//! as it is made, kept in an outbox until the learner acknowledges it.
+//!
+//! Delivery: every tuple carries the sampler's dense sequence number. The learner
+//! acknowledges, per sampler, how many tuples from 0 it holds without a gap; the sampler drops
+//! those from its outbox and resends what stays unacknowledged for a while. iceoryx2 loses a
+//! new publisher's first samples until the learner has connected to it, and discards when the
+//! learner's buffer is full: both are repaired by the resend, and neither ever blocks.
+
+use crate::config::{Config, Explore};
+use crate::fqi::FqiModel;
+use crate::ipc::{Bus, Receiver, Role, Sender, Waker};
+use crate::npg::MetaEpisode;
+use crate::pipeline::EpisodeStreams;
+use crate::run::{write_json, RunDir, SamplerStats, Who};
+use crate::schedule::{EpsilonGreedy, Greedy, StepSizeRule, Uniform};
+use crate::tuple::{MetaTuple, Provenance};
+use crate::wire::{self, Message};
+use crate::{Error, Result};
+use std::collections::VecDeque;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// Unacknowledged tuples a sampler keeps before it waits for the learner.
+pub const MAX_OUTBOX: usize = 50_000;
+/// A tuple unacknowledged this long is sent again.
+const RESEND_AFTER: Duration = Duration::from_millis(400);
+/// The learner is woken at most this often while tuples flow.
+const WAKE_EVERY: Duration = Duration::from_millis(2);
+/// Stats are written at least this often, so a killed sampler leaves recent counts.
+const STATS_EVERY: Duration = Duration::from_millis(500);
+
+/// What a sampler process is asked to do.
+#[derive(Debug, Clone)]
+pub struct SamplerOptions {
+    /// The sampler id (claimed in the run folder).
+    pub id: u32,
+    /// How to pick h; `None` takes the run's setting.
+    pub explore: Option<Explore>,
+    /// Meta-episodes to run; `None` takes the run's per-sampler share.
+    pub meta_episodes: Option<u64>,
+}
+
+struct Pending {
+    seq: u64,
+    bytes: Vec<u8>,
+    sent_at: Instant,
+}
+
+enum Rule {
+    Uniform(Uniform),
+    EpsilonGreedy(EpsilonGreedy),
+}
+
+impl Rule {
+    fn as_rule(&self) -> &dyn StepSizeRule {
+        match self {
+            Rule::Uniform(u) => u,
+            Rule::EpsilonGreedy(e) => e,
+        }
+    }
+}
+
+struct Sampler<'a> {
+    run: &'a RunDir,
+    config: &'a Config,
+    bus: Bus,
+    tuples: Sender,
+    acks: Receiver,
+    models: Receiver,
+    waker: Waker,
+    outbox: VecDeque<Pending>,
+    stats: SamplerStats,
+    rule: Rule,
+    started: Instant,
+    last_wake: Instant,
+    last_stats: Instant,
+    last_progress: Instant,
+}
+
+/// Runs a sampler of the run in `run` until its meta-episodes are done and acknowledged,
+/// a signal arrives, or the learner stays silent for `run.ack_timeout_s`.
+pub fn run_sampler(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStats> {
+    let config = run.config()?;
+    let _span = tracing::info_span!("sampler", id = options.id).entered();
+    let bus = Bus::join(run.run_id(), &format!("sampler-{}", options.id))?;
+    let uniform = Uniform {
+        h_min: config.meta.h_min,
+        h_max: config.meta.h_max,
+    };
+    let rule = match options.explore.unwrap_or(config.run.explore) {
+        Explore::Uniform => Rule::Uniform(uniform),
+        Explore::EpsilonGreedy(epsilon) => Rule::EpsilonGreedy(EpsilonGreedy {
+            epsilon,
+            uniform,
+            greedy: None,
+        }),
+    };
+    let now = Instant::now();
+    let mut s = Sampler {
+        run,
+        config: &config,
+        tuples: bus.tuple_sender()?,
+        acks: bus.ack_receiver()?,
+        models: bus.model_receiver()?,
+        waker: bus.waker(Role::Samplers)?,
+        bus,
+        outbox: VecDeque::new(),
+        stats: SamplerStats {
+            id: options.id,
+            ..SamplerStats::default()
+        },
+        rule,
+        started: now,
+        last_wake: now,
+        last_stats: now,
+        last_progress: now,
+    };
+    let episodes = options
+        .meta_episodes
+        .unwrap_or_else(|| config.run.episodes_per_sampler(config.data.meta_episodes));
+    let outcome = s.produce(episodes).and_then(|()| s.drain());
+    if let Err(e) = &outcome {
+        tracing::error!(%e, "sampler stopped");
+        s.stats.error = Some(e.to_string());
+    }
+    s.stats.finished = outcome.is_ok();
+    s.write_stats()?;
+    tracing::info!(
+        sent = s.stats.tuples_sent,
+        acked = s.stats.tuples_acked,
+        "sampler done"
+    );
+    outcome.map(|()| s.stats)
+}
+
+impl Sampler<'_> {
+    fn produce(&mut self, episodes: u64) -> Result<()> {
+        let id = self.stats.id;
+        for e in 0..episodes {
+            let streams = EpisodeStreams::new(self.config, id, e);
+            let mut rule_rng = streams.rule_rng;
+            let mut ep = match MetaEpisode::start(self.config, streams.context, streams.env_rng) {
+                Ok(ep) => ep,
+                Err(err) => {
+                    tracing::warn!(episode = e, %err, "meta-episode failed to start");
+                    self.stats.failed_episodes += 1;
+                    continue;
+                }
+            };
+            for t in 1..=self.config.data.meta_horizon {
+                let choice = self
+                    .rule
+                    .as_rule()
+                    .choose(t, &ep.meta_state(), &mut rule_rng);
+                let step = match ep.step(choice.h) {
+                    Ok(step) => step,
+                    Err(err) => {
+                        tracing::warn!(episode = e, step = t, %err, "meta-episode cut short");
+                        self.stats.failed_episodes += 1;
+                        break;
+                    }
+                };
+                self.stats.guarded += u64::from(step.guarded);
+                let tuple = MetaTuple {
+                    x: step.x,
+                    h: step.h,
+                    x_next: step.x_next,
+                    reward: step.reward,
+                    guarded: step.guarded,
+                    provenance: Provenance {
+                        sampler_id: id,
+                        meta_episode: e,
+                        step: (t - 1) as u32,
+                        seq: self.stats.tuples_sent,
+                        model_version: choice.model_version,
+                    },
+                };
+                self.publish(wire::encode_tuple(&tuple))?;
+                self.service()?;
+                while self.outbox.len() >= MAX_OUTBOX {
+                    self.wait_for_acks()?;
+                }
+            }
+            self.stats.meta_episodes += 1;
+        }
+        Ok(())
+    }
+
+    /// Waits until every tuple is acknowledged (bounded by the ack timeout).
+    fn drain(&mut self) -> Result<()> {
+        self.wake_learner();
+        while !self.outbox.is_empty() {
+            self.wait_for_acks()?;
+        }
+        Ok(())
+    }
+
+    fn wait_for_acks(&mut self) -> Result<()> {
+        self.waker.wait(Duration::from_millis(100));
+        self.service()?;
+        let silent = self.last_progress.elapsed().as_secs_f64();
+        if !self.outbox.is_empty() && silent > self.config.run.ack_timeout_s {
+            return Err(Error::Unresponsive(format!(
+                "no acknowledgement from the learner for {silent:.0} s ({} tuples unacknowledged)",
+                self.outbox.len()
+            )));
+        }
+        Ok(())
+    }
+
+    fn publish(&mut self, bytes: Vec<u8>) -> Result<()> {
+        self.tuples.send(&bytes)?;
+        self.outbox.push_back(Pending {
+            seq: self.stats.tuples_sent,
+            bytes,
+            sent_at: Instant::now(),
+        });
+        self.stats.tuples_sent += 1;
+        Ok(())
+    }
+
+    fn wake_learner(&mut self) {
+        self.tuples.wake();
+        self.last_wake = Instant::now();
+    }
+
+    /// Acknowledgements, models, resends, wake-ups and stats: the bookkeeping between steps.
+    fn service(&mut self) -> Result<()> {
+        if self.bus.termination_requested() {
+            return Err(Error::Stopped);
+        }
+        self.read_acks()?;
+        self.read_models()?;
+        if self
+            .outbox
+            .front()
+            .is_some_and(|p| p.sent_at.elapsed() >= RESEND_AFTER)
+        {
+            self.tuples.update_connections();
+            let now = Instant::now();
+            for p in self
+                .outbox
+                .iter_mut()
+                .filter(|p| now - p.sent_at >= RESEND_AFTER)
+            {
+                self.tuples.send(&p.bytes)?;
+                p.sent_at = now;
+                self.stats.resends += 1;
+            }
+            self.wake_learner();
+        }
+        if self.last_wake.elapsed() >= WAKE_EVERY {
+            self.wake_learner();
+        }
+        if self.last_stats.elapsed() >= STATS_EVERY {
+            self.write_stats()?;
+        }
+        Ok(())
+    }
+
+    fn read_acks(&mut self) -> Result<()> {
+        let id = self.stats.id;
+        let mut acked = self.stats.tuples_acked;
+        self.acks.drain(|bytes| match wire::decode_message(bytes) {
+            Ok(Message::Acks(table)) => {
+                if let Some(&(_, n)) = table.entries.iter().find(|(s, _)| *s == id) {
+                    acked = acked.max(n);
+                }
+            }
+            Ok(other) => tracing::warn!(?other, "unexpected message on the acks service"),
+            Err(e) => tracing::warn!(%e, "undecodable acknowledgement"),
+        })?;
+        if acked > self.stats.tuples_acked {
+            let first = self.stats.tuples_acked == 0;
+            self.stats.tuples_acked = acked;
+            self.last_progress = Instant::now();
+            while self.outbox.front().is_some_and(|p| p.seq < acked) {
+                self.outbox.pop_front();
+            }
+            if first {
+                self.write_stats()?; // shows the run is flowing without waiting a period
+            }
+        }
+        Ok(())
+    }
+
+    fn read_models(&mut self) -> Result<()> {
+        let mut newest: Option<wire::ModelBlob> = None;
+        let current = self.stats.latest_model_version;
+        self.models.drain(|bytes| match wire::decode_model(bytes) {
+            Ok(blob) if Some(blob.version) > current.max(newest.as_ref().map(|b| b.version)) => {
+                newest = Some(blob)
+            }
+            Ok(_) => {}
+            Err(e) => tracing::warn!(%e, "undecodable model"),
+        })?;
+        if let Some(blob) = newest {
+            tracing::info!(version = blob.version, "model received");
+            self.stats.latest_model_version = Some(blob.version);
+            if let Rule::EpsilonGreedy(eg) = &mut self.rule {
+                let model: Arc<FqiModel> = Arc::new(blob.model);
+                let mut g = Greedy::last(model);
+                g.version = Some(blob.version);
+                eg.greedy = Some(g);
+            }
+        }
+        Ok(())
+    }
+
+    fn write_stats(&mut self) -> Result<()> {
+        self.last_stats = Instant::now();
+        self.stats.seconds = self.started.elapsed().as_secs_f64();
+        self.stats.tuples_per_s = self.stats.tuples_sent as f64 / self.stats.seconds.max(1e-9);
+        write_json(
+            &self.run.stats_path(Who::Sampler(self.stats.id)),
+            &self.stats,
+        )
+    }
+}

@@ -1,0 +1,25 @@
+//! `metastep-evaluator`: scores each new Q-model's greedy step sizes on held-out contexts,
+//! next to fixed-α and α/t baselines on the same seeds.
+
+use clap::Parser;
+use metastep_common::run::RunDir;
+use std::path::PathBuf;
+
+/// Runs the evaluator of a run.
+#[derive(Debug, Clone, Parser)]
+#[command(
+    name = "metastep-evaluator",
+    version,
+    about = "Score a metastep run's Q-models"
+)]
+pub struct Args {
+    /// The run folder (made by `metastep run`).
+    #[arg(long)]
+    pub run: PathBuf,
+}
+
+/// Runs the evaluator.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    metastep_common::evaluator::run_evaluator(&RunDir::open(&args.run)?)?;
+    Ok(())
+}

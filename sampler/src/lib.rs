@@ -1,0 +1,52 @@
+//! `metastep-sampler`: runs meta-episodes on tasks of the CMDP and publishes each meta-tuple
+//! to the run's learner as soon as it is made.
+
+use clap::Parser;
+use metastep_common::config::Explore;
+use metastep_common::run::RunDir;
+use metastep_common::sampler::{run_sampler, SamplerOptions};
+use std::path::PathBuf;
+
+/// Runs one sampler of a run.
+#[derive(Debug, Clone, Parser)]
+#[command(
+    name = "metastep-sampler",
+    version,
+    about = "Collect meta-tuples for a metastep run"
+)]
+pub struct Args {
+    /// The run folder (made by `metastep run`).
+    #[arg(long)]
+    pub run: PathBuf,
+    /// This sampler's id; by default the next free one is claimed in the run folder.
+    #[arg(long)]
+    pub id: Option<u32>,
+    /// How to pick h: `uniform` or `epsilon-greedy:EPS` (default: the run's setting).
+    #[arg(long)]
+    pub explore: Option<Explore>,
+    /// Meta-episodes to run (default: the run's per-sampler share).
+    #[arg(long)]
+    pub meta_episodes: Option<u64>,
+}
+
+/// Runs the sampler.
+pub fn run(args: Args) -> anyhow::Result<()> {
+    let run = RunDir::open(&args.run)?;
+    let id = match args.id {
+        Some(id) => id,
+        None => {
+            let id = run.claim_sampler_id()?;
+            run.record_sampler_pid(id, std::process::id())?;
+            id
+        }
+    };
+    run_sampler(
+        &run,
+        &SamplerOptions {
+            id,
+            explore: args.explore,
+            meta_episodes: args.meta_episodes,
+        },
+    )?;
+    Ok(())
+}

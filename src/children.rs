@@ -1,0 +1,105 @@
+//! Child processes of the launcher: spawned from this same binary, logged to the run folder,
+//! and always reaped — on success, on error, and when the launcher unwinds.
+
+use anyhow::Context;
+use std::path::Path;
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+/// One child process.
+pub struct Proc {
+    /// Its name (`learner`, `sampler-3`, …), which names its log.
+    pub name: String,
+    child: Child,
+    status: Option<ExitStatus>,
+}
+
+impl Proc {
+    /// Spawns `metastep <args>` with standard error into `log`.
+    pub fn spawn(name: &str, args: &[&std::ffi::OsStr], log: &Path) -> anyhow::Result<Proc> {
+        let exe = std::env::current_exe().context("locating the metastep binary")?;
+        let log_file =
+            std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
+        let child = Command::new(exe)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log_file)
+            .spawn()
+            .with_context(|| format!("starting {name}"))?;
+        Ok(Proc {
+            name: name.to_string(),
+            child,
+            status: None,
+        })
+    }
+
+    /// The process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// Its exit status, if it has exited (reaping it).
+    pub fn poll(&mut self) -> Option<ExitStatus> {
+        if self.status.is_none() {
+            self.status = self.child.try_wait().ok().flatten();
+        }
+        self.status
+    }
+
+    /// Asks it to stop (SIGTERM): it flushes what it holds and exits.
+    pub fn terminate(&mut self) {
+        if self.poll().is_none() {
+            // SAFETY: kill(2) on a child we have not reaped, so the pid is still ours.
+            unsafe {
+                libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM);
+            }
+        }
+    }
+
+    /// Waits up to `timeout` for it to exit; then kills it. Returns the status.
+    pub fn wait_or_kill(&mut self, timeout: Duration) -> ExitStatus {
+        let deadline = Instant::now() + timeout;
+        while Instant::now() < deadline {
+            if let Some(s) = self.poll() {
+                return s;
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let _ = self.child.kill();
+        let status = self.child.wait().expect("waiting for a killed child");
+        self.status = Some(status);
+        status
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if self.poll().is_none() {
+            self.terminate();
+            self.wait_or_kill(Duration::from_secs(3));
+        }
+    }
+}
+
+/// Describes an exit status for reports.
+pub fn describe(status: ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(0), _) => "exited normally".into(),
+        (Some(c), _) => format!("exited with code {c}"),
+        (None, Some(s)) => format!("killed by signal {s}"),
+        _ => "ended".into(),
+    }
+}
+
+/// Whether process `pid` is alive (not a zombie), for samplers another launcher started.
+pub fn alive(pid: u32) -> bool {
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        // The state follows the parenthesized command name: "pid (comm) S …".
+        Ok(stat) => stat
+            .rsplit_once(')')
+            .is_some_and(|(_, rest)| !rest.trim_start().starts_with(['Z', 'X'])),
+        Err(_) => false,
+    }
+}

@@ -1,0 +1,496 @@
+//! `metastep run` and `metastep attach`.
+//!
+//! The launcher creates the run folder and every IPC service of the run (with headroom for 64
+//! samplers), starts the learner, the evaluator and the samplers, shows progress, and ends the
+//! run in order: when every sampler (attached ones included) has ended, the learner is asked
+//! to finish (a last refit), then the evaluator to score the final model. It then writes
+//! `summary.json` and removes every shared-memory file of the run.
+
+use crate::children::{self, Proc};
+use anyhow::{bail, Context};
+use clap::Args;
+use indicatif::{ProgressBar, ProgressStyle};
+use metastep_common::config::{Config, Explore};
+use metastep_common::env::EnvKind;
+use metastep_common::ipc::{self, Bus, Role};
+use metastep_common::run::{
+    read_json, write_json, EvaluatorStats, LearnerStats, RunDir, SamplerStats, Summary, Who,
+};
+use metastep_common::wire::{self, Control, Message};
+use metastep_common::Error;
+use std::ffi::OsStr;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+/// Longest wait for the learner's last refit and the evaluator's last score.
+const FINISH_TIMEOUT: Duration = Duration::from_secs(900);
+
+/// `metastep run`.
+#[derive(Debug, Clone, Args)]
+pub struct RunArgs {
+    /// Environment: nav2d, minigolf or cartpole (default nav2d, or the config file's).
+    #[arg(long)]
+    pub env: Option<EnvKind>,
+    /// Number of samplers (default 2).
+    #[arg(long)]
+    pub samplers: Option<usize>,
+    /// Root seed of every random stream (default 0).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// A TOML file setting any fields of the configuration; flags win over it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Where run folders are made.
+    #[arg(long, default_value = "runs")]
+    pub out: PathBuf,
+    /// Experiment name, part of the run folder's name.
+    #[arg(long, default_value = "default")]
+    pub exp: String,
+    /// How samplers pick h: `uniform` or `epsilon-greedy:EPS`.
+    #[arg(long)]
+    pub explore: Option<Explore>,
+    /// Meta-episodes in all, split among the samplers.
+    #[arg(long)]
+    pub meta_episodes: Option<usize>,
+    /// Refit whenever the dataset has grown by this many tuples.
+    #[arg(long)]
+    pub refit_every: Option<usize>,
+}
+
+/// `metastep attach`.
+#[derive(Debug, Clone, Args)]
+pub struct AttachArgs {
+    /// The running job's folder.
+    #[arg(long)]
+    pub run: PathBuf,
+    /// How many samplers to add.
+    #[arg(long, default_value_t = 1)]
+    pub samplers: usize,
+    /// Meta-episodes each added sampler runs (default: the run's per-sampler share).
+    #[arg(long)]
+    pub meta_episodes: Option<u64>,
+}
+
+/// Merges `over` into `base`, table by table.
+fn merge(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+/// The defaults of the environment, then the config file, then the flags.
+pub fn resolve_config(args: &RunArgs) -> anyhow::Result<Config> {
+    let file: Option<toml::Table> = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            Some(toml::from_str(&text).map_err(|e| {
+                Error::config(format!("{} (config file)", path.display()), e.to_string())
+            })?)
+        }
+        None => None,
+    };
+    let env = match (args.env, file.as_ref().and_then(|f| f.get("env"))) {
+        (Some(env), _) => env,
+        (None, Some(v)) => v
+            .as_str()
+            .ok_or_else(|| Error::config("env", "must be a string"))?
+            .parse::<EnvKind>()?,
+        (None, None) => EnvKind::Nav2d,
+    };
+    let mut table = toml::Table::try_from(Config::for_env(env)).expect("defaults serialize");
+    if let Some(f) = file {
+        merge(&mut table, f);
+    }
+    table.insert("env".into(), toml::Value::String(env.name().into()));
+    let mut config: Config = table
+        .try_into()
+        .map_err(|e: toml::de::Error| Error::config("config file", e.message().to_string()))?;
+    if let Some(s) = args.seed {
+        config.seed = s;
+    }
+    if let Some(n) = args.samplers {
+        config.run.samplers = n;
+    }
+    if let Some(e) = args.explore {
+        config.run.explore = e;
+    }
+    if let Some(n) = args.meta_episodes {
+        config.data.meta_episodes = n;
+    }
+    if let Some(n) = args.refit_every {
+        config.run.refit_every = n;
+    }
+    config.validate()?;
+    Ok(config)
+}
+
+fn os(s: &str) -> &OsStr {
+    OsStr::new(s)
+}
+
+/// Starts sampler `id` of `run` as a child.
+fn spawn_sampler(run: &RunDir, id: u32, meta_episodes: Option<u64>) -> anyhow::Result<Proc> {
+    let id_s = id.to_string();
+    let n_s = meta_episodes.map(|n| n.to_string());
+    let mut args = vec![
+        os("sampler"),
+        os("--run"),
+        run.root().as_os_str(),
+        os("--id"),
+        os(&id_s),
+    ];
+    if let Some(n) = &n_s {
+        args.extend([os("--meta-episodes"), os(n)]);
+    }
+    let p = Proc::spawn(
+        &format!("sampler-{id}"),
+        &args,
+        &run.log_path(&format!("sampler-{id}")),
+    )?;
+    run.record_sampler_pid(id, p.pid())?;
+    Ok(p)
+}
+
+/// What the launcher shows while a run goes on.
+struct Progress {
+    bar: ProgressBar,
+    acked: u64,
+    dataset: u64,
+    model: Option<u64>,
+    score: Option<wire::ScoreReport>,
+}
+
+impl Progress {
+    fn new(expected: u64) -> Self {
+        let bar = ProgressBar::new(expected);
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} tuples ({per_sec}) {msg}",
+            )
+            .expect("template")
+            .progress_chars("=> "),
+        );
+        Progress {
+            bar,
+            acked: 0,
+            dataset: 0,
+            model: None,
+            score: None,
+        }
+    }
+
+    fn read(&mut self, acks: &ipc::Receiver, scores: &ipc::Receiver) -> anyhow::Result<()> {
+        acks.drain(|b| {
+            if let Ok(Message::Acks(t)) = wire::decode_message(b) {
+                self.acked = t.entries.iter().map(|e| e.1).sum();
+                self.dataset = t.dataset_size;
+                self.model = t.model_version;
+            }
+        })?;
+        scores.drain(|b| {
+            if let Ok(Message::Score(s)) = wire::decode_message(b) {
+                self.score = Some(s);
+            }
+        })?;
+        self.bar.set_position(self.acked);
+        let score = self
+            .score
+            .as_ref()
+            .map(|s| format!(" | v{} mean J {:.3}", s.version, s.mean_j))
+            .unwrap_or_default();
+        self.bar.set_message(format!(
+            "| dataset {} | models {}{score}",
+            self.dataset,
+            self.model.unwrap_or(0)
+        ));
+        Ok(())
+    }
+}
+
+/// `metastep run`.
+pub fn run(args: RunArgs) -> anyhow::Result<()> {
+    let config = resolve_config(&args)?;
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let run = RunDir::create(&args.out, &args.exp, &config)?;
+    write_json(&run.root().join("launcher.json"), &std::process::id())?;
+    eprintln!("metastep: run folder {}", run.root().display());
+    let started = Instant::now();
+    let result = supervise(&run, &config);
+    // Every child has been reaped by now (Proc's drop): nothing of the run is alive.
+    let removed = ipc::remove_run_files(run.run_id());
+    tracing::debug!(removed, "shared-memory files of the run removed");
+    let summary = summarize(&run, &config, started.elapsed().as_secs_f64());
+    write_json(&run.summary_path(), &summary)?;
+    result?;
+    print_summary(&run, &summary);
+    // A sampler that ended early (killed, say) costs only its unsent tuples: the run
+    // completes and says so. The learner and the evaluator must finish.
+    for p in &summary.problems {
+        eprintln!("metastep: warning: {p}");
+    }
+    if !(summary.learner.finished && summary.evaluator.finished) {
+        bail!("the run did not complete: {}", summary.problems.join("; "));
+    }
+    Ok(())
+}
+
+fn supervise(run: &RunDir, config: &Config) -> anyhow::Result<()> {
+    let bus = Bus::join(run.run_id(), "launcher")?;
+    bus.cleanup_dead_nodes();
+    let _services = bus.create_services()?;
+    let control = bus.control_sender()?;
+    let acks = bus.ack_receiver()?;
+    let scores = bus.score_receiver()?;
+    let waker = bus.waker(Role::Launcher)?;
+    let root = run.root().as_os_str();
+    let mut learner = Proc::spawn(
+        "learner",
+        &[os("learner"), os("--run"), root],
+        &run.log_path("learner"),
+    )?;
+    let mut evaluator = Proc::spawn(
+        "evaluator",
+        &[os("evaluator"), os("--run"), root],
+        &run.log_path("evaluator"),
+    )?;
+    let mut samplers = Vec::new();
+    for _ in 0..config.run.samplers {
+        let id = run.claim_sampler_id()?;
+        samplers.push(spawn_sampler(run, id, None)?);
+    }
+    let per_sampler = config.run.episodes_per_sampler(config.data.meta_episodes);
+    let mut progress =
+        Progress::new(per_sampler * config.data.meta_horizon as u64 * config.run.samplers as u64);
+
+    // Phase 1: until every sampler of the run, attached ones too, has ended.
+    loop {
+        waker.wait(Duration::from_millis(200));
+        progress.read(&acks, &scores)?;
+        if bus.termination_requested() {
+            progress.bar.abandon_with_message("stopping");
+            return stop(learner, evaluator, samplers);
+        }
+        for p in [&mut learner, &mut evaluator] {
+            if let Some(status) = p.poll() {
+                progress.bar.abandon();
+                bail!(
+                    "{} ended early ({}); see {}",
+                    p.name,
+                    children::describe(status),
+                    run.log_path(&p.name).display()
+                );
+            }
+        }
+        let own_done = samplers.iter_mut().all(|p| p.poll().is_some());
+        if own_done && attached_done(run)? {
+            break;
+        }
+    }
+    for p in &mut samplers {
+        if let Some(status) = p.poll().filter(|s| !s.success()) {
+            tracing::warn!(sampler = %p.name, status = %children::describe(status), "sampler did not finish");
+        }
+    }
+    // Phase 2: the learner's last refit, then the evaluator's last score.
+    std::fs::write(run.root().join("finishing"), b"").context("marking the run as finishing")?;
+    progress.bar.set_message("final refit");
+    control.send(&wire::encode_message(&Message::Control(
+        Control::LearnerFinish,
+    )))?;
+    control.wake();
+    let status = wait_for(&mut learner, &bus, &mut progress, &acks, &scores)?;
+    if !status.success() {
+        bail!(
+            "the learner {}; see {}",
+            children::describe(status),
+            run.log_path("learner").display()
+        );
+    }
+    let learner_stats: LearnerStats = read_json(&run.stats_path(Who::Learner))?;
+    let final_version = (learner_stats.model_versions > 0).then_some(learner_stats.model_versions);
+    progress.bar.set_message("final score");
+    control.send(&wire::encode_message(&Message::Control(
+        Control::EvaluatorFinish { final_version },
+    )))?;
+    control.wake();
+    let status = wait_for(&mut evaluator, &bus, &mut progress, &acks, &scores)?;
+    progress.bar.finish_and_clear();
+    if !status.success() {
+        bail!(
+            "the evaluator {}; see {}",
+            children::describe(status),
+            run.log_path("evaluator").display()
+        );
+    }
+    Ok(())
+}
+
+/// Waits for `p` to exit, bounded, showing progress; a signal to the launcher stops it.
+fn wait_for(
+    p: &mut Proc,
+    bus: &Bus,
+    progress: &mut Progress,
+    acks: &ipc::Receiver,
+    scores: &ipc::Receiver,
+) -> anyhow::Result<std::process::ExitStatus> {
+    let waker = bus.waker(Role::Launcher)?;
+    let deadline = Instant::now() + FINISH_TIMEOUT;
+    loop {
+        if let Some(s) = p.poll() {
+            return Ok(s);
+        }
+        if bus.termination_requested() {
+            p.terminate();
+            return Ok(p.wait_or_kill(Duration::from_secs(4)));
+        }
+        if Instant::now() > deadline {
+            p.terminate();
+            p.wait_or_kill(Duration::from_secs(4));
+            bail!("{} did not finish within {:?}", p.name, FINISH_TIMEOUT);
+        }
+        waker.wait(Duration::from_millis(100));
+        progress.read(acks, scores)?;
+    }
+}
+
+/// SIGINT/SIGTERM: every child flushes and exits within a few seconds.
+fn stop(mut learner: Proc, mut evaluator: Proc, mut samplers: Vec<Proc>) -> anyhow::Result<()> {
+    for p in samplers.iter_mut().chain([&mut learner, &mut evaluator]) {
+        p.terminate();
+    }
+    for p in samplers.iter_mut().chain([&mut learner, &mut evaluator]) {
+        p.wait_or_kill(Duration::from_secs(4));
+    }
+    bail!("stopped by a signal")
+}
+
+/// Whether every sampler claimed by another process (`metastep attach`) has ended.
+fn attached_done(run: &RunDir) -> anyhow::Result<bool> {
+    for (id, pid) in run.claimed_samplers()? {
+        let stats: Option<SamplerStats> = read_json(&run.stats_path(Who::Sampler(id))).ok();
+        if stats.as_ref().is_some_and(|s| s.finished) {
+            continue;
+        }
+        match pid {
+            Some(pid) if children::alive(pid) => return Ok(false),
+            Some(_) => continue,
+            None => return Ok(false), // claimed a moment ago, not started yet
+        }
+    }
+    Ok(true)
+}
+
+fn summarize(run: &RunDir, config: &Config, wall_seconds: f64) -> Summary {
+    let mut problems = Vec::new();
+    let mut samplers = Vec::new();
+    for (id, _) in run.claimed_samplers().unwrap_or_default() {
+        match read_json::<SamplerStats>(&run.stats_path(Who::Sampler(id))) {
+            Ok(s) => {
+                if !s.finished {
+                    problems.push(format!(
+                        "sampler {id} did not finish{}",
+                        s.error
+                            .as_ref()
+                            .map(|e| format!(": {e}"))
+                            .unwrap_or_default()
+                    ));
+                }
+                samplers.push(s);
+            }
+            Err(e) => problems.push(format!("sampler {id}: no stats ({e})")),
+        }
+    }
+    let learner: LearnerStats = read_json(&run.stats_path(Who::Learner)).unwrap_or_else(|e| {
+        problems.push(format!("learner: no stats ({e})"));
+        LearnerStats::default()
+    });
+    let evaluator: EvaluatorStats =
+        read_json(&run.stats_path(Who::Evaluator)).unwrap_or_else(|e| {
+            problems.push(format!("evaluator: no stats ({e})"));
+            EvaluatorStats::default()
+        });
+    if !learner.finished {
+        problems.push("the learner did not finish".into());
+    }
+    if !evaluator.finished {
+        problems.push("the evaluator did not finish".into());
+    }
+    Summary {
+        run_id: run.run_id().to_string(),
+        env: config.env.to_string(),
+        tuples_sent: samplers.iter().map(|s| s.tuples_sent).sum(),
+        tuples_acked: samplers.iter().map(|s| s.tuples_acked).sum(),
+        samplers,
+        learner,
+        evaluator,
+        wall_seconds,
+        problems,
+    }
+}
+
+fn print_summary(run: &RunDir, s: &Summary) {
+    println!(
+        "run {} ({}) in {:.1} s",
+        run.root().display(),
+        s.env,
+        s.wall_seconds
+    );
+    println!(
+        "  tuples: {} sent, {} acknowledged, {} accepted ({} duplicates, {} rejected)",
+        s.tuples_sent,
+        s.tuples_acked,
+        s.learner.tuples_accepted,
+        s.learner.duplicates,
+        s.learner.rejected.values().sum::<u64>()
+    );
+    println!(
+        "  learner: {} refits, {} model versions, last model {} bytes",
+        s.learner.refits, s.learner.model_versions, s.learner.model_bytes
+    );
+    if let Some(l) = &s.evaluator.latest {
+        println!(
+            "  evaluator: {} versions scored; v{}: mean J {:.3}, final J {:.3}",
+            s.evaluator.versions_scored, l.version, l.mean_j, l.final_j
+        );
+    }
+    println!("  scores: {}", run.scores_csv().display());
+}
+
+/// `metastep attach`.
+pub fn attach(args: AttachArgs) -> anyhow::Result<()> {
+    let run = RunDir::open(&args.run)?;
+    let launcher: Option<u32> = read_json(&run.root().join("launcher.json")).ok();
+    if run.summary_path().exists()
+        || run.root().join("finishing").exists()
+        || !launcher.is_some_and(children::alive)
+    {
+        bail!(
+            "{} is not a running job (its launcher has ended or is finishing)",
+            run.root().display()
+        );
+    }
+    let mut procs = Vec::new();
+    for _ in 0..args.samplers {
+        let id = run.claim_sampler_id()?;
+        eprintln!("metastep attach: sampler {id}");
+        procs.push(spawn_sampler(&run, id, args.meta_episodes)?);
+    }
+    let mut failed = Vec::new();
+    for p in &mut procs {
+        let status = p.wait_or_kill(FINISH_TIMEOUT);
+        if !status.success() {
+            failed.push(format!("{} {}", p.name, children::describe(status)));
+        }
+    }
+    if !failed.is_empty() {
+        bail!("{}", failed.join("; "));
+    }
+    Ok(())
+}

@@ -1,0 +1,59 @@
+//! `metastep`: runs a whole job — learner, evaluator and samplers as child processes over
+//! shared memory — adds samplers to a running job, and is each of those processes itself
+//! (`metastep sampler|learner|evaluator …`), so that one built binary is all a run needs.
+
+mod children;
+mod launch;
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+#[derive(Parser)]
+#[command(
+    name = "metastep",
+    version,
+    about = "Learn the step size of policy gradient methods by meta reinforcement learning"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run a job: the learner, the evaluator and N samplers (the default command).
+    Run(launch::RunArgs),
+    /// Launch extra samplers into a running job.
+    Attach(launch::AttachArgs),
+    /// Be a sampler process of a run.
+    Sampler(metastep_sampler::Args),
+    /// Be the learner process of a run.
+    Learner(metastep_learner::Args),
+    /// Be the evaluator process of a run.
+    Evaluator(metastep_evaluator::Args),
+}
+
+fn main() -> ExitCode {
+    metastep_common::init_logging();
+    let cli = Cli::parse();
+    // No subcommand: `metastep run` with its defaults (as `cargo run --release` does).
+    let command = cli.command.unwrap_or_else(|| {
+        Cli::parse_from(["metastep", "run"])
+            .command
+            .expect("`run` parses")
+    });
+    let (name, result) = match command {
+        Command::Run(args) => ("metastep run", launch::run(args)),
+        Command::Attach(args) => ("metastep attach", launch::attach(args)),
+        Command::Sampler(args) => ("metastep sampler", metastep_sampler::run(args)),
+        Command::Learner(args) => ("metastep learner", metastep_learner::run(args)),
+        Command::Evaluator(args) => ("metastep evaluator", metastep_evaluator::run(args)),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{name}: {e:#}");
+            ExitCode::from(metastep_common::exit_code(&e))
+        }
+    }
+}

@@ -1,0 +1,311 @@
+//! The process system end to end: the launcher, the learner, the evaluator and samplers as
+//! separate processes over shared memory, on small budgets.
+
+mod support;
+
+use metastep_common::config::Config;
+use metastep_common::fqi::FqiModel;
+use metastep_common::pipeline;
+use metastep_common::rng::{self, purpose};
+use metastep_common::run::{read_tuple_log, RunDir};
+use metastep_common::tuple::Dataset;
+use metastep_common::wire;
+use support::*;
+
+fn models_published(run: &RunDir) -> u64 {
+    summary(run).learner.model_versions
+}
+
+#[test]
+fn end_to_end_accounting_adds_up_and_the_processes_carry_the_method() {
+    let base = scratch("e2e");
+    let config_path = write_config(&base, 10, "[run]\nrefit_every = 150");
+    let mut launch = Launch::start(
+        &base,
+        &[
+            "--config",
+            config_path.to_str().unwrap(),
+            "--meta-episodes",
+            "60",
+            "--seed",
+            "7",
+        ],
+    );
+    let run = launch.run_dir();
+    let status = launch.wait();
+    assert!(status.success(), "launcher failed: {}", launch.log());
+
+    let s = summary(&run);
+    assert_eq!(s.samplers.len(), 2);
+    assert!(
+        s.samplers
+            .iter()
+            .all(|x| x.finished && x.tuples_sent == 30 * 5),
+        "{:?}",
+        s.samplers
+    );
+    assert_eq!(s.learner.tuples_accepted, s.tuples_acked);
+    assert_eq!(s.tuples_acked, s.tuples_sent);
+    assert_eq!(s.tuples_sent, 300);
+    assert!(s.learner.rejected.is_empty());
+    assert!(s.evaluator.versions_scored >= 1);
+    assert!(s.problems.is_empty(), "{:?}", s.problems);
+    for f in [
+        "config.toml",
+        "tuples.log",
+        "scores.csv",
+        "summary.json",
+        "logs/learner.log",
+        "logs/evaluator.log",
+        "logs/sampler-0.log",
+    ] {
+        assert!(run.root().join(f).exists(), "{f} missing");
+    }
+    let config: Config = run.config().unwrap();
+
+    // Every sampler's tuples are exactly those of the in-process Phase 1 for that sampler.
+    let logged = read_tuple_log(&run.tuple_log()).unwrap();
+    assert_eq!(logged.torn_tail_at, None);
+    assert_eq!(logged.tuples.len(), 300);
+    for id in 0..2 {
+        let mut from_log: Vec<_> = logged
+            .tuples
+            .iter()
+            .filter(|t| t.provenance.sampler_id == id)
+            .cloned()
+            .collect();
+        from_log.sort_by_key(|t| t.provenance.seq);
+        let expected = pipeline::generate(&config, id, 0..30);
+        assert_eq!(from_log, expected.tuples, "sampler {id}");
+    }
+
+    // The final model is the in-process fit on the logged tuples, bit for bit.
+    let last = s.learner.model_versions;
+    let blob = wire::decode_model(&std::fs::read(run.model_path(last)).unwrap()).unwrap();
+    assert_eq!(blob.version, last);
+    assert_eq!(blob.dataset_size, 300);
+    let data = Dataset::from_tuples(&logged.tuples).unwrap().canonical();
+    let seed = rng::derive_seed(config.seed, &[purpose::MODEL, last]);
+    let refit = FqiModel::fit(
+        &data,
+        &config.fqi,
+        (config.meta.h_min, config.meta.h_max),
+        seed,
+    )
+    .unwrap();
+    assert!(
+        refit == blob.model,
+        "the learner's final model differs from an in-process fit"
+    );
+
+    // The evaluator scored the final version; the baselines are there once each.
+    let scores = std::fs::read_to_string(run.scores_csv()).unwrap();
+    assert!(
+        scores
+            .lines()
+            .any(|l| l.starts_with(&format!("fqi,{last},300,"))),
+        "{scores}"
+    );
+    assert_eq!(
+        scores.lines().filter(|l| l.starts_with("fixed(")).count(),
+        config.eval.fixed_alphas.len()
+    );
+    assert_eq!(s.evaluator.latest.as_ref().unwrap().version, last);
+    assert_no_leftovers(&run);
+}
+
+#[test]
+fn an_attached_sampler_contributes_and_the_totals_still_add_up() {
+    let base = scratch("attach");
+    // Heavy batches keep the launcher's samplers busy for seconds: the job is still running
+    // when the sampler is attached.
+    let config_path = write_config(&base, 150, "[run]\nrefit_every = 100000");
+    let mut launch = Launch::start(
+        &base,
+        &[
+            "--config",
+            config_path.to_str().unwrap(),
+            "--meta-episodes",
+            "6000",
+        ],
+    );
+    let run = launch.run_dir();
+    // Attach once the job is flowing.
+    wait_until("the first acknowledged tuples", || {
+        sampler_stats(&run, 0).filter(|s| s.tuples_acked > 0)
+    });
+    let attach = metastep()
+        .args([
+            "attach",
+            "--run",
+            run.root().to_str().unwrap(),
+            "--samplers",
+            "1",
+            "--meta-episodes",
+            "20",
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        attach.status.success(),
+        "attach failed: {}",
+        String::from_utf8_lossy(&attach.stderr)
+    );
+    let status = launch.wait();
+    assert!(status.success(), "launcher failed: {}", launch.log());
+
+    let s = summary(&run);
+    assert_eq!(s.samplers.len(), 3, "{:?}", s.samplers);
+    let attached = s
+        .samplers
+        .iter()
+        .find(|x| x.id == 2)
+        .expect("the attached sampler is in the summary");
+    assert_eq!(attached.tuples_sent, 20 * 5);
+    assert_eq!(attached.tuples_acked, 20 * 5);
+    assert_eq!(s.learner.accepted_by_sampler.get(&2), Some(&100));
+    assert_eq!(s.learner.tuples_accepted, s.tuples_acked);
+    assert_eq!(s.tuples_acked, s.tuples_sent);
+    assert!(models_published(&run) >= 1);
+    assert_no_leftovers(&run);
+}
+
+#[test]
+fn a_killed_sampler_loses_nothing_it_had_acknowledged() {
+    let base = scratch("kill");
+    // Heavy batches keep sampler 0 busy for seconds after its first acknowledgement.
+    let config_path = write_config(&base, 150, "[run]\nrefit_every = 100000");
+    let mut launch = Launch::start(
+        &base,
+        &[
+            "--config",
+            config_path.to_str().unwrap(),
+            "--meta-episodes",
+            "6000",
+        ],
+    );
+    let run = launch.run_dir();
+    let pid = wait_until("sampler 0 to have acknowledged tuples", || {
+        let acked = sampler_stats(&run, 0)?.tuples_acked;
+        let claims = run.claimed_samplers().ok()?;
+        (acked > 0)
+            .then(|| claims.iter().find(|c| c.0 == 0).and_then(|c| c.1))
+            .flatten()
+    });
+    // SAFETY: signalling the sampler the launcher started (its pid from the claim file).
+    assert_eq!(unsafe { libc::kill(pid as libc::pid_t, libc::SIGKILL) }, 0);
+    let status = launch.wait();
+    assert!(
+        status.success(),
+        "the run must complete without the sampler: {}",
+        launch.log()
+    );
+
+    let s = summary(&run);
+    let killed = s.samplers.iter().find(|x| x.id == 0).unwrap();
+    assert!(!killed.finished);
+    assert!(
+        s.problems.iter().any(|p| p.contains("sampler 0")),
+        "{:?}",
+        s.problems
+    );
+    // Everything sampler 0 had acknowledged (as of its last stats) is in the log.
+    let logged = read_tuple_log(&run.tuple_log()).unwrap();
+    let mut seqs: Vec<u64> = logged
+        .tuples
+        .iter()
+        .filter(|t| t.provenance.sampler_id == 0)
+        .map(|t| t.provenance.seq)
+        .collect();
+    seqs.sort_unstable();
+    assert!(seqs.len() as u64 >= killed.tuples_acked);
+    assert!(seqs
+        .iter()
+        .take(killed.tuples_acked as usize)
+        .enumerate()
+        .all(|(i, &q)| q == i as u64));
+    assert_eq!(
+        s.learner.accepted_by_sampler.get(&0).copied().unwrap_or(0),
+        seqs.len() as u64
+    );
+    // The other sampler is unaffected.
+    let other = s.samplers.iter().find(|x| x.id == 1).unwrap();
+    assert!(other.finished && other.tuples_acked == other.tuples_sent);
+    assert_eq!(s.learner.tuples_accepted, logged.tuples.len() as u64);
+    assert_no_leftovers(&run);
+}
+
+#[test]
+fn a_model_reaches_the_evaluator_and_the_samplers_with_the_same_version() {
+    let base = scratch("models");
+    let config_path = write_config(
+        &base,
+        10,
+        "[run]\nrefit_every = 200\nexplore = \"epsilon-greedy:0.5\"",
+    );
+    let mut launch = Launch::start(
+        &base,
+        &[
+            "--config",
+            config_path.to_str().unwrap(),
+            "--meta-episodes",
+            "4000",
+            "--samplers",
+            "1",
+        ],
+    );
+    let run = launch.run_dir();
+    let status = launch.wait();
+    assert!(status.success(), "launcher failed: {}", launch.log());
+    let s = summary(&run);
+    let sampler = &s.samplers[0];
+    let v = sampler
+        .latest_model_version
+        .expect("the sampler received a model");
+    // The version the sampler holds is a published one, as the file says.
+    let blob = wire::decode_model(&std::fs::read(run.model_path(v)).unwrap()).unwrap();
+    assert_eq!(blob.version, v);
+    // The sampler chose steps with it: tuples record that version.
+    let logged = read_tuple_log(&run.tuple_log()).unwrap();
+    assert!(logged
+        .tuples
+        .iter()
+        .any(|t| t.provenance.model_version == Some(v)));
+    assert!(logged
+        .tuples
+        .iter()
+        .all(|t| t.provenance.model_version <= Some(s.learner.model_versions)));
+    // The evaluator scored versions of the same numbering, the last one included.
+    let scores = std::fs::read_to_string(run.scores_csv()).unwrap();
+    let scored: Vec<u64> = scores
+        .lines()
+        .filter_map(|l| l.strip_prefix("fqi,")?.split(',').next()?.parse().ok())
+        .collect();
+    assert!(scored.contains(&s.learner.model_versions), "{scored:?}");
+    assert!(scored
+        .iter()
+        .all(|&x| x >= 1 && x <= s.learner.model_versions));
+    assert_eq!(s.learner.tuples_accepted, s.tuples_sent);
+    assert_no_leftovers(&run);
+}
+
+#[test]
+fn invalid_config_exits_2_naming_the_field() {
+    let base = scratch("badconfig");
+    let config_path = write_config(&base, 10, "[meta]\nh_min = 3.0\nh_max = 1.0");
+    let out = metastep()
+        .args(["run", "--config", config_path.to_str().unwrap(), "--out"])
+        .arg(base.join("runs"))
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("meta.h_max"), "{err}");
+    let out = metastep().args(["run", "--env", "pong"]).output().unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("pong"));
+    assert!(
+        !base.join("runs").exists(),
+        "nothing is created for an invalid config"
+    );
+}

@@ -1,0 +1,147 @@
+//! Helpers for the multi-process tests: a launcher in its own process group that is always
+//! killed and reaped, waits on real events with generous bounds, and per-run cleanup checks.
+
+#![allow(dead_code)] // each test file uses a part of this module
+
+use metastep_common::ipc;
+use metastep_common::run::{read_json, RunDir, SamplerStats, Summary, Who};
+use std::os::unix::process::CommandExt;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+/// Generous bound for anything a test waits on (2 busy cores, debug build).
+pub const PATIENCE: Duration = Duration::from_secs(240);
+
+/// The launcher binary of this package.
+pub fn metastep() -> Command {
+    Command::new(env!("CARGO_BIN_EXE_metastep"))
+}
+
+/// A folder of its own for one test.
+pub fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("metastep-test-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// A small Nav2D configuration for tests: `batch_size` trajectories per batch (which sets
+/// how long a sampler works per tuple) and `extra` TOML sections appended.
+pub fn write_config(dir: &Path, batch_size: usize, extra: &str) -> PathBuf {
+    let path = dir.join("test.toml");
+    let text = format!(
+        "env = \"nav2d\"\n\
+         [npg]\nbatch_size = {batch_size}\n\
+         [data]\nmeta_horizon = 5\n\
+         [fqi]\niterations = 2\n[fqi.trees]\nn_trees = 8\n\
+         [eval]\ncontexts = 4\nmeta_horizon = 5\n\
+         {extra}\n"
+    );
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+/// Polls `f` until it is `Some`, up to [`PATIENCE`]; the condition is a real event (a file
+/// the processes write, a process state), the poll interval only bounds the latency.
+pub fn wait_until<T>(what: &str, mut f: impl FnMut() -> Option<T>) -> T {
+    let deadline = Instant::now() + PATIENCE;
+    loop {
+        if let Some(v) = f() {
+            return v;
+        }
+        assert!(Instant::now() < deadline, "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(25));
+    }
+}
+
+/// A running `metastep run`, in its own process group: dropping it kills the whole group
+/// (launcher and children) and removes the run's shared-memory files, also when a test fails.
+pub struct Launch {
+    child: Child,
+    pub base: PathBuf,
+    status: Option<ExitStatus>,
+}
+
+impl Launch {
+    pub fn start(base: &Path, args: &[&str]) -> Launch {
+        let child = metastep()
+            .arg("run")
+            .args(args)
+            .arg("--out")
+            .arg(base.join("runs"))
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(std::fs::File::create(base.join("launcher.log")).unwrap())
+            .process_group(0)
+            .spawn()
+            .expect("start metastep run");
+        Launch {
+            child,
+            base: base.to_path_buf(),
+            status: None,
+        }
+    }
+
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
+    /// The run folder, once the launcher has made it.
+    pub fn run_dir(&self) -> RunDir {
+        let runs = self.base.join("runs");
+        wait_until("the run folder", || {
+            let entry = std::fs::read_dir(&runs).ok()?.flatten().next()?;
+            RunDir::open(&entry.path()).ok()
+        })
+    }
+
+    /// Waits for the launcher to exit (bounded).
+    pub fn wait(&mut self) -> ExitStatus {
+        if let Some(s) = self.status {
+            return s;
+        }
+        let status = wait_until("the launcher to exit", || self.child.try_wait().unwrap());
+        self.status = Some(status);
+        status
+    }
+
+    pub fn log(&self) -> String {
+        std::fs::read_to_string(self.base.join("launcher.log")).unwrap_or_default()
+    }
+}
+
+impl Drop for Launch {
+    fn drop(&mut self) {
+        // SAFETY: killpg on the group we created for the launcher.
+        unsafe {
+            libc::killpg(self.child.id() as libc::pid_t, libc::SIGKILL);
+        }
+        let _ = self.child.wait();
+        // After a failure the run may not have cleaned up after itself: remove what it left.
+        if std::thread::panicking() {
+            let entry = std::fs::read_dir(self.base.join("runs"))
+                .ok()
+                .and_then(|mut d| d.next());
+            if let Some(Ok(run)) = entry.map(|e| RunDir::open(&e.unwrap().path())) {
+                ipc::remove_run_files(run.run_id());
+            }
+        }
+    }
+}
+
+/// The summary of a finished run.
+pub fn summary(run: &RunDir) -> Summary {
+    read_json(&run.summary_path()).expect("summary.json")
+}
+
+/// A sampler's stats file.
+pub fn sampler_stats(run: &RunDir, id: u32) -> Option<SamplerStats> {
+    read_json(&run.stats_path(Who::Sampler(id))).ok()
+}
+
+/// Asserts that nothing of the run's prefix is left in /dev/shm or iceoryx2's directory.
+pub fn assert_no_leftovers(run: &RunDir) {
+    let left = ipc::leftover_files(run.run_id());
+    assert!(left.is_empty(), "files of the run left behind: {left:?}");
+}
