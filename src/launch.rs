@@ -229,6 +229,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let summary = summarize(&run, &config, started.elapsed().as_secs_f64());
     write_json(&run.summary_path(), &summary)?;
     result?;
+    metastep_common::report::write_report(&run)?;
     print_summary(&run, &summary);
     // A sampler that ended early (killed, say) costs only its unsent tuples: the run
     // completes and says so. The learner and the evaluator must finish.
@@ -460,7 +461,7 @@ fn print_summary(run: &RunDir, s: &Summary) {
             s.evaluator.versions_scored, l.version, l.mean_j, l.final_j
         );
     }
-    println!("  scores: {}", run.scores_csv().display());
+    println!("  report: {}", run.root().join("report.md").display());
 }
 
 /// `metastep attach`.
@@ -492,5 +493,21 @@ pub fn attach(args: AttachArgs) -> anyhow::Result<()> {
     if !failed.is_empty() {
         bail!("{}", failed.join("; "));
     }
+    Ok(())
+}
+
+/// `metastep report`.
+#[derive(Debug, Clone, Args)]
+pub struct ReportArgs {
+    /// The run folder.
+    #[arg(long)]
+    pub run: PathBuf,
+}
+
+/// `metastep report`: rebuilds `report.md` from the run's CSV and summary.
+pub fn report(args: ReportArgs) -> anyhow::Result<()> {
+    let run = RunDir::open(&args.run)?;
+    metastep_common::report::write_report(&run)?;
+    println!("{}", run.root().join("report.md").display());
     Ok(())
 }

@@ -25,6 +25,8 @@ enum Command {
     Run(launch::RunArgs),
     /// Launch extra samplers into a running job.
     Attach(launch::AttachArgs),
+    /// Rebuild a run's report.md from its scores.csv and summary.json.
+    Report(launch::ReportArgs),
     /// Be a sampler process of a run.
     Sampler(metastep_sampler::Args),
     /// Be the learner process of a run.
@@ -45,6 +47,7 @@ fn main() -> ExitCode {
     let (name, result) = match command {
         Command::Run(args) => ("metastep run", launch::run(args)),
         Command::Attach(args) => ("metastep attach", launch::attach(args)),
+        Command::Report(args) => ("metastep report", launch::report(args)),
         Command::Sampler(args) => ("metastep sampler", metastep_sampler::run(args)),
         Command::Learner(args) => ("metastep learner", metastep_learner::run(args)),
         Command::Evaluator(args) => ("metastep evaluator", metastep_evaluator::run(args)),

@@ -111,6 +111,11 @@ fn end_to_end_accounting_adds_up_and_the_processes_carry_the_method() {
         config.eval.fixed_alphas.len()
     );
     assert_eq!(s.evaluator.latest.as_ref().unwrap().version, last);
+    let report = std::fs::read_to_string(run.root().join("report.md")).unwrap();
+    assert!(
+        report.contains(&format!("FQI greedy, model v{last}")) && report.contains("(best fixed)"),
+        "{report}"
+    );
     assert_no_leftovers(&run);
 }
 

@@ -45,6 +45,7 @@ pub mod matrix;
 pub mod npg;
 pub mod pipeline;
 pub mod policy;
+pub mod report;
 pub mod rng;
 pub mod run;
 pub mod sampler;
