@@ -2,6 +2,7 @@
 //! and always reaped — on success, on error, and when the launcher unwinds.
 
 use anyhow::Context;
+use std::os::unix::process::CommandExt;
 use std::path::Path;
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -18,9 +19,24 @@ impl Proc {
     /// Spawns `metastep <args>` with standard error into `log`.
     pub fn spawn(name: &str, args: &[&std::ffi::OsStr], log: &Path) -> anyhow::Result<Proc> {
         let exe = std::env::current_exe().context("locating the metastep binary")?;
-        let log_file =
-            std::fs::File::create(log).with_context(|| format!("creating {}", log.display()))?;
-        let child = Command::new(exe)
+        // Appended to: a restarted process continues the log of the one before it.
+        let log_file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(log)
+            .with_context(|| format!("opening {}", log.display()))?;
+        let mut command = Command::new(exe);
+        // SAFETY: prctl is async-signal-safe; it runs in the child between fork and exec.
+        // The child gets SIGTERM when the launcher dies, even of a SIGKILL: no orphans.
+        unsafe {
+            command.pre_exec(|| {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                Ok(())
+            });
+        }
+        let child = command
             .args(args)
             .stdin(Stdio::null())
             .stdout(Stdio::null())

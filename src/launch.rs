@@ -186,14 +186,14 @@ impl Progress {
     }
 
     fn read(&mut self, acks: &ipc::Receiver, scores: &ipc::Receiver) -> anyhow::Result<()> {
-        acks.drain(|b| {
+        acks.drain(|b, _| {
             if let Ok(Message::Acks(t)) = wire::decode_message(b) {
                 self.acked = t.entries.iter().map(|e| e.1).sum();
                 self.dataset = t.dataset_size;
                 self.model = t.model_version;
             }
         })?;
-        scores.drain(|b| {
+        scores.drain(|b, _| {
             if let Ok(Message::Score(s)) = wire::decode_message(b) {
                 self.score = Some(s);
             }
@@ -250,17 +250,8 @@ fn supervise(run: &RunDir, config: &Config) -> anyhow::Result<()> {
     let acks = bus.ack_receiver()?;
     let scores = bus.score_receiver()?;
     let waker = bus.waker(Role::Launcher)?;
-    let root = run.root().as_os_str();
-    let mut learner = Proc::spawn(
-        "learner",
-        &[os("learner"), os("--run"), root],
-        &run.log_path("learner"),
-    )?;
-    let mut evaluator = Proc::spawn(
-        "evaluator",
-        &[os("evaluator"), os("--run"), root],
-        &run.log_path("evaluator"),
-    )?;
+    let mut learner = Supervised::start(run, "learner")?;
+    let mut evaluator = Supervised::start(run, "evaluator")?;
     let mut samplers = Vec::new();
     for _ in 0..config.run.samplers {
         let id = run.claim_sampler_id()?;
@@ -276,19 +267,10 @@ fn supervise(run: &RunDir, config: &Config) -> anyhow::Result<()> {
         progress.read(&acks, &scores)?;
         if bus.termination_requested() {
             progress.bar.abandon_with_message("stopping");
-            return stop(learner, evaluator, samplers);
+            return stop(learner.proc, evaluator.proc, samplers);
         }
-        for p in [&mut learner, &mut evaluator] {
-            if let Some(status) = p.poll() {
-                progress.bar.abandon();
-                bail!(
-                    "{} ended early ({}); see {}",
-                    p.name,
-                    children::describe(status),
-                    run.log_path(&p.name).display()
-                );
-            }
-        }
+        learner.keep_alive(run)?;
+        evaluator.keep_alive(run)?;
         let own_done = samplers.iter_mut().all(|p| p.poll().is_some());
         if own_done && attached_done(run)? {
             break;
@@ -306,7 +288,7 @@ fn supervise(run: &RunDir, config: &Config) -> anyhow::Result<()> {
         Control::LearnerFinish,
     )))?;
     control.wake();
-    let status = wait_for(&mut learner, &bus, &mut progress, &acks, &scores)?;
+    let status = wait_for(&mut learner, run, &bus, &mut progress, &acks, &scores)?;
     if !status.success() {
         bail!(
             "the learner {}; see {}",
@@ -321,7 +303,7 @@ fn supervise(run: &RunDir, config: &Config) -> anyhow::Result<()> {
         Control::EvaluatorFinish { final_version },
     )))?;
     control.wake();
-    let status = wait_for(&mut evaluator, &bus, &mut progress, &acks, &scores)?;
+    let status = wait_for(&mut evaluator, run, &bus, &mut progress, &acks, &scores)?;
     progress.bar.finish_and_clear();
     if !status.success() {
         bail!(
@@ -335,7 +317,8 @@ fn supervise(run: &RunDir, config: &Config) -> anyhow::Result<()> {
 
 /// Waits for `p` to exit, bounded, showing progress; a signal to the launcher stops it.
 fn wait_for(
-    p: &mut Proc,
+    p: &mut Supervised,
+    run: &RunDir,
     bus: &Bus,
     progress: &mut Progress,
     acks: &ipc::Receiver,
@@ -344,20 +327,72 @@ fn wait_for(
     let waker = bus.waker(Role::Launcher)?;
     let deadline = Instant::now() + FINISH_TIMEOUT;
     loop {
-        if let Some(s) = p.poll() {
-            return Ok(s);
+        match p.proc.poll() {
+            Some(s) if s.success() || p.restarts >= MAX_RESTARTS => return Ok(s),
+            // It died finishing: a new one reads the finish request from the history.
+            Some(_) => p.keep_alive(run)?,
+            None => {}
         }
         if bus.termination_requested() {
-            p.terminate();
-            return Ok(p.wait_or_kill(Duration::from_secs(4)));
+            p.proc.terminate();
+            return Ok(p.proc.wait_or_kill(Duration::from_secs(4)));
         }
         if Instant::now() > deadline {
-            p.terminate();
-            p.wait_or_kill(Duration::from_secs(4));
-            bail!("{} did not finish within {:?}", p.name, FINISH_TIMEOUT);
+            p.proc.terminate();
+            p.proc.wait_or_kill(Duration::from_secs(4));
+            bail!("{} did not finish within {:?}", p.role, FINISH_TIMEOUT);
         }
         waker.wait(Duration::from_millis(100));
         progress.read(acks, scores)?;
+    }
+}
+
+/// Times the learner or the evaluator is started again after it died, before the run fails.
+const MAX_RESTARTS: u32 = 3;
+
+/// The learner or the evaluator, started again when it dies (a bounded number of times):
+/// the learner resumes from the tuple log, the evaluator continues its scores.
+struct Supervised {
+    proc: Proc,
+    role: &'static str,
+    restarts: u32,
+}
+
+impl Supervised {
+    fn spawn(run: &RunDir, role: &'static str) -> anyhow::Result<Proc> {
+        Proc::spawn(
+            role,
+            &[os(role), os("--run"), run.root().as_os_str()],
+            &run.log_path(role),
+        )
+    }
+
+    fn start(run: &RunDir, role: &'static str) -> anyhow::Result<Self> {
+        Ok(Supervised {
+            proc: Self::spawn(run, role)?,
+            role,
+            restarts: 0,
+        })
+    }
+
+    /// Starts it again if it has ended; fails the run after [`MAX_RESTARTS`].
+    fn keep_alive(&mut self, run: &RunDir) -> anyhow::Result<()> {
+        let Some(status) = self.proc.poll() else {
+            return Ok(());
+        };
+        if self.restarts >= MAX_RESTARTS {
+            bail!(
+                "the {} ended ({}) and was restarted {} times already; see {}",
+                self.role,
+                children::describe(status),
+                self.restarts,
+                run.log_path(self.role).display()
+            );
+        }
+        tracing::warn!(role = self.role, status = %children::describe(status), "restarting");
+        self.restarts += 1;
+        self.proc = Self::spawn(run, self.role)?;
+        Ok(())
     }
 }
 

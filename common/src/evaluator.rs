@@ -5,7 +5,7 @@
 use crate::config::Config;
 use crate::ipc::{Bus, Receiver, Role, Sender, Waker};
 use crate::pipeline::{self, Curve};
-use crate::run::{write_json, EvaluatorStats, RunDir, Who};
+use crate::run::{read_json, write_json, EvaluatorStats, RunDir, Who};
 use crate::schedule::{Decreasing, Fixed, Greedy, StepSizeRule};
 use crate::wire::{self, Control, Message, ModelBlob, ScoreReport};
 use crate::{Error, Result};
@@ -42,8 +42,27 @@ pub fn run_evaluator(run: &RunDir) -> Result<EvaluatorStats> {
     let config = run.config()?;
     let _span = tracing::info_span!("evaluator").entered();
     let bus = Bus::join(run.run_id(), "evaluator")?;
+    // A restarted evaluator continues the CSV and the counters of the one before it.
     let path = run.scores_csv();
-    let file = std::fs::File::create(&path).map_err(|source| Error::Io { path, source })?;
+    // The header and one row per baseline come first: a CSV shorter than that is redone.
+    let baseline_rows = config.eval.fixed_alphas.len() + 1;
+    let lines = std::fs::read_to_string(&path)
+        .map(|t| t.lines().count())
+        .unwrap_or(0);
+    let fresh = lines < 1 + baseline_rows;
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .write(true)
+        .append(!fresh)
+        .truncate(fresh)
+        .open(&path)
+        .map_err(|source| Error::Io { path, source })?;
+    let mut stats: EvaluatorStats = read_json(&run.stats_path(Who::Evaluator)).unwrap_or_default();
+    if lines > 0 {
+        stats.restarts += 1;
+        stats.finished = false;
+    }
+    let last_version = stats.latest.as_ref().map(|l| l.version);
     let mut e = Evaluator {
         run,
         config: &config,
@@ -53,11 +72,11 @@ pub fn run_evaluator(run: &RunDir) -> Result<EvaluatorStats> {
         waker: bus.waker(Role::Evaluator)?,
         bus,
         csv: std::io::BufWriter::new(file),
-        stats: EvaluatorStats::default(),
-        last_version: None,
+        stats,
+        last_version,
         started: Instant::now(),
     };
-    let outcome = e.baselines().and_then(|()| e.serve());
+    let outcome = if fresh { e.baselines() } else { Ok(()) }.and_then(|()| e.serve());
     if let Err(err) = &outcome {
         tracing::error!(%err, "evaluator stopped");
     }
@@ -130,7 +149,7 @@ impl Evaluator<'_> {
             if self.bus.termination_requested() {
                 return Err(Error::Stopped);
             }
-            self.control.drain(|bytes| {
+            self.control.drain(|bytes, _| {
                 if let Ok(Message::Control(Control::EvaluatorFinish { final_version: v })) =
                     wire::decode_message(bytes)
                 {
@@ -140,23 +159,40 @@ impl Evaluator<'_> {
             let mut newest: Option<ModelBlob> = None;
             let mut skipped = 0;
             let last = self.last_version;
-            self.models.drain(|bytes| match wire::decode_model(bytes) {
-                Ok(b) if Some(b.version) > last => {
-                    if newest.replace(b).is_some() {
-                        skipped += 1;
+            self.models
+                .drain(|bytes, _| match wire::decode_model(bytes) {
+                    Ok(b) if Some(b.version) > last => {
+                        if newest.replace(b).is_some() {
+                            skipped += 1;
+                        }
                     }
-                }
-                Ok(_) => {}
-                Err(err) => tracing::warn!(%err, "undecodable model"),
-            })?;
+                    Ok(_) => {}
+                    Err(err) => tracing::warn!(%err, "undecodable model"),
+                })?;
             self.stats.versions_skipped += skipped;
             if let Some(blob) = newest {
                 self.score(blob)?;
             }
             if let Some(v) = final_version {
-                if v <= self.last_version {
-                    return Ok(());
+                if v > self.last_version {
+                    // The learner has exited, and iceoryx2 loses a sample whose publisher
+                    // reallocated its segment and ended before we mapped it: the final
+                    // model is read from the run folder instead (written before it was sent).
+                    let version = v.expect("greater than some version");
+                    tracing::info!(version, "final model read from the run folder");
+                    let path = self.run.model_path(version);
+                    let bytes = std::fs::read(&path).map_err(|source| Error::Io {
+                        path: path.clone(),
+                        source,
+                    })?;
+                    let blob = wire::decode_model(&bytes).map_err(|e| Error::Parse {
+                        path,
+                        line: 0,
+                        message: e.to_string(),
+                    })?;
+                    self.score(blob)?;
                 }
+                return Ok(());
             }
         }
     }

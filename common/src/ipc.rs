@@ -506,15 +506,29 @@ impl Sender {
     }
 }
 
+/// The publisher a message came from: what a rejected payload is counted against.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub struct Source(u128);
+
+impl std::fmt::Display for Source {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "publisher-{:032x}", self.0)
+    }
+}
+
 /// Reads byte messages.
 pub struct Receiver(Subscriber<Svc, [u8], ()>);
 
 impl Receiver {
-    /// Calls `f` on every waiting message; returns how many there were.
-    pub fn drain(&self, mut f: impl FnMut(&[u8])) -> Result<usize, IpcError> {
+    /// Calls `f` on every waiting message with its source (the sending publisher's id);
+    /// returns how many there were.
+    pub fn drain(&self, mut f: impl FnMut(&[u8], Source)) -> Result<usize, IpcError> {
         let mut n = 0;
         while let Some(sample) = ipc_try!(self.0.receive(), "receive") {
-            f(sample.payload());
+            f(
+                sample.payload(),
+                Source(sample.header().publisher_id().value()),
+            );
             n += 1;
         }
         Ok(n)

@@ -9,7 +9,9 @@ use crate::config::Config;
 use crate::fqi::FqiModel;
 use crate::ipc::{Bus, Receiver, Role, Sender, Waker};
 use crate::rng::{self, purpose};
-use crate::run::{write_atomic, write_json, LearnerStats, RunDir, TupleLog, Who};
+use crate::run::{
+    read_json, read_tuple_log, write_atomic, write_json, LearnerStats, RunDir, TupleLog, Who,
+};
 use crate::tuple::Dataset;
 use crate::wire::{self, AckTable, Control, Message, ModelBlob};
 use crate::{Error, Result};
@@ -23,6 +25,8 @@ const ACK_EVERY: Duration = Duration::from_millis(250);
 const CLEANUP_EVERY: Duration = Duration::from_secs(2);
 /// Stats are written at least this often.
 const STATS_EVERY: Duration = Duration::from_secs(1);
+/// At most one log line about rejected payloads this often.
+const REJECT_LOG_EVERY: Duration = Duration::from_secs(1);
 
 /// What the learner knows of one sampler's sequence.
 #[derive(Debug, Default)]
@@ -69,6 +73,7 @@ struct Learner<'a> {
     last_fit_size: usize,
     finishing: bool,
     started: Instant,
+    last_reject_log: Option<Instant>,
 }
 
 /// Runs the learner of `run` until the launcher asks it to finish (then it refits once more
@@ -101,7 +106,9 @@ pub fn run_learner(run: &RunDir) -> Result<LearnerStats> {
         last_fit_size: 0,
         finishing: false,
         started: Instant::now(),
+        last_reject_log: None,
     };
+    l.resume()?;
     let outcome = l.serve();
     if let Err(e) = &outcome {
         tracing::error!(%e, "learner stopped");
@@ -113,6 +120,68 @@ pub fn run_learner(run: &RunDir) -> Result<LearnerStats> {
 }
 
 impl Learner<'_> {
+    /// Picks up where a previous learner of the run stopped: the dataset from the tuple log
+    /// (a torn last record is cut off and counted), the counters from its stats, the model
+    /// versions from `models/`.
+    fn resume(&mut self) -> Result<()> {
+        let path = self.run.tuple_log();
+        let contents = read_tuple_log(&path)?;
+        if let Some(at) = contents.torn_tail_at {
+            tracing::warn!(offset = at, "torn last record of the tuple log dropped");
+            let f = std::fs::OpenOptions::new()
+                .write(true)
+                .open(&path)
+                .map_err(|source| Error::Io {
+                    path: path.clone(),
+                    source,
+                })?;
+            f.set_len(at).map_err(|source| Error::Io {
+                path: path.clone(),
+                source,
+            })?;
+        }
+        let previous: Option<LearnerStats> = read_json(&self.run.stats_path(Who::Learner)).ok();
+        if previous.is_none() && contents.tuples.is_empty() {
+            return Ok(());
+        }
+        let mut stats = previous.unwrap_or_default();
+        stats.restarts += 1;
+        stats.torn_records_dropped += u64::from(contents.torn_tail_at.is_some());
+        stats.tuples_accepted = 0;
+        stats.accepted_by_sampler.clear();
+        stats.finished = false;
+        for t in &contents.tuples {
+            let p = t.provenance;
+            if self.dataset.push(t).is_err()
+                || !self.seqs.entry(p.sampler_id).or_default().accept(p.seq)
+            {
+                return Err(Error::Parse {
+                    path: path.clone(),
+                    line: 0,
+                    message: format!(
+                        "tuple of sampler {} seq {} cannot be in this run's log",
+                        p.sampler_id, p.seq
+                    ),
+                });
+            }
+            *stats.accepted_by_sampler.entry(p.sampler_id).or_default() += 1;
+            stats.tuples_accepted += 1;
+        }
+        if stats.model_versions > 0 {
+            let bytes =
+                std::fs::read(self.run.model_path(stats.model_versions)).unwrap_or_default();
+            self.last_fit_size = wire::model_header(&bytes).map_or(0, |h| h.1 as usize);
+        }
+        tracing::info!(
+            tuples = stats.tuples_accepted,
+            models = stats.model_versions,
+            restarts = stats.restarts,
+            "resumed"
+        );
+        self.stats = stats;
+        Ok(())
+    }
+
     fn serve(&mut self) -> Result<()> {
         let (mut last_ack, mut last_cleanup, mut last_stats) =
             (Instant::now(), Instant::now(), Instant::now());
@@ -161,33 +230,42 @@ impl Learner<'_> {
     fn receive(&mut self) -> Result<usize> {
         let mut accepted = 0;
         let mut failure: Option<Error> = None;
-        let (dataset, seqs, stats, log, dim) = (
+        let (dataset, seqs, stats, log, dim, warned) = (
             &mut self.dataset,
             &mut self.seqs,
             &mut self.stats,
             &mut self.log,
             self.meta_state_dim,
+            &mut self.last_reject_log,
         );
-        self.tuples.drain(|bytes| {
+        let mut reject = |kind: &str,
+                          source: crate::ipc::Source,
+                          detail: &dyn std::fmt::Display| {
+            *stats.rejected.entry(kind.into()).or_default() += 1;
+            *stats
+                .rejected_by_source
+                .entry(source.to_string())
+                .or_default() += 1;
+            // Rate-limited: a flood of garbage must not become a flood of log lines.
+            if warned.is_none_or(|t: Instant| t.elapsed() >= REJECT_LOG_EVERY) {
+                *warned = Some(Instant::now());
+                tracing::warn!(kind, %source, %detail, total = stats.rejected.values().sum::<u64>(), "rejected payload");
+            }
+        };
+        self.tuples.drain(|bytes, source| {
             if failure.is_some() {
                 return;
             }
             let tuple = match wire::decode_tuple(bytes) {
                 Ok(t) if t.x.len() == dim => t,
                 Ok(t) => {
-                    *stats.rejected.entry("wrong_dimension".into()).or_default() += 1;
-                    tracing::warn!(
-                        dim = t.x.len(),
-                        expected = dim,
-                        "tuple of another meta state"
-                    );
-                    return;
+                    return reject(
+                        "wrong_dimension",
+                        source,
+                        &format!("dimension {} for {dim}", t.x.len()),
+                    )
                 }
-                Err(e) => {
-                    *stats.rejected.entry(e.kind().into()).or_default() += 1;
-                    tracing::warn!(%e, "rejected payload");
-                    return;
-                }
+                Err(e) => return reject(e.kind(), source, &e),
             };
             let p = tuple.provenance;
             if !seqs.entry(p.sampler_id).or_default().accept(p.seq) {
@@ -231,7 +309,7 @@ impl Learner<'_> {
     fn read_control(&mut self) -> Result<()> {
         let mut finish = false;
         self.control
-            .drain(|bytes| match wire::decode_message(bytes) {
+            .drain(|bytes, _| match wire::decode_message(bytes) {
                 Ok(Message::Control(Control::LearnerFinish)) => finish = true,
                 Ok(_) => {}
                 Err(e) => tracing::warn!(%e, "undecodable control message"),

@@ -276,6 +276,12 @@ pub struct LearnerStats {
     pub duplicates: u64,
     /// Payloads rejected, by kind of fault.
     pub rejected: BTreeMap<String, u64>,
+    /// Payloads rejected, by the publisher that sent them.
+    pub rejected_by_source: BTreeMap<String, u64>,
+    /// Times a learner of this run started again after another had stopped.
+    pub restarts: u64,
+    /// Torn last records of the tuple log found and dropped on a restart.
+    pub torn_records_dropped: u64,
     /// Tuples accepted per sampler.
     pub accepted_by_sampler: BTreeMap<u32, u64>,
     /// FQI fits completed.
@@ -305,6 +311,8 @@ pub struct EvaluatorStats {
     pub best: Option<wire::ScoreReport>,
     /// Whether the evaluator ended on a finish request.
     pub finished: bool,
+    /// Times an evaluator of this run started again after another had stopped.
+    pub restarts: u64,
     /// Seconds since the evaluator started.
     pub seconds: f64,
 }

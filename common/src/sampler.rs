@@ -262,15 +262,16 @@ impl Sampler<'_> {
     fn read_acks(&mut self) -> Result<()> {
         let id = self.stats.id;
         let mut acked = self.stats.tuples_acked;
-        self.acks.drain(|bytes| match wire::decode_message(bytes) {
-            Ok(Message::Acks(table)) => {
-                if let Some(&(_, n)) = table.entries.iter().find(|(s, _)| *s == id) {
-                    acked = acked.max(n);
+        self.acks
+            .drain(|bytes, _| match wire::decode_message(bytes) {
+                Ok(Message::Acks(table)) => {
+                    if let Some(&(_, n)) = table.entries.iter().find(|(s, _)| *s == id) {
+                        acked = acked.max(n);
+                    }
                 }
-            }
-            Ok(other) => tracing::warn!(?other, "unexpected message on the acks service"),
-            Err(e) => tracing::warn!(%e, "undecodable acknowledgement"),
-        })?;
+                Ok(other) => tracing::warn!(?other, "unexpected message on the acks service"),
+                Err(e) => tracing::warn!(%e, "undecodable acknowledgement"),
+            })?;
         if acked > self.stats.tuples_acked {
             let first = self.stats.tuples_acked == 0;
             self.stats.tuples_acked = acked;
@@ -288,13 +289,16 @@ impl Sampler<'_> {
     fn read_models(&mut self) -> Result<()> {
         let mut newest: Option<wire::ModelBlob> = None;
         let current = self.stats.latest_model_version;
-        self.models.drain(|bytes| match wire::decode_model(bytes) {
-            Ok(blob) if Some(blob.version) > current.max(newest.as_ref().map(|b| b.version)) => {
-                newest = Some(blob)
-            }
-            Ok(_) => {}
-            Err(e) => tracing::warn!(%e, "undecodable model"),
-        })?;
+        self.models
+            .drain(|bytes, _| match wire::decode_model(bytes) {
+                Ok(blob)
+                    if Some(blob.version) > current.max(newest.as_ref().map(|b| b.version)) =>
+                {
+                    newest = Some(blob)
+                }
+                Ok(_) => {}
+                Err(e) => tracing::warn!(%e, "undecodable model"),
+            })?;
         if let Some(blob) = newest {
             tracing::info!(version = blob.version, "model received");
             self.stats.latest_model_version = Some(blob.version);

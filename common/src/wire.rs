@@ -157,6 +157,13 @@ pub fn encode_model(blob: &ModelBlob) -> Vec<u8> {
     out
 }
 
+/// The header of a model blob, `(model version, dataset size)`, without decoding the model.
+pub fn model_header(bytes: &[u8]) -> Result<(u64, u64), WireError> {
+    check_magic(bytes, MODEL_MAGIC, MODEL_HEADER)?;
+    let u64_at = |i: usize| u64::from_le_bytes(bytes[i..i + 8].try_into().expect("8 bytes"));
+    Ok((u64_at(6), u64_at(14)))
+}
+
 /// Decodes and checks a model blob: magic, version, length, checksum, then the payload.
 pub fn decode_model(bytes: &[u8]) -> Result<ModelBlob, WireError> {
     check_magic(bytes, MODEL_MAGIC, MODEL_HEADER)?;

@@ -145,3 +145,27 @@ pub fn assert_no_leftovers(run: &RunDir) {
     let left = ipc::leftover_files(run.run_id());
     assert!(left.is_empty(), "files of the run left behind: {left:?}");
 }
+
+/// The pid of the run's process `role` (`learner`, `evaluator`), found by its command line.
+pub fn pid_of(role: &str, run: &RunDir) -> Option<u32> {
+    let want = run.root().to_string_lossy().to_string();
+    std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
+        let pid: u32 = e.file_name().to_str()?.parse().ok()?;
+        let cmd = std::fs::read(format!("/proc/{pid}/cmdline")).ok()?;
+        let args: Vec<String> = cmd
+            .split(|&b| b == 0)
+            .map(|a| String::from_utf8_lossy(a).to_string())
+            .collect();
+        (args.get(1).map(String::as_str) == Some(role) && args.contains(&want)).then_some(pid)
+    })
+}
+
+/// Sends `signal` to `pid`.
+pub fn signal(pid: u32, signal: i32) {
+    // SAFETY: kill(2) with a pid of this test's own run.
+    assert_eq!(
+        unsafe { libc::kill(pid as libc::pid_t, signal) },
+        0,
+        "kill({pid}, {signal})"
+    );
+}

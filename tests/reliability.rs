@@ -1,0 +1,300 @@
+//! Crashes, restarts, bad input and isolation: nothing acknowledged is lost, every bad payload
+//! is counted, nothing is left in shared memory.
+
+mod support;
+
+use metastep_common::ipc::Bus;
+use metastep_common::run::read_tuple_log;
+use metastep_common::tuple::{MetaTuple, Provenance};
+use metastep_common::wire;
+use std::time::{Duration, Instant};
+use support::*;
+
+/// Waits until the run is flowing: sampler 0 has acknowledged tuples.
+fn flowing(run: &metastep_common::run::RunDir) {
+    wait_until("acknowledged tuples", || {
+        sampler_stats(run, 0).filter(|s| s.tuples_acked > 0)
+    });
+}
+
+fn assert_exact_accounting(s: &metastep_common::run::Summary) {
+    assert!(s.samplers.iter().all(|x| x.finished), "{:?}", s.samplers);
+    assert_eq!(
+        s.learner.tuples_accepted, s.tuples_acked,
+        "accepted vs acknowledged"
+    );
+    assert_eq!(s.tuples_acked, s.tuples_sent, "acknowledged vs sent");
+}
+
+#[test]
+fn a_killed_learner_is_restarted_and_resumes_from_its_log() {
+    let base = scratch("learner-kill");
+    let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
+    let mut launch = Launch::start(
+        &base,
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--meta-episodes",
+            "4000",
+        ],
+    );
+    let run = launch.run_dir();
+    flowing(&run);
+    let pid = wait_until("the learner's pid", || pid_of("learner", &run));
+    signal(pid, libc::SIGKILL);
+    assert!(launch.wait().success(), "{}", launch.log());
+    let s = summary(&run);
+    assert_eq!(s.learner.restarts, 1);
+    assert_exact_accounting(&s);
+    let logged = read_tuple_log(&run.tuple_log()).unwrap();
+    assert_eq!(logged.tuples.len() as u64, s.learner.tuples_accepted);
+    assert_eq!(s.learner.tuples_accepted, 4000 * 5);
+    assert!(s.evaluator.finished && s.evaluator.versions_scored >= 1);
+    assert_no_leftovers(&run);
+}
+
+#[test]
+fn a_killed_evaluator_is_restarted_and_the_run_completes() {
+    let base = scratch("evaluator-kill");
+    let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
+    let mut launch = Launch::start(
+        &base,
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--meta-episodes",
+            "3000",
+        ],
+    );
+    let run = launch.run_dir();
+    flowing(&run);
+    // Once the baselines are scored the evaluator has something to continue.
+    wait_until("the baselines in scores.csv", || {
+        let text = std::fs::read_to_string(run.scores_csv()).ok()?;
+        text.lines()
+            .any(|l| l.starts_with("fixed(2)"))
+            .then_some(())
+    });
+    let pid = wait_until("the evaluator's pid", || pid_of("evaluator", &run));
+    signal(pid, libc::SIGKILL);
+    assert!(launch.wait().success(), "{}", launch.log());
+    let s = summary(&run);
+    assert_eq!(s.evaluator.restarts, 1);
+    assert!(s.evaluator.finished);
+    assert_eq!(
+        s.evaluator.latest.as_ref().unwrap().version,
+        s.learner.model_versions
+    );
+    assert_exact_accounting(&s);
+    let scores = std::fs::read_to_string(run.scores_csv()).unwrap();
+    assert_eq!(
+        scores.lines().filter(|l| l.starts_with("method,")).count(),
+        1,
+        "{scores}"
+    );
+    assert_eq!(
+        scores.lines().filter(|l| l.starts_with("fixed(2)")).count(),
+        1,
+        "{scores}"
+    );
+    assert_no_leftovers(&run);
+}
+
+#[test]
+fn sigint_stops_every_process_within_five_seconds_and_keeps_the_data() {
+    let base = scratch("sigint");
+    let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
+    let mut launch = Launch::start(
+        &base,
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--meta-episodes",
+            "100000",
+        ],
+    );
+    let run = launch.run_dir();
+    flowing(&run);
+    let learner = pid_of("learner", &run).unwrap();
+    let sent = Instant::now();
+    signal(launch.pid(), libc::SIGINT);
+    let status = launch.wait();
+    let took = sent.elapsed();
+    assert!(took < Duration::from_secs(5), "stopping took {took:?}");
+    assert!(!status.success());
+    assert!(
+        !std::path::Path::new(&format!("/proc/{learner}")).exists() || !children_alive(learner)
+    );
+    // What was accepted is in the log, intact, and the summary says what happened.
+    let s = summary(&run);
+    let logged = read_tuple_log(&run.tuple_log()).unwrap();
+    assert_eq!(logged.torn_tail_at, None);
+    assert_eq!(logged.tuples.len() as u64, s.learner.tuples_accepted);
+    assert!(s.learner.tuples_accepted > 0);
+    for x in &s.samplers {
+        assert!(
+            x.tuples_acked
+                <= s.learner
+                    .accepted_by_sampler
+                    .get(&x.id)
+                    .copied()
+                    .unwrap_or(0)
+        );
+    }
+    assert_no_leftovers(&run);
+}
+
+/// Whether `pid` is still a live process (not a zombie).
+fn children_alive(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .map(|s| {
+            s.rsplit_once(')')
+                .is_some_and(|(_, r)| !r.trim_start().starts_with('Z'))
+        })
+        .unwrap_or(false)
+}
+
+#[test]
+fn garbage_from_a_foreign_publisher_is_counted_by_kind_and_source() {
+    let base = scratch("garbage");
+    let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
+    let mut launch = Launch::start(
+        &base,
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--meta-episodes",
+            "3000",
+        ],
+    );
+    let run = launch.run_dir();
+    flowing(&run);
+    let intruder = Bus::join(run.run_id(), "intruder").unwrap();
+    let tx = intruder.tuple_sender().unwrap();
+    let good = wire::encode_tuple(&MetaTuple {
+        x: vec![0.0; 14],
+        h: 1.0,
+        x_next: vec![0.0; 14],
+        reward: 0.0,
+        guarded: false,
+        provenance: Provenance {
+            sampler_id: 99,
+            meta_episode: 0,
+            step: 0,
+            seq: 0,
+            model_version: None,
+        },
+    });
+    let mut nan = wire::decode_tuple(&good).unwrap();
+    nan.reward = f64::NAN;
+    let mut wrong_version = good.clone();
+    wrong_version[4] = 77;
+    let mut oversized_prefix = good[..6].to_vec();
+    oversized_prefix.extend_from_slice(&[0xfd, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x7f]);
+    let payloads: Vec<(&str, Vec<u8>)> = vec![
+        ("bad_magic", b"random bytes, not ours".to_vec()),
+        ("truncated", good[..4].to_vec()),
+        ("undecodable", good[..good.len() - 3].to_vec()),
+        ("bad_version", wrong_version),
+        ("invalid_content", wire::encode_tuple(&nan)),
+        ("undecodable", oversized_prefix),
+        ("oversized", vec![0u8; wire::MAX_TUPLE_BYTES + 1]),
+    ];
+    // Count only what reached the learner: a new publisher's first samples are dropped
+    // until the learner has connected to it.
+    let mut delivered: std::collections::BTreeMap<&str, u64> = Default::default();
+    for round in 0..20 {
+        for (kind, bytes) in &payloads {
+            if tx.send(bytes).unwrap() > 0 {
+                *delivered.entry(kind).or_default() += 1;
+            }
+        }
+        tx.wake();
+        if round > 2 && delivered.values().sum::<u64>() >= 3 * payloads.len() as u64 {
+            break;
+        }
+        tx.update_connections();
+    }
+    assert!(!delivered.is_empty(), "nothing reached the learner");
+    // The publisher stays until the learner has taken everything: iceoryx2 loses samples of
+    // a reallocated segment whose publisher is gone before the subscriber mapped it.
+    let total: u64 = delivered.values().sum();
+    wait_until("the learner to count every delivered payload", || {
+        let l: metastep_common::run::LearnerStats =
+            metastep_common::run::read_json(&run.stats_path(metastep_common::run::Who::Learner))
+                .ok()?;
+        (l.rejected.values().sum::<u64>() >= total).then_some(())
+    });
+    drop(tx);
+    drop(intruder);
+    assert!(launch.wait().success(), "{}", launch.log());
+    let s = summary(&run);
+    let counted: std::collections::BTreeMap<&str, u64> = s
+        .learner
+        .rejected
+        .iter()
+        .map(|(k, v)| (k.as_str(), *v))
+        .collect();
+    assert_eq!(counted, delivered);
+    assert_eq!(
+        s.learner.rejected_by_source.len(),
+        1,
+        "one foreign source: {:?}",
+        s.learner.rejected_by_source
+    );
+    assert_eq!(
+        s.learner.rejected_by_source.values().sum::<u64>(),
+        delivered.values().sum::<u64>()
+    );
+    assert!(!s.learner.accepted_by_sampler.contains_key(&99));
+    assert_exact_accounting(&s);
+    assert_no_leftovers(&run);
+}
+
+#[test]
+fn two_runs_side_by_side_never_exchange_data() {
+    let base = scratch("two-runs");
+    let config = write_config(&base, 30, "[run]\nrefit_every = 100000");
+    let (a, b) = (base.join("a"), base.join("b"));
+    std::fs::create_dir_all(&a).unwrap();
+    std::fs::create_dir_all(&b).unwrap();
+    let mut la = Launch::start(
+        &a,
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--meta-episodes",
+            "400",
+            "--seed",
+            "1",
+        ],
+    );
+    let mut lb = Launch::start(
+        &b,
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--meta-episodes",
+            "600",
+            "--samplers",
+            "3",
+            "--seed",
+            "2",
+        ],
+    );
+    let (ra, rb) = (la.run_dir(), lb.run_dir());
+    assert_ne!(ra.run_id(), rb.run_id());
+    assert!(la.wait().success(), "{}", la.log());
+    assert!(lb.wait().success(), "{}", lb.log());
+    let (sa, sb) = (summary(&ra), summary(&rb));
+    assert_exact_accounting(&sa);
+    assert_exact_accounting(&sb);
+    assert_eq!(sa.learner.tuples_accepted, 400 * 5);
+    assert_eq!(sb.learner.tuples_accepted, 600 * 5);
+    assert_eq!(sa.learner.accepted_by_sampler.len(), 2);
+    assert_eq!(sb.learner.accepted_by_sampler.len(), 3);
+    assert!(sa.learner.rejected.is_empty() && sb.learner.rejected.is_empty());
+    assert_no_leftovers(&ra);
+    assert_no_leftovers(&rb);
+}
