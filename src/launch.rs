@@ -55,6 +55,10 @@ pub struct RunArgs {
     /// Refit whenever the dataset has grown by this many tuples.
     #[arg(long)]
     pub refit_every: Option<usize>,
+    /// Continue the run in this folder (its launcher died): the learner reloads the tuple
+    /// log, unfinished samplers continue their sequences. Other settings come from the run.
+    #[arg(long, conflicts_with_all = ["env", "samplers", "seed", "config", "explore", "meta_episodes", "refit_every"])]
+    pub resume: Option<PathBuf>,
 }
 
 /// `metastep attach`.
@@ -135,7 +139,12 @@ fn os(s: &str) -> &OsStr {
 }
 
 /// Starts sampler `id` of `run` as a child.
-fn spawn_sampler(run: &RunDir, id: u32, meta_episodes: Option<u64>) -> anyhow::Result<Proc> {
+fn spawn_sampler(
+    run: &RunDir,
+    id: u32,
+    meta_episodes: Option<u64>,
+    resume: bool,
+) -> anyhow::Result<Proc> {
     let id_s = id.to_string();
     let n_s = meta_episodes.map(|n| n.to_string());
     let mut args = vec![
@@ -147,6 +156,9 @@ fn spawn_sampler(run: &RunDir, id: u32, meta_episodes: Option<u64>) -> anyhow::R
     ];
     if let Some(n) = &n_s {
         args.extend([os("--meta-episodes"), os(n)]);
+    }
+    if resume {
+        args.push(os("--resume"));
     }
     let p = Proc::spawn(
         &format!("sampler-{id}"),
@@ -188,7 +200,7 @@ impl Progress {
     fn read(&mut self, acks: &ipc::Receiver, scores: &ipc::Receiver) -> anyhow::Result<()> {
         acks.drain(|b, _| {
             if let Ok(Message::Acks(t)) = wire::decode_message(b) {
-                self.acked = t.entries.iter().map(|e| e.1).sum();
+                self.acked = t.entries.iter().map(|e| e.accepted).sum();
                 self.dataset = t.dataset_size;
                 self.model = t.model_version;
             }
@@ -215,14 +227,39 @@ impl Progress {
 
 /// `metastep run`.
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
-    let config = resolve_config(&args)?;
-    std::fs::create_dir_all(&args.out)
-        .with_context(|| format!("creating {}", args.out.display()))?;
-    let run = RunDir::create(&args.out, &args.exp, &config)?;
+    let (run, config, resume) = match &args.resume {
+        Some(dir) => {
+            let run = RunDir::open(dir)?;
+            let config = run.config()?;
+            let launcher: Option<u32> = read_json(&run.root().join("launcher.json")).ok();
+            if launcher.is_some_and(children::alive) {
+                bail!(
+                    "{} is still running (launcher {})",
+                    run.root().display(),
+                    launcher.unwrap_or(0)
+                );
+            }
+            // Nothing of the run is alive: what its processes left in shared memory goes.
+            ipc::remove_run_files(run.run_id());
+            let _ = std::fs::remove_file(run.root().join("finishing"));
+            let _ = std::fs::remove_file(run.summary_path());
+            (run, config, true)
+        }
+        None => {
+            let config = resolve_config(&args)?;
+            std::fs::create_dir_all(&args.out)
+                .with_context(|| format!("creating {}", args.out.display()))?;
+            (
+                RunDir::create(&args.out, &args.exp, &config)?,
+                config,
+                false,
+            )
+        }
+    };
     write_json(&run.root().join("launcher.json"), &std::process::id())?;
     eprintln!("metastep: run folder {}", run.root().display());
     let started = Instant::now();
-    let result = supervise(&run, &config);
+    let result = supervise(&run, &config, resume);
     // Every child has been reaped by now (Proc's drop): nothing of the run is alive.
     let removed = ipc::remove_run_files(run.run_id());
     tracing::debug!(removed, "shared-memory files of the run removed");
@@ -242,7 +279,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn supervise(run: &RunDir, config: &Config) -> anyhow::Result<()> {
+fn supervise(run: &RunDir, config: &Config, resume: bool) -> anyhow::Result<()> {
     let bus = Bus::join(run.run_id(), "launcher")?;
     bus.cleanup_dead_nodes();
     let _services = bus.create_services()?;
@@ -252,10 +289,29 @@ fn supervise(run: &RunDir, config: &Config) -> anyhow::Result<()> {
     let waker = bus.waker(Role::Launcher)?;
     let mut learner = Supervised::start(run, "learner")?;
     let mut evaluator = Supervised::start(run, "evaluator")?;
-    let mut samplers = Vec::new();
-    for _ in 0..config.run.samplers {
-        let id = run.claim_sampler_id()?;
-        samplers.push(spawn_sampler(run, id, None)?);
+    let mut samplers: Vec<OwnSampler> = Vec::new();
+    if resume {
+        // Every sampler of the run that had not finished continues where it stopped.
+        for (id, _) in run.claimed_samplers()? {
+            let done = read_json::<SamplerStats>(&run.stats_path(Who::Sampler(id)))
+                .is_ok_and(|s| s.finished);
+            if !done {
+                samplers.push(OwnSampler {
+                    id,
+                    proc: spawn_sampler(run, id, None, true)?,
+                    restarts: 0,
+                });
+            }
+        }
+    } else {
+        for _ in 0..config.run.samplers {
+            let id = run.claim_sampler_id()?;
+            samplers.push(OwnSampler {
+                id,
+                proc: spawn_sampler(run, id, None, false)?,
+                restarts: 0,
+            });
+        }
     }
     let per_sampler = config.run.episodes_per_sampler(config.data.meta_episodes);
     let mut progress =
@@ -267,18 +323,25 @@ fn supervise(run: &RunDir, config: &Config) -> anyhow::Result<()> {
         progress.read(&acks, &scores)?;
         if bus.termination_requested() {
             progress.bar.abandon_with_message("stopping");
-            return stop(learner.proc, evaluator.proc, samplers);
+            return stop(
+                learner.proc,
+                evaluator.proc,
+                samplers.into_iter().map(|s| s.proc).collect(),
+            );
         }
         learner.keep_alive(run)?;
         evaluator.keep_alive(run)?;
-        let own_done = samplers.iter_mut().all(|p| p.poll().is_some());
+        for p in &mut samplers {
+            p.restart_if_crashed(run, config.run.sampler_restarts)?;
+        }
+        let own_done = samplers.iter_mut().all(|p| p.proc.poll().is_some());
         if own_done && attached_done(run)? {
             break;
         }
     }
     for p in &mut samplers {
-        if let Some(status) = p.poll().filter(|s| !s.success()) {
-            tracing::warn!(sampler = %p.name, status = %children::describe(status), "sampler did not finish");
+        if let Some(status) = p.proc.poll().filter(|s| !s.success()) {
+            tracing::warn!(sampler = p.id, status = %children::describe(status), "sampler did not finish");
         }
     }
     // Phase 2: the learner's last refit, then the evaluator's last score.
@@ -344,6 +407,31 @@ fn wait_for(
         }
         waker.wait(Duration::from_millis(100));
         progress.read(acks, scores)?;
+    }
+}
+
+/// A sampler this launcher started, restarted with its id (continuing its sequence) when it
+/// dies of a signal, up to the configured number of times.
+struct OwnSampler {
+    id: u32,
+    proc: Proc,
+    restarts: u32,
+}
+
+impl OwnSampler {
+    fn restart_if_crashed(&mut self, run: &RunDir, max: u32) -> anyhow::Result<()> {
+        use std::os::unix::process::ExitStatusExt;
+        let Some(status) = self.proc.poll() else {
+            return Ok(());
+        };
+        // A sampler that exited on its own (done, or given up with a message) stays ended.
+        if status.signal().is_none() || self.restarts >= max {
+            return Ok(());
+        }
+        tracing::warn!(sampler = self.id, status = %children::describe(status), "restarting sampler");
+        self.restarts += 1;
+        self.proc = spawn_sampler(run, self.id, None, true)?;
+        Ok(())
     }
 }
 
@@ -516,7 +604,7 @@ pub fn attach(args: AttachArgs) -> anyhow::Result<()> {
     for _ in 0..args.samplers {
         let id = run.claim_sampler_id()?;
         eprintln!("metastep attach: sampler {id}");
-        procs.push(spawn_sampler(&run, id, args.meta_episodes)?);
+        procs.push(spawn_sampler(&run, id, args.meta_episodes, false)?);
     }
     let mut failed = Vec::new();
     for p in &mut procs {

@@ -178,8 +178,13 @@ fn an_attached_sampler_contributes_and_the_totals_still_add_up() {
 #[test]
 fn a_killed_sampler_loses_nothing_it_had_acknowledged() {
     let base = scratch("kill");
-    // Heavy batches keep sampler 0 busy for seconds after its first acknowledgement.
-    let config_path = write_config(&base, 150, "[run]\nrefit_every = 100000");
+    // Heavy batches keep sampler 0 busy for seconds after its first acknowledgement; with
+    // no restarts configured the launcher leaves it ended.
+    let config_path = write_config(
+        &base,
+        150,
+        "[run]\nrefit_every = 100000\nsampler_restarts = 0",
+    );
     let mut launch = Launch::start(
         &base,
         &[

@@ -298,3 +298,166 @@ fn two_runs_side_by_side_never_exchange_data() {
     assert_no_leftovers(&ra);
     assert_no_leftovers(&rb);
 }
+
+/// The pid a claimed sampler runs under now (the launcher records each restart's).
+fn sampler_pid(run: &metastep_common::run::RunDir, id: u32) -> Option<u32> {
+    run.claimed_samplers()
+        .ok()?
+        .into_iter()
+        .find(|c| c.0 == id)?
+        .1
+        .filter(|&p| children_alive(p))
+}
+
+fn assert_per_sampler_accounting(s: &metastep_common::run::Summary) {
+    for x in &s.samplers {
+        assert!(x.finished, "sampler {} did not finish: {:?}", x.id, x.error);
+        assert_eq!(
+            s.learner
+                .accepted_by_sampler
+                .get(&x.id)
+                .copied()
+                .unwrap_or(0),
+            x.tuples_acked,
+            "sampler {}",
+            x.id
+        );
+        assert!(
+            x.tuples_sent >= x.tuples_acked,
+            "sampler {}: {} sent, {} acknowledged",
+            x.id,
+            x.tuples_sent,
+            x.tuples_acked
+        );
+    }
+    assert_eq!(s.learner.tuples_accepted, s.tuples_acked);
+}
+
+#[test]
+fn a_killed_sampler_is_restarted_with_its_id_and_continues_its_sequence() {
+    let base = scratch("sampler-restart");
+    let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
+    let mut launch = Launch::start(
+        &base,
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--meta-episodes",
+            "3000",
+        ],
+    );
+    let run = launch.run_dir();
+    flowing(&run);
+    let first = wait_until("sampler 0's pid", || sampler_pid(&run, 0));
+    signal(first, libc::SIGKILL);
+    assert!(launch.wait().success(), "{}", launch.log());
+    let s = summary(&run);
+    assert_eq!(s.samplers.len(), 2, "the same id, not a new sampler");
+    assert_per_sampler_accounting(&s);
+    let logged = read_tuple_log(&run.tuple_log()).unwrap();
+    assert_eq!(logged.tuples.len() as u64, s.learner.tuples_accepted);
+    // Sampler 0's sequence numbers are distinct and its meta-episodes run to the budget.
+    let mine: Vec<_> = logged
+        .tuples
+        .iter()
+        .filter(|t| t.provenance.sampler_id == 0)
+        .collect();
+    let mut seqs: Vec<u64> = mine.iter().map(|t| t.provenance.seq).collect();
+    seqs.sort_unstable();
+    seqs.dedup();
+    assert_eq!(seqs.len(), mine.len());
+    assert_eq!(
+        mine.iter().map(|t| t.provenance.meta_episode).max(),
+        Some(1499)
+    );
+    assert_no_leftovers(&run);
+}
+
+#[test]
+fn chaos_ten_sampler_kills_and_a_learner_kill_keep_the_accounting_exact() {
+    use rand::Rng;
+    let base = scratch("chaos");
+    let config = write_config(
+        &base,
+        150,
+        "[run]\nrefit_every = 3000\nsampler_restarts = 10",
+    );
+    let mut launch = Launch::start(
+        &base,
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--meta-episodes",
+            "6000",
+        ],
+    );
+    let run = launch.run_dir();
+    flowing(&run);
+    let mut rng = metastep_common::rng::derive(2026, &[]);
+    for k in 0..11 {
+        if k == 6 {
+            let learner = wait_until("the learner's pid", || pid_of("learner", &run));
+            signal(learner, libc::SIGKILL);
+        }
+        let id = rng.random_range(0..2u32);
+        let acked_before = sampler_stats(&run, id).map_or(0, |s| s.tuples_acked);
+        let pid = wait_until("a live sampler", || sampler_pid(&run, id));
+        signal(pid, libc::SIGKILL);
+        // The next kill waits until the restarted sampler has made progress.
+        wait_until("the restarted sampler to make progress", || {
+            let s = sampler_stats(&run, id)?;
+            let restarted = sampler_pid(&run, id).is_some_and(|p| p != pid);
+            (restarted && s.tuples_acked > acked_before || s.finished).then_some(())
+        });
+    }
+    assert!(launch.wait().success(), "{}", launch.log());
+    let s = summary(&run);
+    assert_eq!(s.learner.restarts, 1);
+    assert_per_sampler_accounting(&s);
+    let logged = read_tuple_log(&run.tuple_log()).unwrap();
+    assert_eq!(logged.tuples.len() as u64, s.learner.tuples_accepted);
+    assert!(s.problems.is_empty(), "{:?}", s.problems);
+    assert_no_leftovers(&run);
+}
+
+#[test]
+fn a_run_whose_launcher_was_killed_resumes() {
+    let base = scratch("resume");
+    let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
+    let mut launch = Launch::start(
+        &base,
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--meta-episodes",
+            "3000",
+        ],
+    );
+    let run = launch.run_dir();
+    flowing(&run);
+    let learner = wait_until("the learner's pid", || pid_of("learner", &run));
+    signal(launch.pid(), libc::SIGKILL);
+    launch.wait();
+    // Its children end with it (they are told when the launcher dies).
+    wait_until("the learner to end", || {
+        (!children_alive(learner)).then_some(())
+    });
+    let before = read_tuple_log(&run.tuple_log()).unwrap().tuples.len();
+    let out = metastep()
+        .args(["run", "--resume", run.root().to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let s = summary(&run);
+    assert_eq!(s.learner.restarts, 1);
+    assert_per_sampler_accounting(&s);
+    let logged = read_tuple_log(&run.tuple_log()).unwrap();
+    assert!(logged.tuples.len() >= before);
+    assert_eq!(logged.tuples.len() as u64, s.learner.tuples_accepted);
+    assert!(s.evaluator.finished);
+    assert_no_leftovers(&run);
+}

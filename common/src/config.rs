@@ -254,6 +254,9 @@ pub struct RunSettings {
     pub explore: Explore,
     /// How long a sampler waits for acknowledgements without progress before it gives up.
     pub ack_timeout_s: f64,
+    /// Times the launcher restarts a sampler killed by a signal, with the same id and its
+    /// sequence continued; 0 leaves it ended.
+    pub sampler_restarts: u32,
 }
 
 impl Default for RunSettings {
@@ -263,6 +266,7 @@ impl Default for RunSettings {
             refit_every: 2500,
             explore: Explore::Uniform,
             ack_timeout_s: 60.0,
+            sampler_restarts: 3,
         }
     }
 }

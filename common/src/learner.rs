@@ -13,7 +13,7 @@ use crate::run::{
     read_json, read_tuple_log, write_atomic, write_json, LearnerStats, RunDir, TupleLog, Who,
 };
 use crate::tuple::Dataset;
-use crate::wire::{self, AckTable, Control, Message, ModelBlob};
+use crate::wire::{self, AckTable, Control, Message, ModelBlob, SamplerAck};
 use crate::{Error, Result};
 use std::collections::{BTreeMap, BTreeSet};
 use std::thread::JoinHandle;
@@ -31,22 +31,51 @@ const REJECT_LOG_EVERY: Duration = Duration::from_secs(1);
 /// What the learner knows of one sampler's sequence.
 #[derive(Debug, Default)]
 struct SeqState {
-    /// Every sequence number below this is accepted.
+    /// Every sequence number below this is accepted or given up.
     contiguous: u64,
     /// Accepted sequence numbers above `contiguous` (arrived after a gap).
     above: BTreeSet<u64>,
+    /// Tuples accepted.
+    accepted: u64,
+    /// The highest sequence number accepted, with its meta-episode.
+    last: Option<(u64, u64)>,
 }
 
 impl SeqState {
-    /// Records `seq`; false when it was accepted before.
-    fn accept(&mut self, seq: u64) -> bool {
+    /// Records tuple `seq` of meta-episode `episode`; false when it is not new.
+    fn accept(&mut self, seq: u64, episode: u64) -> bool {
         if seq < self.contiguous || !self.above.insert(seq) {
             return false;
         }
         while self.above.remove(&self.contiguous) {
             self.contiguous += 1;
         }
+        self.accepted += 1;
+        if self.last.is_none_or(|(s, _)| seq > s) {
+            self.last = Some((seq, episode));
+        }
         true
+    }
+
+    /// A restarted sampler continues at `from_seq`: gaps below it are given up.
+    fn resume_at(&mut self, from_seq: u64) {
+        if from_seq > self.contiguous {
+            self.contiguous = from_seq;
+            self.above.retain(|&s| s >= from_seq);
+            while self.above.remove(&self.contiguous) {
+                self.contiguous += 1;
+            }
+        }
+    }
+
+    fn ack(&self, sampler_id: u32) -> SamplerAck {
+        SamplerAck {
+            sampler_id,
+            contiguous: self.contiguous,
+            accepted: self.accepted,
+            next_seq: self.last.map_or(0, |(s, _)| s + 1).max(self.contiguous),
+            next_episode: self.last.map_or(0, |(_, e)| e + 1),
+        }
     }
 }
 
@@ -153,7 +182,11 @@ impl Learner<'_> {
         for t in &contents.tuples {
             let p = t.provenance;
             if self.dataset.push(t).is_err()
-                || !self.seqs.entry(p.sampler_id).or_default().accept(p.seq)
+                || !self
+                    .seqs
+                    .entry(p.sampler_id)
+                    .or_default()
+                    .accept(p.seq, p.meta_episode)
             {
                 return Err(Error::Parse {
                     path: path.clone(),
@@ -256,6 +289,15 @@ impl Learner<'_> {
             if failure.is_some() {
                 return;
             }
+            if let Ok(Message::Resume {
+                sampler_id,
+                from_seq,
+            }) = wire::decode_message(bytes)
+            {
+                tracing::info!(sampler_id, from_seq, "sampler resumed");
+                seqs.entry(sampler_id).or_default().resume_at(from_seq);
+                return;
+            }
             let tuple = match wire::decode_tuple(bytes) {
                 Ok(t) if t.x.len() == dim => t,
                 Ok(t) => {
@@ -268,7 +310,11 @@ impl Learner<'_> {
                 Err(e) => return reject(e.kind(), source, &e),
             };
             let p = tuple.provenance;
-            if !seqs.entry(p.sampler_id).or_default().accept(p.seq) {
+            if !seqs
+                .entry(p.sampler_id)
+                .or_default()
+                .accept(p.seq, p.meta_episode)
+            {
                 stats.duplicates += 1;
                 return;
             }
@@ -292,11 +338,7 @@ impl Learner<'_> {
 
     fn publish_acks(&mut self) -> Result<()> {
         let table = AckTable {
-            entries: self
-                .seqs
-                .iter()
-                .map(|(&id, s)| (id, s.contiguous))
-                .collect(),
+            entries: self.seqs.iter().map(|(&id, s)| s.ack(id)).collect(),
             dataset_size: self.dataset.len() as u64,
             model_version: (self.stats.model_versions > 0).then_some(self.stats.model_versions),
         };
@@ -394,13 +436,33 @@ mod tests {
     #[test]
     fn sequence_state_dedups_and_tracks_the_contiguous_prefix() {
         let mut s = SeqState::default();
-        assert!(s.accept(0));
-        assert!(s.accept(2));
+        assert!(s.accept(0, 0));
+        assert!(s.accept(2, 0));
         assert_eq!(s.contiguous, 1);
-        assert!(!s.accept(2), "duplicate above the prefix");
-        assert!(!s.accept(0), "duplicate below the prefix");
-        assert!(s.accept(1));
+        assert!(!s.accept(2, 0), "duplicate above the prefix");
+        assert!(!s.accept(0, 0), "duplicate below the prefix");
+        assert!(s.accept(1, 0));
         assert_eq!(s.contiguous, 3);
         assert!(s.above.is_empty());
+        assert_eq!(s.accepted, 3);
+    }
+
+    #[test]
+    fn a_resumed_sampler_gives_up_its_gaps() {
+        let mut s = SeqState::default();
+        for (seq, ep) in [(0, 0), (1, 0), (4, 1), (5, 1)] {
+            assert!(s.accept(seq, ep));
+        }
+        let a = s.ack(7);
+        assert_eq!(
+            (a.contiguous, a.accepted, a.next_seq, a.next_episode),
+            (2, 4, 6, 2)
+        );
+        s.resume_at(6);
+        assert_eq!(s.contiguous, 6);
+        assert!(s.accept(6, 2));
+        assert_eq!(s.ack(7).contiguous, 7);
+        assert_eq!(s.ack(7).accepted, 5);
+        assert!(!s.accept(3, 0), "a given-up gap stays closed");
     }
 }

@@ -243,7 +243,8 @@ pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
 pub struct SamplerStats {
     /// The sampler id.
     pub id: u32,
-    /// Distinct tuples made and sent (resends not counted).
+    /// Tuples made and sent, counted by sequence number (resends not counted; a restarted
+    /// sampler continues the numbering after the last tuple the learner holds).
     pub tuples_sent: u64,
     /// Tuples the learner acknowledged (contiguous from sequence number 0).
     pub tuples_acked: u64,

@@ -12,7 +12,7 @@ use crate::fqi::FqiModel;
 use crate::ipc::{Bus, Receiver, Role, Sender, Waker};
 use crate::npg::MetaEpisode;
 use crate::pipeline::EpisodeStreams;
-use crate::run::{write_json, RunDir, SamplerStats, Who};
+use crate::run::{read_json, write_json, RunDir, SamplerStats, Who};
 use crate::schedule::{EpsilonGreedy, Greedy, StepSizeRule, Uniform};
 use crate::tuple::{MetaTuple, Provenance};
 use crate::wire::{self, Message};
@@ -39,6 +39,9 @@ pub struct SamplerOptions {
     pub explore: Option<Explore>,
     /// Meta-episodes to run; `None` takes the run's per-sampler share.
     pub meta_episodes: Option<u64>,
+    /// Continue where a previous sampler of this id stopped (after a crash): the learner
+    /// says which sequence number and meta-episode come next.
+    pub resume: bool,
 }
 
 struct Pending {
@@ -76,6 +79,14 @@ struct Sampler<'a> {
     last_wake: Instant,
     last_stats: Instant,
     last_progress: Instant,
+    /// The sequence number of the next tuple.
+    next_seq: u64,
+    /// Every sequence number below this may leave the outbox.
+    contiguous: u64,
+    /// What the last acknowledgement table said of this sampler, once one arrived.
+    ack: Option<Option<wire::SamplerAck>>,
+    /// A resume announcement not yet taken into account by the learner.
+    resume_pending: Option<(u64, Instant)>,
 }
 
 /// Runs a sampler of the run in `run` until its meta-episodes are done and acknowledged,
@@ -115,11 +126,16 @@ pub fn run_sampler(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStat
         last_wake: now,
         last_stats: now,
         last_progress: now,
+        next_seq: 0,
+        contiguous: 0,
+        ack: None,
+        resume_pending: None,
     };
     let episodes = options
         .meta_episodes
         .unwrap_or_else(|| config.run.episodes_per_sampler(config.data.meta_episodes));
-    let outcome = s.produce(episodes).and_then(|()| s.drain());
+    let first_episode = if options.resume { s.resume()? } else { 0 };
+    let outcome = s.produce(first_episode..episodes).and_then(|()| s.drain());
     if let Err(e) = &outcome {
         tracing::error!(%e, "sampler stopped");
         s.stats.error = Some(e.to_string());
@@ -135,9 +151,45 @@ pub fn run_sampler(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStat
 }
 
 impl Sampler<'_> {
-    fn produce(&mut self, episodes: u64) -> Result<()> {
+    /// Learns from the learner where this sampler's sequence stands, announces that it
+    /// continues from there, and returns the meta-episode to start with.
+    fn resume(&mut self) -> Result<u64> {
+        let previous: Option<SamplerStats> =
+            read_json(&self.run.stats_path(Who::Sampler(self.stats.id))).ok();
+        if let Some(p) = previous {
+            self.stats = SamplerStats {
+                finished: false,
+                error: None,
+                ..p
+            };
+        }
+        while self.ack.is_none() {
+            self.wait_for_acks()?;
+        }
+        let entry = self.ack.flatten();
+        let (next_seq, next_episode) = entry.map_or((0, 0), |a| (a.next_seq, a.next_episode));
+        tracing::info!(next_seq, next_episode, "resuming");
+        self.next_seq = next_seq;
+        self.stats.tuples_sent = next_seq;
+        self.contiguous = entry.map_or(0, |a| a.contiguous);
+        self.announce_resume(next_seq)?;
+        Ok(next_episode)
+    }
+
+    fn announce_resume(&mut self, from_seq: u64) -> Result<()> {
+        let bytes = wire::encode_message(&Message::Resume {
+            sampler_id: self.stats.id,
+            from_seq,
+        });
+        self.tuples.send(&bytes)?;
+        self.wake_learner();
+        self.resume_pending = Some((from_seq, Instant::now()));
+        Ok(())
+    }
+
+    fn produce(&mut self, episodes: std::ops::Range<u64>) -> Result<()> {
         let id = self.stats.id;
-        for e in 0..episodes {
+        for e in episodes {
             let streams = EpisodeStreams::new(self.config, id, e);
             let mut rule_rng = streams.rule_rng;
             let mut ep = match MetaEpisode::start(self.config, streams.context, streams.env_rng) {
@@ -172,7 +224,7 @@ impl Sampler<'_> {
                         sampler_id: id,
                         meta_episode: e,
                         step: (t - 1) as u32,
-                        seq: self.stats.tuples_sent,
+                        seq: self.next_seq,
                         model_version: choice.model_version,
                     },
                 };
@@ -190,7 +242,7 @@ impl Sampler<'_> {
     /// Waits until every tuple is acknowledged (bounded by the ack timeout).
     fn drain(&mut self) -> Result<()> {
         self.wake_learner();
-        while !self.outbox.is_empty() {
+        while !self.outbox.is_empty() || self.resume_pending.is_some() {
             self.wait_for_acks()?;
         }
         Ok(())
@@ -200,7 +252,9 @@ impl Sampler<'_> {
         self.waker.wait(Duration::from_millis(100));
         self.service()?;
         let silent = self.last_progress.elapsed().as_secs_f64();
-        if !self.outbox.is_empty() && silent > self.config.run.ack_timeout_s {
+        let waiting =
+            !self.outbox.is_empty() || self.ack.is_none() || self.resume_pending.is_some();
+        if waiting && silent > self.config.run.ack_timeout_s {
             return Err(Error::Unresponsive(format!(
                 "no acknowledgement from the learner for {silent:.0} s ({} tuples unacknowledged)",
                 self.outbox.len()
@@ -212,11 +266,12 @@ impl Sampler<'_> {
     fn publish(&mut self, bytes: Vec<u8>) -> Result<()> {
         self.tuples.send(&bytes)?;
         self.outbox.push_back(Pending {
-            seq: self.stats.tuples_sent,
+            seq: self.next_seq,
             bytes,
             sent_at: Instant::now(),
         });
-        self.stats.tuples_sent += 1;
+        self.next_seq += 1;
+        self.stats.tuples_sent = self.next_seq;
         Ok(())
     }
 
@@ -232,6 +287,13 @@ impl Sampler<'_> {
         }
         self.read_acks()?;
         self.read_models()?;
+        if let Some((from, at)) = self.resume_pending {
+            if self.contiguous >= from {
+                self.resume_pending = None;
+            } else if at.elapsed() >= RESEND_AFTER {
+                self.announce_resume(from)?;
+            }
+        }
         if self
             .outbox
             .front()
@@ -261,27 +323,29 @@ impl Sampler<'_> {
 
     fn read_acks(&mut self) -> Result<()> {
         let id = self.stats.id;
-        let mut acked = self.stats.tuples_acked;
+        let mut latest: Option<Option<wire::SamplerAck>> = None;
         self.acks
             .drain(|bytes, _| match wire::decode_message(bytes) {
                 Ok(Message::Acks(table)) => {
-                    if let Some(&(_, n)) = table.entries.iter().find(|(s, _)| *s == id) {
-                        acked = acked.max(n);
-                    }
+                    latest = Some(table.entries.iter().find(|a| a.sampler_id == id).copied())
                 }
                 Ok(other) => tracing::warn!(?other, "unexpected message on the acks service"),
                 Err(e) => tracing::warn!(%e, "undecodable acknowledgement"),
             })?;
-        if acked > self.stats.tuples_acked {
-            let first = self.stats.tuples_acked == 0;
-            self.stats.tuples_acked = acked;
+        let Some(entry) = latest else { return Ok(()) };
+        self.ack = Some(entry);
+        let Some(a) = entry else { return Ok(()) };
+        let first = self.stats.tuples_acked == 0 && a.accepted > 0;
+        if a.accepted > self.stats.tuples_acked || a.contiguous > self.contiguous {
             self.last_progress = Instant::now();
-            while self.outbox.front().is_some_and(|p| p.seq < acked) {
-                self.outbox.pop_front();
-            }
-            if first {
-                self.write_stats()?; // shows the run is flowing without waiting a period
-            }
+        }
+        self.stats.tuples_acked = self.stats.tuples_acked.max(a.accepted);
+        self.contiguous = self.contiguous.max(a.contiguous);
+        while self.outbox.front().is_some_and(|p| p.seq < self.contiguous) {
+            self.outbox.pop_front();
+        }
+        if first {
+            self.write_stats()?; // shows the run is flowing without waiting a period
         }
         Ok(())
     }

@@ -208,12 +208,28 @@ pub fn decode_model(bytes: &[u8]) -> Result<ModelBlob, WireError> {
 /// sequence number 0 without a gap, are in the dataset and the tuple log.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct AckTable {
-    /// `(sampler id, contiguous count)`, one entry per sampler seen.
-    pub entries: Vec<(u32, u64)>,
+    /// One entry per sampler seen.
+    pub entries: Vec<SamplerAck>,
     /// Tuples in the dataset.
     pub dataset_size: u64,
     /// The latest model version published, if any.
     pub model_version: Option<u64>,
+}
+
+/// What the learner holds of one sampler.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SamplerAck {
+    /// The sampler.
+    pub sampler_id: u32,
+    /// Every sequence number below this is held (or was given up by a restarted sampler):
+    /// the sampler may drop these from its outbox.
+    pub contiguous: u64,
+    /// Tuples of this sampler in the dataset.
+    pub accepted: u64,
+    /// One past the highest sequence number held: where a restarted sampler continues.
+    pub next_seq: u64,
+    /// One past the meta-episode of that tuple: where a restarted sampler continues.
+    pub next_episode: u64,
 }
 
 /// A score of one model version on the held-out contexts.
@@ -250,6 +266,14 @@ pub enum Message {
     Control(Control),
     /// A score.
     Score(ScoreReport),
+    /// A restarted sampler continues at `from_seq`: the sequence numbers below it that the
+    /// learner does not hold died with the sampler's outbox and will never come.
+    Resume {
+        /// The sampler.
+        sampler_id: u32,
+        /// Its next sequence number.
+        from_seq: u64,
+    },
 }
 
 /// Encodes a control-plane message.

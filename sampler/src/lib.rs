@@ -27,6 +27,9 @@ pub struct Args {
     /// Meta-episodes to run (default: the run's per-sampler share).
     #[arg(long)]
     pub meta_episodes: Option<u64>,
+    /// Continue where a previous sampler of this id stopped (the learner says where).
+    #[arg(long, requires = "id")]
+    pub resume: bool,
 }
 
 /// Runs the sampler.
@@ -46,6 +49,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             id,
             explore: args.explore,
             meta_episodes: args.meta_episodes,
+            resume: args.resume,
         },
     )?;
     Ok(())
