@@ -14,7 +14,8 @@ use metastep_common::config::{Config, Explore};
 use metastep_common::env::EnvKind;
 use metastep_common::ipc::{self, Bus, Role};
 use metastep_common::run::{
-    read_json, write_json, EvaluatorStats, LearnerStats, RunDir, SamplerStats, Summary, Who,
+    read_json, write_json, EvaluatorStats, LearnerStats, Rejects, RunDir, SamplerStats, Summary,
+    Who,
 };
 use metastep_common::wire::{self, Control, Message};
 use metastep_common::Error;
@@ -176,6 +177,7 @@ struct Progress {
     dataset: u64,
     model: Option<u64>,
     score: Option<wire::ScoreReport>,
+    rejected: Rejects,
 }
 
 impl Progress {
@@ -194,22 +196,36 @@ impl Progress {
             dataset: 0,
             model: None,
             score: None,
+            rejected: Rejects::default(),
         }
     }
 
     fn read(&mut self, acks: &ipc::Receiver, scores: &ipc::Receiver) -> anyhow::Result<()> {
-        acks.drain(|b, _| {
-            if let Ok(Message::Acks(t)) = wire::decode_message(b) {
-                self.acked = t.entries.iter().map(|e| e.accepted).sum();
-                self.dataset = t.dataset_size;
-                self.model = t.model_version;
+        let rejected = &mut self.rejected;
+        let (mut acked, mut dataset, mut model, mut score) = (None, None, None, None);
+        acks.drain(|b, source| match wire::decode_message(b) {
+            Ok(Message::Acks(t)) => {
+                acked = Some(t.entries.iter().map(|e| e.accepted).sum());
+                dataset = Some(t.dataset_size);
+                model = Some(t.model_version);
             }
+            Ok(_) => rejected.record(
+                "acks",
+                "wrong_message",
+                &source,
+                &"not an acknowledgement table",
+            ),
+            Err(e) => rejected.record("acks", e.kind(), &source, &e),
         })?;
-        scores.drain(|b, _| {
-            if let Ok(Message::Score(s)) = wire::decode_message(b) {
-                self.score = Some(s);
-            }
+        scores.drain(|b, source| match wire::decode_message(b) {
+            Ok(Message::Score(s)) => score = Some(s),
+            Ok(_) => rejected.record("scores", "wrong_message", &source, &"not a score"),
+            Err(e) => rejected.record("scores", e.kind(), &source, &e),
         })?;
+        self.acked = acked.unwrap_or(self.acked);
+        self.dataset = dataset.unwrap_or(self.dataset);
+        self.model = model.unwrap_or(self.model);
+        self.score = score.or(self.score.take());
         self.bar.set_position(self.acked);
         let score = self
             .score
@@ -259,11 +275,19 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     write_json(&run.root().join("launcher.json"), &std::process::id())?;
     eprintln!("metastep: run folder {}", run.root().display());
     let started = Instant::now();
-    let result = supervise(&run, &config, resume);
+    let per_sampler = config.run.episodes_per_sampler(config.data.meta_episodes);
+    let mut progress =
+        Progress::new(per_sampler * config.data.meta_horizon as u64 * config.run.samplers as u64);
+    let result = supervise(&run, &config, resume, &mut progress);
     // Every child has been reaped by now (Proc's drop): nothing of the run is alive.
     let removed = ipc::remove_run_files(run.run_id());
     tracing::debug!(removed, "shared-memory files of the run removed");
-    let summary = summarize(&run, &config, started.elapsed().as_secs_f64());
+    let summary = summarize(
+        &run,
+        &config,
+        started.elapsed().as_secs_f64(),
+        progress.rejected,
+    );
     write_json(&run.summary_path(), &summary)?;
     result?;
     metastep_common::report::write_report(&run)?;
@@ -279,7 +303,12 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn supervise(run: &RunDir, config: &Config, resume: bool) -> anyhow::Result<()> {
+fn supervise(
+    run: &RunDir,
+    config: &Config,
+    resume: bool,
+    progress: &mut Progress,
+) -> anyhow::Result<()> {
     let bus = Bus::join(run.run_id(), "launcher")?;
     bus.cleanup_dead_nodes();
     let _services = bus.create_services()?;
@@ -313,10 +342,6 @@ fn supervise(run: &RunDir, config: &Config, resume: bool) -> anyhow::Result<()> 
             });
         }
     }
-    let per_sampler = config.run.episodes_per_sampler(config.data.meta_episodes);
-    let mut progress =
-        Progress::new(per_sampler * config.data.meta_horizon as u64 * config.run.samplers as u64);
-
     // Phase 1: until every sampler of the run, attached ones too, has ended.
     loop {
         waker.wait(Duration::from_millis(200));
@@ -351,7 +376,7 @@ fn supervise(run: &RunDir, config: &Config, resume: bool) -> anyhow::Result<()> 
         Control::LearnerFinish,
     )))?;
     control.wake();
-    let status = wait_for(&mut learner, run, &bus, &mut progress, &acks, &scores)?;
+    let status = wait_for(&mut learner, run, &bus, progress, &acks, &scores)?;
     if !status.success() {
         bail!(
             "the learner {}; see {}",
@@ -366,7 +391,7 @@ fn supervise(run: &RunDir, config: &Config, resume: bool) -> anyhow::Result<()> 
         Control::EvaluatorFinish { final_version },
     )))?;
     control.wake();
-    let status = wait_for(&mut evaluator, run, &bus, &mut progress, &acks, &scores)?;
+    let status = wait_for(&mut evaluator, run, &bus, progress, &acks, &scores)?;
     progress.bar.finish_and_clear();
     if !status.success() {
         bail!(
@@ -511,7 +536,12 @@ fn attached_done(run: &RunDir) -> anyhow::Result<bool> {
     Ok(true)
 }
 
-fn summarize(run: &RunDir, config: &Config, wall_seconds: f64) -> Summary {
+fn summarize(
+    run: &RunDir,
+    config: &Config,
+    wall_seconds: f64,
+    launcher_rejected: Rejects,
+) -> Summary {
     let mut problems = Vec::new();
     let mut samplers = Vec::new();
     for (id, _) in run.claimed_samplers().unwrap_or_default() {
@@ -546,9 +576,17 @@ fn summarize(run: &RunDir, config: &Config, wall_seconds: f64) -> Summary {
     if !evaluator.finished {
         problems.push("the evaluator did not finish".into());
     }
+    let mut rejected = launcher_rejected.clone();
+    rejected.add(&learner.rejected);
+    rejected.add(&evaluator.rejected);
+    for s in &samplers {
+        rejected.add(&s.rejected);
+    }
     Summary {
         run_id: run.run_id().to_string(),
         env: config.env.to_string(),
+        launcher_rejected,
+        rejected,
         tuples_sent: samplers.iter().map(|s| s.tuples_sent).sum(),
         tuples_acked: samplers.iter().map(|s| s.tuples_acked).sum(),
         samplers,
@@ -572,7 +610,7 @@ fn print_summary(run: &RunDir, s: &Summary) {
         s.tuples_acked,
         s.learner.tuples_accepted,
         s.learner.duplicates,
-        s.learner.rejected.values().sum::<u64>()
+        s.rejected.total()
     );
     println!(
         "  learner: {} refits, {} model versions, last model {} bytes",

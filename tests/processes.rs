@@ -47,7 +47,7 @@ fn end_to_end_accounting_adds_up_and_the_processes_carry_the_method() {
     assert_eq!(s.learner.tuples_accepted, s.tuples_acked);
     assert_eq!(s.tuples_acked, s.tuples_sent);
     assert_eq!(s.tuples_sent, 300);
-    assert!(s.learner.rejected.is_empty());
+    assert_eq!(s.rejected.total(), 0);
     assert!(s.evaluator.versions_scored >= 1);
     assert!(s.problems.is_empty(), "{:?}", s.problems);
     for f in [

@@ -224,7 +224,7 @@ fn garbage_from_a_foreign_publisher_is_counted_by_kind_and_source() {
         let l: metastep_common::run::LearnerStats =
             metastep_common::run::read_json(&run.stats_path(metastep_common::run::Who::Learner))
                 .ok()?;
-        (l.rejected.values().sum::<u64>() >= total).then_some(())
+        (l.rejected.total() >= total).then_some(())
     });
     drop(tx);
     drop(intruder);
@@ -233,20 +233,15 @@ fn garbage_from_a_foreign_publisher_is_counted_by_kind_and_source() {
     let counted: std::collections::BTreeMap<&str, u64> = s
         .learner
         .rejected
+        .by_kind
         .iter()
         .map(|(k, v)| (k.as_str(), *v))
         .collect();
     assert_eq!(counted, delivered);
-    assert_eq!(
-        s.learner.rejected_by_source.len(),
-        1,
-        "one foreign source: {:?}",
-        s.learner.rejected_by_source
-    );
-    assert_eq!(
-        s.learner.rejected_by_source.values().sum::<u64>(),
-        delivered.values().sum::<u64>()
-    );
+    let sources = &s.learner.rejected.by_source;
+    assert_eq!(sources.len(), 1, "one foreign source: {sources:?}");
+    assert_eq!(sources.values().sum::<u64>(), total);
+    assert_eq!(s.rejected.by_service.get("tuples").copied(), Some(total));
     assert!(!s.learner.accepted_by_sampler.contains_key(&99));
     assert_exact_accounting(&s);
     assert_no_leftovers(&run);
@@ -294,7 +289,7 @@ fn two_runs_side_by_side_never_exchange_data() {
     assert_eq!(sb.learner.tuples_accepted, 600 * 5);
     assert_eq!(sa.learner.accepted_by_sampler.len(), 2);
     assert_eq!(sb.learner.accepted_by_sampler.len(), 3);
-    assert!(sa.learner.rejected.is_empty() && sb.learner.rejected.is_empty());
+    assert_eq!(sa.rejected.total() + sb.rejected.total(), 0);
     assert_no_leftovers(&ra);
     assert_no_leftovers(&rb);
 }

@@ -149,25 +149,34 @@ impl Evaluator<'_> {
             if self.bus.termination_requested() {
                 return Err(Error::Stopped);
             }
-            self.control.drain(|bytes, _| {
-                if let Ok(Message::Control(Control::EvaluatorFinish { final_version: v })) =
-                    wire::decode_message(bytes)
-                {
-                    final_version = Some(v);
-                }
-            })?;
+            let rejected = &mut self.stats.rejected;
+            self.control
+                .drain(|bytes, source| match wire::decode_message(bytes) {
+                    Ok(Message::Control(Control::EvaluatorFinish { final_version: v })) => {
+                        final_version = Some(v)
+                    }
+                    Ok(Message::Control(_)) => {}
+                    Ok(_) => rejected.record(
+                        "control",
+                        "wrong_message",
+                        &source,
+                        &"not a control message",
+                    ),
+                    Err(e) => rejected.record("control", e.kind(), &source, &e),
+                })?;
             let mut newest: Option<ModelBlob> = None;
             let mut skipped = 0;
             let last = self.last_version;
+            let rejected = &mut self.stats.rejected;
             self.models
-                .drain(|bytes, _| match wire::decode_model(bytes) {
+                .drain(|bytes, source| match wire::decode_model(bytes) {
                     Ok(b) if Some(b.version) > last => {
                         if newest.replace(b).is_some() {
                             skipped += 1;
                         }
                     }
                     Ok(_) => {}
-                    Err(err) => tracing::warn!(%err, "undecodable model"),
+                    Err(e) => rejected.record("models", e.kind(), &source, &e),
                 })?;
             self.stats.versions_skipped += skipped;
             if let Some(blob) = newest {

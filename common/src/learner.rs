@@ -25,8 +25,6 @@ const ACK_EVERY: Duration = Duration::from_millis(250);
 const CLEANUP_EVERY: Duration = Duration::from_secs(2);
 /// Stats are written at least this often.
 const STATS_EVERY: Duration = Duration::from_secs(1);
-/// At most one log line about rejected payloads this often.
-const REJECT_LOG_EVERY: Duration = Duration::from_secs(1);
 
 /// What the learner knows of one sampler's sequence.
 #[derive(Debug, Default)]
@@ -102,7 +100,6 @@ struct Learner<'a> {
     last_fit_size: usize,
     finishing: bool,
     started: Instant,
-    last_reject_log: Option<Instant>,
 }
 
 /// Runs the learner of `run` until the launcher asks it to finish (then it refits once more
@@ -135,7 +132,6 @@ pub fn run_learner(run: &RunDir) -> Result<LearnerStats> {
         last_fit_size: 0,
         finishing: false,
         started: Instant::now(),
-        last_reject_log: None,
     };
     l.resume()?;
     let outcome = l.serve();
@@ -263,28 +259,13 @@ impl Learner<'_> {
     fn receive(&mut self) -> Result<usize> {
         let mut accepted = 0;
         let mut failure: Option<Error> = None;
-        let (dataset, seqs, stats, log, dim, warned) = (
+        let (dataset, seqs, stats, log, dim) = (
             &mut self.dataset,
             &mut self.seqs,
             &mut self.stats,
             &mut self.log,
             self.meta_state_dim,
-            &mut self.last_reject_log,
         );
-        let mut reject = |kind: &str,
-                          source: crate::ipc::Source,
-                          detail: &dyn std::fmt::Display| {
-            *stats.rejected.entry(kind.into()).or_default() += 1;
-            *stats
-                .rejected_by_source
-                .entry(source.to_string())
-                .or_default() += 1;
-            // Rate-limited: a flood of garbage must not become a flood of log lines.
-            if warned.is_none_or(|t: Instant| t.elapsed() >= REJECT_LOG_EVERY) {
-                *warned = Some(Instant::now());
-                tracing::warn!(kind, %source, %detail, total = stats.rejected.values().sum::<u64>(), "rejected payload");
-            }
-        };
         self.tuples.drain(|bytes, source| {
             if failure.is_some() {
                 return;
@@ -301,13 +282,12 @@ impl Learner<'_> {
             let tuple = match wire::decode_tuple(bytes) {
                 Ok(t) if t.x.len() == dim => t,
                 Ok(t) => {
-                    return reject(
-                        "wrong_dimension",
-                        source,
-                        &format!("dimension {} for {dim}", t.x.len()),
-                    )
+                    let detail = format!("dimension {} for {dim}", t.x.len());
+                    return stats
+                        .rejected
+                        .record("tuples", "wrong_dimension", &source, &detail);
                 }
-                Err(e) => return reject(e.kind(), source, &e),
+                Err(e) => return stats.rejected.record("tuples", e.kind(), &source, &e),
             };
             let p = tuple.provenance;
             if !seqs
@@ -350,11 +330,18 @@ impl Learner<'_> {
 
     fn read_control(&mut self) -> Result<()> {
         let mut finish = false;
+        let rejected = &mut self.stats.rejected;
         self.control
-            .drain(|bytes, _| match wire::decode_message(bytes) {
+            .drain(|bytes, source| match wire::decode_message(bytes) {
                 Ok(Message::Control(Control::LearnerFinish)) => finish = true,
-                Ok(_) => {}
-                Err(e) => tracing::warn!(%e, "undecodable control message"),
+                Ok(Message::Control(_)) => {}
+                Ok(_) => rejected.record(
+                    "control",
+                    "wrong_message",
+                    &source,
+                    &"not a control message",
+                ),
+                Err(e) => rejected.record("control", e.kind(), &source, &e),
             })?;
         if finish && !self.finishing {
             tracing::info!(tuples = self.dataset.len(), "finish requested");

@@ -96,7 +96,7 @@ pub fn write_report(run: &RunDir) -> Result<()> {
         summary.samplers.len(),
         summary.learner.tuples_accepted,
         summary.learner.duplicates,
-        summary.learner.rejected.values().sum::<u64>(),
+        summary.rejected.total(),
         summary.learner.model_versions,
         summary.wall_seconds
     );

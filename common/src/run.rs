@@ -238,6 +238,61 @@ pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
     })
 }
 
+/// Payloads a process rejected, by kind of fault, by the publisher that sent them, and by
+/// the service they came on. Logging is rate-limited: a flood of garbage is counted, not
+/// echoed.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Rejects {
+    /// Count per kind of fault (`bad_magic`, `truncated`, …).
+    pub by_kind: BTreeMap<String, u64>,
+    /// Count per sending publisher.
+    pub by_source: BTreeMap<String, u64>,
+    /// Count per service (`tuples`, `acks`, `models`, `control`, `scores`).
+    pub by_service: BTreeMap<String, u64>,
+    #[serde(skip)]
+    last_log: Option<std::time::Instant>,
+}
+
+impl Rejects {
+    /// Counts one rejected payload, logging at most once a second.
+    pub fn record(
+        &mut self,
+        service: &str,
+        kind: &str,
+        source: &dyn std::fmt::Display,
+        detail: &dyn std::fmt::Display,
+    ) {
+        *self.by_kind.entry(kind.to_string()).or_default() += 1;
+        *self.by_source.entry(source.to_string()).or_default() += 1;
+        *self.by_service.entry(service.to_string()).or_default() += 1;
+        if self
+            .last_log
+            .is_none_or(|t| t.elapsed() >= std::time::Duration::from_secs(1))
+        {
+            self.last_log = Some(std::time::Instant::now());
+            tracing::warn!(service, kind, %source, %detail, total = self.total(), "rejected payload");
+        }
+    }
+
+    /// All rejected payloads.
+    pub fn total(&self) -> u64 {
+        self.by_kind.values().sum()
+    }
+
+    /// Adds `other`'s counts to these.
+    pub fn add(&mut self, other: &Rejects) {
+        for (mine, theirs) in [
+            (&mut self.by_kind, &other.by_kind),
+            (&mut self.by_source, &other.by_source),
+            (&mut self.by_service, &other.by_service),
+        ] {
+            for (k, v) in theirs {
+                *mine.entry(k.clone()).or_default() += v;
+            }
+        }
+    }
+}
+
 /// What a sampler counted.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct SamplerStats {
@@ -258,6 +313,8 @@ pub struct SamplerStats {
     pub failed_episodes: u64,
     /// Model versions received (the latest).
     pub latest_model_version: Option<u64>,
+    /// Payloads rejected on the acks and models services.
+    pub rejected: Rejects,
     /// Whether the sampler ended on its own (false in a file written mid-run).
     pub finished: bool,
     /// Why it ended early, if it did.
@@ -275,10 +332,8 @@ pub struct LearnerStats {
     pub tuples_accepted: u64,
     /// Tuples received again (resends) and dropped.
     pub duplicates: u64,
-    /// Payloads rejected, by kind of fault.
-    pub rejected: BTreeMap<String, u64>,
-    /// Payloads rejected, by the publisher that sent them.
-    pub rejected_by_source: BTreeMap<String, u64>,
+    /// Payloads rejected on the tuples and control services.
+    pub rejected: Rejects,
     /// Times a learner of this run started again after another had stopped.
     pub restarts: u64,
     /// Torn last records of the tuple log found and dropped on a restart.
@@ -306,6 +361,8 @@ pub struct EvaluatorStats {
     pub versions_scored: u64,
     /// Versions skipped because a newer one was waiting.
     pub versions_skipped: u64,
+    /// Payloads rejected on the models and control services.
+    pub rejected: Rejects,
     /// The latest score.
     pub latest: Option<wire::ScoreReport>,
     /// The best score by mean Ĵ.
@@ -335,6 +392,10 @@ pub struct Summary {
     pub tuples_sent: u64,
     /// Σ tuples_acked over samplers.
     pub tuples_acked: u64,
+    /// Payloads the launcher rejected on the acks and scores services.
+    pub launcher_rejected: Rejects,
+    /// Every rejected payload of the run: all processes' counts added up.
+    pub rejected: Rejects,
     /// Wall time of the run.
     pub wall_seconds: f64,
     /// What went wrong, if anything (a process that did not finish, a missing stats file).

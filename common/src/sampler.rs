@@ -324,13 +324,19 @@ impl Sampler<'_> {
     fn read_acks(&mut self) -> Result<()> {
         let id = self.stats.id;
         let mut latest: Option<Option<wire::SamplerAck>> = None;
+        let rejected = &mut self.stats.rejected;
         self.acks
-            .drain(|bytes, _| match wire::decode_message(bytes) {
+            .drain(|bytes, source| match wire::decode_message(bytes) {
                 Ok(Message::Acks(table)) => {
                     latest = Some(table.entries.iter().find(|a| a.sampler_id == id).copied())
                 }
-                Ok(other) => tracing::warn!(?other, "unexpected message on the acks service"),
-                Err(e) => tracing::warn!(%e, "undecodable acknowledgement"),
+                Ok(_) => rejected.record(
+                    "acks",
+                    "wrong_message",
+                    &source,
+                    &"not an acknowledgement table",
+                ),
+                Err(e) => rejected.record("acks", e.kind(), &source, &e),
             })?;
         let Some(entry) = latest else { return Ok(()) };
         self.ack = Some(entry);
@@ -353,15 +359,16 @@ impl Sampler<'_> {
     fn read_models(&mut self) -> Result<()> {
         let mut newest: Option<wire::ModelBlob> = None;
         let current = self.stats.latest_model_version;
+        let rejected = &mut self.stats.rejected;
         self.models
-            .drain(|bytes, _| match wire::decode_model(bytes) {
+            .drain(|bytes, source| match wire::decode_model(bytes) {
                 Ok(blob)
                     if Some(blob.version) > current.max(newest.as_ref().map(|b| b.version)) =>
                 {
                     newest = Some(blob)
                 }
                 Ok(_) => {}
-                Err(e) => tracing::warn!(%e, "undecodable model"),
+                Err(e) => rejected.record("models", e.kind(), &source, &e),
             })?;
         if let Some(blob) = newest {
             tracing::info!(version = blob.version, "model received");
