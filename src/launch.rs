@@ -309,6 +309,7 @@ fn supervise(
     resume: bool,
     progress: &mut Progress,
 ) -> anyhow::Result<()> {
+    ipc::check_shm_space(config.run.samplers)?;
     let bus = Bus::join(run.run_id(), "launcher")?;
     bus.cleanup_dead_nodes();
     let _services = bus.create_services()?;

@@ -200,6 +200,12 @@ fn garbage_from_a_foreign_publisher_is_counted_by_kind_and_source() {
         ("invalid_content", wire::encode_tuple(&nan)),
         ("undecodable", oversized_prefix),
         ("oversized", vec![0u8; wire::MAX_TUPLE_BYTES + 1]),
+        ("out_of_window", {
+            let mut forged = wire::decode_tuple(&good).unwrap();
+            forged.provenance.sampler_id = 0;
+            forged.provenance.seq = 1 << 40;
+            wire::encode_tuple(&forged)
+        }),
     ];
     // Count only what reached the learner: a new publisher's first samples are dropped
     // until the learner has connected to it.
@@ -455,4 +461,96 @@ fn a_run_whose_launcher_was_killed_resumes() {
     assert_eq!(logged.tuples.len() as u64, s.learner.tuples_accepted);
     assert!(s.evaluator.finished);
     assert_no_leftovers(&run);
+}
+
+#[test]
+fn corrupt_files_and_bad_config_are_errors_that_name_them() {
+    use metastep_common::config::Config;
+    use metastep_common::env::EnvKind;
+    use metastep_common::run::{RunDir, TupleLog};
+    let base = scratch("corrupt");
+    let config = Config::for_env(EnvKind::Nav2d);
+    let run = RunDir::create(&base, "t", &config).unwrap();
+    let tuple = MetaTuple {
+        x: vec![0.5; 14],
+        h: 1.0,
+        x_next: vec![0.5; 14],
+        reward: 0.0,
+        guarded: false,
+        provenance: Provenance {
+            sampler_id: 0,
+            meta_episode: 0,
+            step: 0,
+            seq: 0,
+            model_version: None,
+        },
+    };
+    let mut log = TupleLog::open(&run.tuple_log()).unwrap();
+    for seq in 0..3 {
+        let mut t = tuple.clone();
+        t.provenance.seq = seq;
+        log.append(&wire::encode_tuple(&t)).unwrap();
+    }
+    log.flush().unwrap();
+    drop(log);
+    let mut bytes = std::fs::read(run.tuple_log()).unwrap();
+    bytes[20] ^= 0x40; // inside the first record: damage, not a torn tail
+    std::fs::write(run.tuple_log(), &bytes).unwrap();
+    let out = metastep()
+        .args(["learner", "--run", run.root().to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("tuples.log") && err.contains("record at byte 0"),
+        "{err}"
+    );
+    assert!(!err.contains("panicked"), "{err}");
+    assert_no_leftovers(&run);
+
+    // An out-of-range value in a run's config: exit 2, naming the field and its range.
+    let text = std::fs::read_to_string(run.config_path()).unwrap();
+    std::fs::write(
+        run.config_path(),
+        text.replace("lambda = 0.75", "lambda = 0.25"),
+    )
+    .unwrap();
+    let out = metastep()
+        .args([
+            "sampler",
+            "--run",
+            run.root().to_str().unwrap(),
+            "--id",
+            "0",
+        ])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("fqi.lambda") && err.contains("(0.5, 1]"),
+        "{err}"
+    );
+
+    // A config that is not TOML: an error naming the file.
+    std::fs::write(run.config_path(), "this is [not toml").unwrap();
+    let out = metastep()
+        .args(["evaluator", "--run", run.root().to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("config.toml") && !err.contains("panicked"),
+        "{err}"
+    );
+
+    // Not a run folder at all.
+    let out = metastep()
+        .args(["attach", "--run", base.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("run.json"), "{err}");
 }

@@ -167,6 +167,44 @@ struct Shape {
     overflow: bool,
 }
 
+/// Shared memory a run may touch: the learner's tuple buffer per sampler (4096 × 512 B
+/// samples, plus reallocation headroom), a few copies of the largest model, and control
+/// traffic. Segments are created sparse; this is what a run can actually write.
+pub fn shm_needed(samplers: usize) -> u64 {
+    (64 << 20) + (8 << 20) * samplers as u64
+}
+
+/// Fails, before anything is allocated, when `/dev/shm` has less room than a run of
+/// `samplers` samplers may write: iceoryx2 would otherwise die of SIGBUS on a page it
+/// cannot back.
+pub fn check_shm_space(samplers: usize) -> Result<(), IpcError> {
+    let path = std::ffi::CString::new("/dev/shm").expect("no NUL");
+    let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
+    // SAFETY: statvfs writes into the struct we own; the path is NUL-terminated.
+    if unsafe { libc::statvfs(path.as_ptr(), &mut st) } != 0 {
+        return Err(IpcError {
+            action: "check /dev/shm".into(),
+            detail: std::io::Error::last_os_error().to_string(),
+        });
+    }
+    enough_shm(st.f_bavail as u64 * st.f_frsize as u64, samplers)
+}
+
+fn enough_shm(free: u64, samplers: usize) -> Result<(), IpcError> {
+    let need = shm_needed(samplers);
+    if free < need {
+        return Err(IpcError {
+            action: "check /dev/shm".into(),
+            detail: format!(
+                "{} MiB free, a run with {samplers} samplers needs {} MiB: enlarge /dev/shm (mount -o remount,size=…) or run fewer samplers",
+                free >> 20,
+                need >> 20
+            ),
+        });
+    }
+    Ok(())
+}
+
 /// One process's membership of a run: its iceoryx2 node.
 pub struct Bus {
     node: Node<Svc>,
@@ -558,5 +596,22 @@ impl Waker {
     /// wake-up is consumed.
     pub fn wait(&self, timeout: Duration) -> bool {
         matches!(self.0.timed_wait(|_| {}, timeout), Ok(n) if n > 0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shm_check_names_the_shortfall() {
+        assert!(enough_shm(1 << 30, 2).is_ok());
+        let e = enough_shm(10 << 20, 2).unwrap_err().to_string();
+        assert!(
+            e.contains("/dev/shm") && e.contains("10 MiB free") && e.contains("80 MiB"),
+            "{e}"
+        );
+        // This machine's /dev/shm holds the default job.
+        check_shm_space(2).unwrap();
     }
 }

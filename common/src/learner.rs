@@ -21,6 +21,9 @@ use std::time::{Duration, Instant};
 
 /// Acknowledgements are re-published at least this often (for samplers that missed one).
 const ACK_EVERY: Duration = Duration::from_millis(250);
+/// How far past a sampler's acknowledged prefix a sequence number may be (twice the
+/// outbox a sampler keeps).
+const SEQ_WINDOW: u64 = 2 * crate::sampler::MAX_OUTBOX as u64;
 /// Dead nodes of the run are cleaned this often.
 const CLEANUP_EVERY: Duration = Duration::from_secs(2);
 /// Stats are written at least this often.
@@ -107,6 +110,8 @@ struct Learner<'a> {
 pub fn run_learner(run: &RunDir) -> Result<LearnerStats> {
     let config = run.config()?;
     let _span = tracing::info_span!("learner").entered();
+    // The log is judged before anything is allocated: a damaged one is an error naming it.
+    let contents = read_tuple_log(&run.tuple_log())?;
     let bus = Bus::join(run.run_id(), "learner")?;
     bus.cleanup_dead_nodes();
     let task = crate::npg::Task::new(&config);
@@ -133,7 +138,7 @@ pub fn run_learner(run: &RunDir) -> Result<LearnerStats> {
         finishing: false,
         started: Instant::now(),
     };
-    l.resume()?;
+    l.resume(contents)?;
     let outcome = l.serve();
     if let Err(e) = &outcome {
         tracing::error!(%e, "learner stopped");
@@ -148,9 +153,8 @@ impl Learner<'_> {
     /// Picks up where a previous learner of the run stopped: the dataset from the tuple log
     /// (a torn last record is cut off and counted), the counters from its stats, the model
     /// versions from `models/`.
-    fn resume(&mut self) -> Result<()> {
+    fn resume(&mut self, contents: crate::run::LogContents) -> Result<()> {
         let path = self.run.tuple_log();
-        let contents = read_tuple_log(&path)?;
         if let Some(at) = contents.torn_tail_at {
             tracing::warn!(offset = at, "torn last record of the tuple log dropped");
             let f = std::fs::OpenOptions::new()
@@ -290,6 +294,16 @@ impl Learner<'_> {
                 Err(e) => return stats.rejected.record("tuples", e.kind(), &source, &e),
             };
             let p = tuple.provenance;
+            // A real sampler never runs further ahead of its acknowledgements than its
+            // outbox: a sequence number beyond that window is forged and would only grow
+            // the learner's state.
+            let contiguous = seqs.get(&p.sampler_id).map_or(0, |st| st.contiguous);
+            if p.seq >= contiguous + SEQ_WINDOW {
+                let detail = format!("seq {} with {contiguous} acknowledged", p.seq);
+                return stats
+                    .rejected
+                    .record("tuples", "out_of_window", &source, &detail);
+            }
             if !seqs
                 .entry(p.sampler_id)
                 .or_default()

@@ -124,6 +124,54 @@ fn tuple_rejections_say_why() {
 }
 
 #[test]
+fn message_round_trips() {
+    use metastep_common::wire::{AckTable, Control, Message, SamplerAck, ScoreReport};
+    for m in [
+        Message::Acks(AckTable {
+            entries: vec![SamplerAck {
+                sampler_id: 3,
+                contiguous: 10,
+                accepted: 12,
+                next_seq: 14,
+                next_episode: 2,
+            }],
+            dataset_size: 40,
+            model_version: Some(2),
+        }),
+        Message::Control(Control::EvaluatorFinish {
+            final_version: Some(4),
+        }),
+        Message::Control(Control::LearnerFinish),
+        Message::Score(ScoreReport {
+            version: 1,
+            dataset_size: 9,
+            mean_j: -3.5,
+            final_j: -2.0,
+        }),
+        Message::Resume {
+            sampler_id: 1,
+            from_seq: 77,
+        },
+    ] {
+        assert_eq!(wire::decode_message(&wire::encode_message(&m)).unwrap(), m);
+    }
+    let nan = Message::Score(ScoreReport {
+        version: 1,
+        dataset_size: 9,
+        mean_j: f64::NAN,
+        final_j: 0.0,
+    });
+    assert!(matches!(
+        wire::decode_message(&wire::encode_message(&nan)),
+        Err(WireError::Invalid(_))
+    ));
+    assert!(matches!(
+        wire::decode_message(&wire::encode_tuple(&sample_tuple())),
+        Err(WireError::BadMagic(_))
+    ));
+}
+
+#[test]
 fn model_rejections_say_why() {
     let good = wire::encode_model(&ModelBlob {
         version: 1,
@@ -160,6 +208,25 @@ proptest! {
     fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..512)) {
         let _ = wire::decode_tuple(&bytes);
         let _ = wire::decode_model(&bytes);
+        let _ = wire::decode_message(&bytes);
+        let _ = wire::model_header(&bytes);
+    }
+
+    #[test]
+    fn random_bytes_after_a_message_header_never_panic(tail in proptest::collection::vec(any::<u8>(), 0..512)) {
+        let mut m = b"MSTM\x01\x00".to_vec();
+        m.extend_from_slice(&tail);
+        let _ = wire::decode_message(&m);
+    }
+
+    #[test]
+    fn a_random_tuple_log_is_read_or_refused_never_a_panic(bytes in proptest::collection::vec(any::<u8>(), 0..2048)) {
+        let path = std::env::temp_dir().join(format!("metastep-fuzz-log-{}", std::process::id()));
+        std::fs::write(&path, &bytes).unwrap();
+        let _ = metastep_common::run::read_tuple_log(&path);
+        let _ = metastep_common::matrix::Matrix::read_csv(&path);
+        let _ = metastep_common::tuple::Dataset::read_csv(&path);
+        std::fs::remove_file(&path).unwrap();
     }
 
     #[test]
