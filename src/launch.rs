@@ -273,6 +273,10 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         }
     };
     write_json(&run.root().join("launcher.json"), &std::process::id())?;
+    for stale in ipc::reap_dead_runs() {
+        tracing::info!(run_id = %stale, "removed what a killed run left in shared memory");
+    }
+    ipc::register_run(run.run_id()).context("registering the run")?;
     eprintln!("metastep: run folder {}", run.root().display());
     let started = Instant::now();
     let per_sampler = config.run.episodes_per_sampler(config.data.meta_episodes);
@@ -281,6 +285,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let result = supervise(&run, &config, resume, &mut progress);
     // Every child has been reaped by now (Proc's drop): nothing of the run is alive.
     let removed = ipc::remove_run_files(run.run_id());
+    ipc::unregister_run(run.run_id());
     tracing::debug!(removed, "shared-memory files of the run removed");
     let summary = summarize(
         &run,

@@ -554,3 +554,55 @@ fn corrupt_files_and_bad_config_are_errors_that_name_them() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("run.json"), "{err}");
 }
+
+#[test]
+fn what_a_killed_run_left_is_cleaned_by_the_next_start() {
+    let base = scratch("leftovers");
+    let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
+    let (a, b) = (base.join("a"), base.join("b"));
+    std::fs::create_dir_all(&a).unwrap();
+    std::fs::create_dir_all(&b).unwrap();
+    let mut first = Launch::start(
+        &a,
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--meta-episodes",
+            "100000",
+        ],
+    );
+    let killed = first.run_dir();
+    flowing(&killed);
+    let learner = wait_until("the learner's pid", || pid_of("learner", &killed));
+    // Kill the launcher alone: its children end with it, its files stay.
+    signal(first.pid(), libc::SIGKILL);
+    first.wait();
+    wait_until("the learner to end", || {
+        (!children_alive(learner)).then_some(())
+    });
+    let samplers: Vec<u32> = killed
+        .claimed_samplers()
+        .unwrap()
+        .into_iter()
+        .filter_map(|c| c.1)
+        .collect();
+    wait_until("the samplers to end", || {
+        samplers.iter().all(|&p| !children_alive(p)).then_some(())
+    });
+    // (Whether its files are still there now depends on other tests' launchers, which reap
+    // dead runs too when they start: only the state after the next start is asserted.)
+    // The next run's start removes them.
+    let mut second = Launch::start(
+        &b,
+        &[
+            "--config",
+            config.to_str().unwrap(),
+            "--meta-episodes",
+            "20",
+        ],
+    );
+    let run = second.run_dir();
+    assert!(second.wait().success(), "{}", second.log());
+    assert_no_leftovers(&killed);
+    assert_no_leftovers(&run);
+}

@@ -205,6 +205,47 @@ fn enough_shm(free: u64, samplers: usize) -> Result<(), IpcError> {
     Ok(())
 }
 
+/// Where launchers register their live runs: one file per run id holding the launcher's
+/// process id, so that a later launcher can clean what a killed run left behind (iceoryx2
+/// cleans dead nodes only within a prefix, and every run has its own).
+fn registry_dir() -> PathBuf {
+    std::env::temp_dir().join("metastep-runs")
+}
+
+/// Registers run `run_id` as owned by this process.
+pub fn register_run(run_id: &str) -> std::io::Result<()> {
+    std::fs::create_dir_all(registry_dir())?;
+    std::fs::write(registry_dir().join(run_id), std::process::id().to_string())
+}
+
+/// Removes the registration of run `run_id` (at its clean end).
+pub fn unregister_run(run_id: &str) {
+    let _ = std::fs::remove_file(registry_dir().join(run_id));
+}
+
+/// Removes the shared-memory files of every registered run whose launcher is dead (its
+/// processes die with it), and their registrations; returns the run ids cleaned.
+pub fn reap_dead_runs() -> Vec<String> {
+    let Ok(entries) = std::fs::read_dir(registry_dir()) else {
+        return Vec::new();
+    };
+    let mut reaped = Vec::new();
+    for e in entries.flatten() {
+        let run_id = e.file_name().to_string_lossy().to_string();
+        let pid: Option<i32> = std::fs::read_to_string(e.path())
+            .ok()
+            .and_then(|t| t.trim().parse().ok());
+        // SAFETY: kill with signal 0 only asks whether the process exists.
+        let alive = pid.is_some_and(|p| unsafe { libc::kill(p, 0) } == 0);
+        if !alive {
+            remove_run_files(&run_id);
+            let _ = std::fs::remove_file(e.path());
+            reaped.push(run_id);
+        }
+    }
+    reaped
+}
+
 /// One process's membership of a run: its iceoryx2 node.
 pub struct Bus {
     node: Node<Svc>,
