@@ -201,31 +201,22 @@ impl Progress {
     }
 
     fn read(&mut self, acks: &ipc::Receiver, scores: &ipc::Receiver) -> anyhow::Result<()> {
-        let rejected = &mut self.rejected;
-        let (mut acked, mut dataset, mut model, mut score) = (None, None, None, None);
-        acks.drain(|b, source| match wire::decode_message(b) {
-            Ok(Message::Acks(t)) => {
-                acked = Some(t.entries.iter().map(|e| e.accepted).sum());
-                dataset = Some(t.dataset_size);
-                model = Some(t.model_version);
+        acks.drain_messages("acks", &mut self.rejected, |m| match m {
+            Message::Acks(t) => {
+                self.acked = t.entries.iter().map(|e| e.accepted).sum();
+                self.dataset = t.dataset_size;
+                self.model = t.model_version;
+                true
             }
-            Ok(_) => rejected.record(
-                "acks",
-                "wrong_message",
-                &source,
-                &"not an acknowledgement table",
-            ),
-            Err(e) => rejected.record("acks", e.kind(), &source, &e),
+            _ => false,
         })?;
-        scores.drain(|b, source| match wire::decode_message(b) {
-            Ok(Message::Score(s)) => score = Some(s),
-            Ok(_) => rejected.record("scores", "wrong_message", &source, &"not a score"),
-            Err(e) => rejected.record("scores", e.kind(), &source, &e),
+        scores.drain_messages("scores", &mut self.rejected, |m| match m {
+            Message::Score(s) => {
+                self.score = Some(s);
+                true
+            }
+            _ => false,
         })?;
-        self.acked = acked.unwrap_or(self.acked);
-        self.dataset = dataset.unwrap_or(self.dataset);
-        self.model = model.unwrap_or(self.model);
-        self.score = score.or(self.score.take());
         self.bar.set_position(self.acked);
         let score = self
             .score

@@ -19,18 +19,8 @@ fn models_published(run: &RunDir) -> u64 {
 #[test]
 fn end_to_end_accounting_adds_up_and_the_processes_carry_the_method() {
     let base = scratch("e2e");
-    let config_path = write_config(&base, 10, "[run]\nrefit_every = 150");
-    let mut launch = Launch::start(
-        &base,
-        &[
-            "--config",
-            config_path.to_str().unwrap(),
-            "--meta-episodes",
-            "60",
-            "--seed",
-            "7",
-        ],
-    );
+    let config = write_config(&base, 10, "[run]\nrefit_every = 150");
+    let mut launch = Launch::with_config(&base, &config, 60, &["--seed", "7"]);
     let run = launch.run_dir();
     let status = launch.wait();
     assert!(status.success(), "launcher failed: {}", launch.log());
@@ -124,16 +114,8 @@ fn an_attached_sampler_contributes_and_the_totals_still_add_up() {
     let base = scratch("attach");
     // Heavy batches keep the launcher's samplers busy for seconds: the job is still running
     // when the sampler is attached.
-    let config_path = write_config(&base, 150, "[run]\nrefit_every = 100000");
-    let mut launch = Launch::start(
-        &base,
-        &[
-            "--config",
-            config_path.to_str().unwrap(),
-            "--meta-episodes",
-            "6000",
-        ],
-    );
+    let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
+    let mut launch = Launch::with_config(&base, &config, 6000, &[]);
     let run = launch.run_dir();
     // Attach once the job is flowing.
     wait_until("the first acknowledged tuples", || {
@@ -180,20 +162,12 @@ fn a_killed_sampler_loses_nothing_it_had_acknowledged() {
     let base = scratch("kill");
     // Heavy batches keep sampler 0 busy for seconds after its first acknowledgement; with
     // no restarts configured the launcher leaves it ended.
-    let config_path = write_config(
+    let config = write_config(
         &base,
         150,
         "[run]\nrefit_every = 100000\nsampler_restarts = 0",
     );
-    let mut launch = Launch::start(
-        &base,
-        &[
-            "--config",
-            config_path.to_str().unwrap(),
-            "--meta-episodes",
-            "6000",
-        ],
-    );
+    let mut launch = Launch::with_config(&base, &config, 6000, &[]);
     let run = launch.run_dir();
     let pid = wait_until("sampler 0 to have acknowledged tuples", || {
         let acked = sampler_stats(&run, 0)?.tuples_acked;
@@ -248,22 +222,12 @@ fn a_killed_sampler_loses_nothing_it_had_acknowledged() {
 #[test]
 fn a_model_reaches_the_evaluator_and_the_samplers_with_the_same_version() {
     let base = scratch("models");
-    let config_path = write_config(
+    let config = write_config(
         &base,
         10,
         "[run]\nrefit_every = 200\nexplore = \"epsilon-greedy:0.5\"",
     );
-    let mut launch = Launch::start(
-        &base,
-        &[
-            "--config",
-            config_path.to_str().unwrap(),
-            "--meta-episodes",
-            "4000",
-            "--samplers",
-            "1",
-        ],
-    );
+    let mut launch = Launch::with_config(&base, &config, 4000, &["--samplers", "1"]);
     let run = launch.run_dir();
     let status = launch.wait();
     assert!(status.success(), "launcher failed: {}", launch.log());
@@ -302,9 +266,9 @@ fn a_model_reaches_the_evaluator_and_the_samplers_with_the_same_version() {
 #[test]
 fn invalid_config_exits_2_naming_the_field() {
     let base = scratch("badconfig");
-    let config_path = write_config(&base, 10, "[meta]\nh_min = 3.0\nh_max = 1.0");
+    let config = write_config(&base, 10, "[meta]\nh_min = 3.0\nh_max = 1.0");
     let out = metastep()
-        .args(["run", "--config", config_path.to_str().unwrap(), "--out"])
+        .args(["run", "--config", config.to_str().unwrap(), "--out"])
         .arg(base.join("runs"))
         .output()
         .unwrap();

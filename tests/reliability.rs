@@ -30,15 +30,7 @@ fn assert_exact_accounting(s: &metastep_common::run::Summary) {
 fn a_killed_learner_is_restarted_and_resumes_from_its_log() {
     let base = scratch("learner-kill");
     let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
-    let mut launch = Launch::start(
-        &base,
-        &[
-            "--config",
-            config.to_str().unwrap(),
-            "--meta-episodes",
-            "4000",
-        ],
-    );
+    let mut launch = Launch::with_config(&base, &config, 4000, &[]);
     let run = launch.run_dir();
     flowing(&run);
     let pid = wait_until("the learner's pid", || pid_of("learner", &run));
@@ -58,15 +50,7 @@ fn a_killed_learner_is_restarted_and_resumes_from_its_log() {
 fn a_killed_evaluator_is_restarted_and_the_run_completes() {
     let base = scratch("evaluator-kill");
     let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
-    let mut launch = Launch::start(
-        &base,
-        &[
-            "--config",
-            config.to_str().unwrap(),
-            "--meta-episodes",
-            "3000",
-        ],
-    );
+    let mut launch = Launch::with_config(&base, &config, 3000, &[]);
     let run = launch.run_dir();
     flowing(&run);
     // Once the baselines are scored the evaluator has something to continue.
@@ -105,15 +89,7 @@ fn a_killed_evaluator_is_restarted_and_the_run_completes() {
 fn sigint_stops_every_process_within_five_seconds_and_keeps_the_data() {
     let base = scratch("sigint");
     let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
-    let mut launch = Launch::start(
-        &base,
-        &[
-            "--config",
-            config.to_str().unwrap(),
-            "--meta-episodes",
-            "100000",
-        ],
-    );
+    let mut launch = Launch::with_config(&base, &config, 100000, &[]);
     let run = launch.run_dir();
     flowing(&run);
     let learner = pid_of("learner", &run).unwrap();
@@ -159,15 +135,7 @@ fn children_alive(pid: u32) -> bool {
 fn garbage_from_a_foreign_publisher_is_counted_by_kind_and_source() {
     let base = scratch("garbage");
     let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
-    let mut launch = Launch::start(
-        &base,
-        &[
-            "--config",
-            config.to_str().unwrap(),
-            "--meta-episodes",
-            "3000",
-        ],
-    );
+    let mut launch = Launch::with_config(&base, &config, 3000, &[]);
     let run = launch.run_dir();
     flowing(&run);
     let intruder = Bus::join(run.run_id(), "intruder").unwrap();
@@ -260,30 +228,8 @@ fn two_runs_side_by_side_never_exchange_data() {
     let (a, b) = (base.join("a"), base.join("b"));
     std::fs::create_dir_all(&a).unwrap();
     std::fs::create_dir_all(&b).unwrap();
-    let mut la = Launch::start(
-        &a,
-        &[
-            "--config",
-            config.to_str().unwrap(),
-            "--meta-episodes",
-            "400",
-            "--seed",
-            "1",
-        ],
-    );
-    let mut lb = Launch::start(
-        &b,
-        &[
-            "--config",
-            config.to_str().unwrap(),
-            "--meta-episodes",
-            "600",
-            "--samplers",
-            "3",
-            "--seed",
-            "2",
-        ],
-    );
+    let mut la = Launch::with_config(&a, &config, 400, &["--seed", "1"]);
+    let mut lb = Launch::with_config(&b, &config, 600, &["--samplers", "3", "--seed", "2"]);
     let (ra, rb) = (la.run_dir(), lb.run_dir());
     assert_ne!(ra.run_id(), rb.run_id());
     assert!(la.wait().success(), "{}", la.log());
@@ -338,15 +284,7 @@ fn assert_per_sampler_accounting(s: &metastep_common::run::Summary) {
 fn a_killed_sampler_is_restarted_with_its_id_and_continues_its_sequence() {
     let base = scratch("sampler-restart");
     let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
-    let mut launch = Launch::start(
-        &base,
-        &[
-            "--config",
-            config.to_str().unwrap(),
-            "--meta-episodes",
-            "3000",
-        ],
-    );
+    let mut launch = Launch::with_config(&base, &config, 3000, &[]);
     let run = launch.run_dir();
     flowing(&run);
     let first = wait_until("sampler 0's pid", || sampler_pid(&run, 0));
@@ -383,15 +321,7 @@ fn chaos_ten_sampler_kills_and_a_learner_kill_keep_the_accounting_exact() {
         150,
         "[run]\nrefit_every = 3000\nsampler_restarts = 10",
     );
-    let mut launch = Launch::start(
-        &base,
-        &[
-            "--config",
-            config.to_str().unwrap(),
-            "--meta-episodes",
-            "6000",
-        ],
-    );
+    let mut launch = Launch::with_config(&base, &config, 6000, &[]);
     let run = launch.run_dir();
     flowing(&run);
     let mut rng = metastep_common::rng::derive(2026, &[]);
@@ -425,15 +355,7 @@ fn chaos_ten_sampler_kills_and_a_learner_kill_keep_the_accounting_exact() {
 fn a_run_whose_launcher_was_killed_resumes() {
     let base = scratch("resume");
     let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
-    let mut launch = Launch::start(
-        &base,
-        &[
-            "--config",
-            config.to_str().unwrap(),
-            "--meta-episodes",
-            "3000",
-        ],
-    );
+    let mut launch = Launch::with_config(&base, &config, 3000, &[]);
     let run = launch.run_dir();
     flowing(&run);
     let learner = wait_until("the learner's pid", || pid_of("learner", &run));
@@ -562,15 +484,7 @@ fn what_a_killed_run_left_is_cleaned_by_the_next_start() {
     let (a, b) = (base.join("a"), base.join("b"));
     std::fs::create_dir_all(&a).unwrap();
     std::fs::create_dir_all(&b).unwrap();
-    let mut first = Launch::start(
-        &a,
-        &[
-            "--config",
-            config.to_str().unwrap(),
-            "--meta-episodes",
-            "100000",
-        ],
-    );
+    let mut first = Launch::with_config(&a, &config, 100000, &[]);
     let killed = first.run_dir();
     flowing(&killed);
     let learner = wait_until("the learner's pid", || pid_of("learner", &killed));
@@ -592,15 +506,7 @@ fn what_a_killed_run_left_is_cleaned_by_the_next_start() {
     // (Whether its files are still there now depends on other tests' launchers, which reap
     // dead runs too when they start: only the state after the next start is asserted.)
     // The next run's start removes them.
-    let mut second = Launch::start(
-        &b,
-        &[
-            "--config",
-            config.to_str().unwrap(),
-            "--meta-episodes",
-            "20",
-        ],
-    );
+    let mut second = Launch::with_config(&b, &config, 20, &[]);
     let run = second.run_dir();
     assert!(second.wait().success(), "{}", second.log());
     assert_no_leftovers(&killed);

@@ -149,20 +149,14 @@ impl Evaluator<'_> {
             if self.bus.termination_requested() {
                 return Err(Error::Stopped);
             }
-            let rejected = &mut self.stats.rejected;
             self.control
-                .drain(|bytes, source| match wire::decode_message(bytes) {
-                    Ok(Message::Control(Control::EvaluatorFinish { final_version: v })) => {
-                        final_version = Some(v)
+                .drain_messages("control", &mut self.stats.rejected, |m| match m {
+                    Message::Control(Control::EvaluatorFinish { final_version: v }) => {
+                        final_version = Some(v);
+                        true
                     }
-                    Ok(Message::Control(_)) => {}
-                    Ok(_) => rejected.record(
-                        "control",
-                        "wrong_message",
-                        &source,
-                        &"not a control message",
-                    ),
-                    Err(e) => rejected.record("control", e.kind(), &source, &e),
+                    Message::Control(_) => true,
+                    _ => false,
                 })?;
             let mut newest: Option<ModelBlob> = None;
             let mut skipped = 0;

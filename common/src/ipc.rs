@@ -613,6 +613,30 @@ impl Receiver {
         Ok(n)
     }
 
+    /// Decodes every waiting control-plane message of `service` and hands it to `take`,
+    /// which says whether it was of a kind this reader expects; undecodable and unexpected
+    /// ones are counted in `rejects`.
+    pub fn drain_messages(
+        &self,
+        service: &str,
+        rejects: &mut crate::run::Rejects,
+        mut take: impl FnMut(crate::wire::Message) -> bool,
+    ) -> Result<usize, IpcError> {
+        self.drain(|bytes, source| match crate::wire::decode_message(bytes) {
+            Ok(m) => {
+                if !take(m) {
+                    rejects.record(
+                        service,
+                        "wrong_message",
+                        &source,
+                        &"a message of another service",
+                    );
+                }
+            }
+            Err(e) => rejects.record(service, e.kind(), &source, &e),
+        })
+    }
+
     /// Connects to publishers that appeared since the last receive.
     pub fn update_connections(&self) {
         let _ = self.0.update_connections();

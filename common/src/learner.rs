@@ -344,18 +344,13 @@ impl Learner<'_> {
 
     fn read_control(&mut self) -> Result<()> {
         let mut finish = false;
-        let rejected = &mut self.stats.rejected;
         self.control
-            .drain(|bytes, source| match wire::decode_message(bytes) {
-                Ok(Message::Control(Control::LearnerFinish)) => finish = true,
-                Ok(Message::Control(_)) => {}
-                Ok(_) => rejected.record(
-                    "control",
-                    "wrong_message",
-                    &source,
-                    &"not a control message",
-                ),
-                Err(e) => rejected.record("control", e.kind(), &source, &e),
+            .drain_messages("control", &mut self.stats.rejected, |m| match m {
+                Message::Control(c) => {
+                    finish |= c == Control::LearnerFinish;
+                    true
+                }
+                _ => false,
             })?;
         if finish && !self.finishing {
             tracing::info!(tuples = self.dataset.len(), "finish requested");

@@ -501,10 +501,17 @@ mod tests {
         ));
     }
 
-    /// A one-step bandit with `J(θ) = E[−(a − 1)²] = −(θ₁ − 1)² − σ²` for `a ~ N(θ₁, σ²)`
-    /// (obs 0, so only the bias θ₁ acts; θ₀ has no effect and ∂J/∂θ₀ = 0).
-    struct Bandit;
-    impl Env for Bandit {
+    /// A test environment: observation 1-dimensional and constant (`obs`), `horizon` steps,
+    /// reward `reward(a)` of the first action component, ending after the first step when
+    /// `one_step`.
+    struct Scripted {
+        obs: [f64; 1],
+        horizon: usize,
+        one_step: bool,
+        reward: fn(f64) -> f64,
+    }
+
+    impl Env for Scripted {
         fn obs_dim(&self) -> usize {
             1
         }
@@ -512,7 +519,7 @@ mod tests {
             ActionSpace::Continuous { dim: 1 }
         }
         fn horizon(&self) -> usize {
-            1
+            self.horizon
         }
         fn discount(&self) -> f64 {
             1.0
@@ -526,12 +533,23 @@ mod tests {
         fn reset(&mut self, _: &[f64], _: &mut Rng) {}
         fn step(&mut self, a: &[f64], _: &mut Rng) -> Transition {
             Transition {
-                reward: -(a[0] - 1.0).powi(2),
-                done: true,
+                reward: (self.reward)(a[0]),
+                done: self.one_step,
             }
         }
         fn observation(&self) -> &[f64] {
-            &[0.0]
+            &self.obs
+        }
+    }
+
+    /// A one-step bandit with `J(θ) = E[−(a − 1)²] = −(θ₁ − 1)² − σ²` for `a ~ N(θ₁, σ²)`
+    /// (obs 0, so only the bias θ₁ acts; θ₀ has no effect and ∂J/∂θ₀ = 0).
+    fn bandit() -> Scripted {
+        Scripted {
+            obs: [0.0],
+            horizon: 1,
+            one_step: true,
+            reward: |a| -(a - 1.0).powi(2),
         }
     }
 
@@ -539,7 +557,7 @@ mod tests {
     fn gpomdp_matches_closed_form_gradient() {
         let sigma = 0.5;
         let mut task = Task {
-            env: Box::new(Bandit),
+            env: Box::new(bandit()),
             policy: Box::new(crate::policy::LinearGaussian {
                 obs_dim: 1,
                 act_dim: 1,
@@ -621,43 +639,15 @@ mod tests {
         );
     }
 
-    /// An environment whose reward is NaN, as a corrupted simulator would give.
-    struct NanEnv;
-    impl Env for NanEnv {
-        fn obs_dim(&self) -> usize {
-            1
-        }
-        fn action_space(&self) -> ActionSpace {
-            ActionSpace::Continuous { dim: 1 }
-        }
-        fn horizon(&self) -> usize {
-            3
-        }
-        fn discount(&self) -> f64 {
-            1.0
-        }
-        fn context_space(&self) -> ContextSpace {
-            ContextSpace {
-                low: vec![],
-                high: vec![],
-            }
-        }
-        fn reset(&mut self, _: &[f64], _: &mut Rng) {}
-        fn step(&mut self, _: &[f64], _: &mut Rng) -> Transition {
-            Transition {
-                reward: f64::NAN,
-                done: false,
-            }
-        }
-        fn observation(&self) -> &[f64] {
-            &[1.0]
-        }
-    }
-
     #[test]
     fn non_finite_return_is_an_error() {
         let mut task = Task {
-            env: Box::new(NanEnv),
+            env: Box::new(Scripted {
+                obs: [1.0],
+                horizon: 3,
+                one_step: false,
+                reward: |_| f64::NAN,
+            }), // a corrupted simulator
             policy: Box::new(crate::policy::LinearGaussian {
                 obs_dim: 1,
                 act_dim: 1,

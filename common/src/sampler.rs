@@ -324,19 +324,13 @@ impl Sampler<'_> {
     fn read_acks(&mut self) -> Result<()> {
         let id = self.stats.id;
         let mut latest: Option<Option<wire::SamplerAck>> = None;
-        let rejected = &mut self.stats.rejected;
         self.acks
-            .drain(|bytes, source| match wire::decode_message(bytes) {
-                Ok(Message::Acks(table)) => {
-                    latest = Some(table.entries.iter().find(|a| a.sampler_id == id).copied())
+            .drain_messages("acks", &mut self.stats.rejected, |m| match m {
+                Message::Acks(table) => {
+                    latest = Some(table.entries.iter().find(|a| a.sampler_id == id).copied());
+                    true
                 }
-                Ok(_) => rejected.record(
-                    "acks",
-                    "wrong_message",
-                    &source,
-                    &"not an acknowledgement table",
-                ),
-                Err(e) => rejected.record("acks", e.kind(), &source, &e),
+                _ => false,
             })?;
         let Some(entry) = latest else { return Ok(()) };
         self.ack = Some(entry);

@@ -83,6 +83,14 @@ impl Launch {
         }
     }
 
+    /// `metastep run --config CONFIG --meta-episodes N` plus `extra` arguments.
+    pub fn with_config(base: &Path, config: &Path, meta_episodes: u64, extra: &[&str]) -> Launch {
+        let n = meta_episodes.to_string();
+        let mut args = vec!["--config", config.to_str().unwrap(), "--meta-episodes", &n];
+        args.extend_from_slice(extra);
+        Launch::start(base, &args)
+    }
+
     pub fn pid(&self) -> u32 {
         self.child.id()
     }
