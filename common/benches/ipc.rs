@@ -1,0 +1,85 @@
+//! IPC throughput between two nodes over iceoryx2 (the samplers → learner path: encode,
+//! publish, receive, decode) and a 10 MB model to a subscriber. See BENCHMARKS.md.
+
+use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use metastep_common::ipc::{self, Bus};
+use metastep_common::tuple::{MetaTuple, Provenance};
+use metastep_common::wire;
+use std::time::Duration;
+
+fn tuple(seq: u64) -> MetaTuple {
+    MetaTuple {
+        x: vec![0.25; 14],
+        h: 3.0,
+        x_next: vec![0.5; 14],
+        reward: -0.5,
+        guarded: false,
+        provenance: Provenance {
+            sampler_id: 0,
+            meta_episode: seq / 10,
+            step: (seq % 10) as u32,
+            seq,
+            model_version: None,
+        },
+    }
+}
+
+fn tuples(c: &mut Criterion) {
+    let run_id = format!("bench{:x}", std::process::id());
+    let learner = Bus::join(&run_id, "bench-learner").unwrap();
+    let _services = learner.create_services().unwrap();
+    let rx = learner.tuple_receiver().unwrap();
+    let sampler = Bus::join(&run_id, "bench-sampler").unwrap();
+    let tx = sampler.tuple_sender().unwrap();
+    // Connect: the first samples of a new publisher are dropped until the subscriber sees it.
+    while tx.send(&wire::encode_tuple(&tuple(0))).unwrap() == 0 {
+        rx.update_connections();
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    rx.drain(|_, _| {}).unwrap();
+    let batch = 2000u64; // below the learner's buffer of 4096
+    let mut g = c.benchmark_group("ipc");
+    g.throughput(Throughput::Elements(batch));
+    g.bench_function("tuples_encode_send_receive_decode", |b| {
+        b.iter(|| {
+            for s in 0..batch {
+                tx.send(&wire::encode_tuple(&tuple(s))).unwrap();
+            }
+            let mut got = 0u64;
+            while got < batch {
+                rx.drain(|bytes, _| {
+                    wire::decode_tuple(bytes).unwrap();
+                    got += 1;
+                })
+                .unwrap();
+            }
+        })
+    });
+    let models = learner.model_sender().unwrap();
+    let mrx = sampler.model_receiver().unwrap();
+    let blob = vec![7u8; 10 << 20];
+    while models.send(&blob).unwrap() == 0 {
+        mrx.update_connections();
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    mrx.drain(|_, _| {}).unwrap();
+    g.throughput(Throughput::Bytes(blob.len() as u64));
+    g.sample_size(20);
+    g.bench_function("model_10MB_send_receive", |b| {
+        b.iter(|| {
+            models.send(&blob).unwrap();
+            let mut got = 0;
+            while got == 0 {
+                got = mrx
+                    .drain(|bytes, _| assert_eq!(bytes.len(), 10 << 20))
+                    .unwrap();
+            }
+        })
+    });
+    g.finish();
+    drop((tx, rx, models, mrx, sampler, _services, learner));
+    ipc::remove_run_files(&run_id);
+}
+
+criterion_group!(benches, tuples);
+criterion_main!(benches);
