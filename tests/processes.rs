@@ -193,7 +193,9 @@ fn a_killed_sampler_loses_nothing_it_had_acknowledged() {
         "{:?}",
         s.problems
     );
-    // Everything sampler 0 had acknowledged (as of its last stats) is in the log.
+    // Everything sampler 0 had acknowledged (the learner's count for it, as of the
+    // sampler's last stats) is in the log, each tuple once. (The accepted sequence numbers
+    // need not form a prefix: a new publisher's first samples are dropped and resent.)
     let logged = read_tuple_log(&run.tuple_log()).unwrap();
     let mut seqs: Vec<u64> = logged
         .tuples
@@ -202,12 +204,14 @@ fn a_killed_sampler_loses_nothing_it_had_acknowledged() {
         .map(|t| t.provenance.seq)
         .collect();
     seqs.sort_unstable();
-    assert!(seqs.len() as u64 >= killed.tuples_acked);
-    assert!(seqs
-        .iter()
-        .take(killed.tuples_acked as usize)
-        .enumerate()
-        .all(|(i, &q)| q == i as u64));
+    let n = seqs.len();
+    seqs.dedup();
+    assert_eq!(seqs.len(), n, "a sequence number twice in the log");
+    assert!(
+        n as u64 >= killed.tuples_acked,
+        "{n} in the log, {} acknowledged",
+        killed.tuples_acked
+    );
     assert_eq!(
         s.learner.accepted_by_sampler.get(&0).copied().unwrap_or(0),
         seqs.len() as u64

@@ -194,28 +194,58 @@ fn garbage_from_a_foreign_publisher_is_counted_by_kind_and_source() {
     // The publisher stays until the learner has taken everything: iceoryx2 loses samples of
     // a reallocated segment whose publisher is gone before the subscriber mapped it.
     let total: u64 = delivered.values().sum();
-    wait_until("the learner to count every delivered payload", || {
+    let snapshot = wait_until("the learner to count every delivered payload", || {
         let l: metastep_common::run::LearnerStats =
             metastep_common::run::read_json(&run.stats_path(metastep_common::run::Who::Learner))
                 .ok()?;
-        (l.rejected.total() >= total).then_some(())
+        (l.rejected.total() >= total).then_some(l)
     });
-    drop(tx);
-    drop(intruder);
-    assert!(launch.wait().success(), "{}", launch.log());
-    let s = summary(&run);
-    let counted: std::collections::BTreeMap<&str, u64> = s
-        .learner
+    let counted: std::collections::BTreeMap<&str, u64> = snapshot
         .rejected
         .by_kind
         .iter()
         .map(|(k, v)| (k.as_str(), *v))
         .collect();
     assert_eq!(counted, delivered);
-    let sources = &s.learner.rejected.by_source;
+    let sources = &snapshot.rejected.by_source;
     assert_eq!(sources.len(), 1, "one foreign source: {sources:?}");
     assert_eq!(sources.values().sum::<u64>(), total);
+    // Garbage on every other service too; each reader counts what reached its buffer, so a
+    // service's total over all processes is what send() reported delivered.
+    let others = [
+        ("acks", intruder.ack_sender().unwrap()),
+        ("models", intruder.model_sender().unwrap()),
+        ("control", intruder.control_sender().unwrap()),
+        ("scores", intruder.score_sender().unwrap()),
+    ];
+    let mut reached: std::collections::BTreeMap<&str, u64> = Default::default();
+    for (service, sender) in &others {
+        for (_, bytes) in payloads
+            .iter()
+            .filter(|(k, _)| *k != "oversized" && *k != "out_of_window")
+        {
+            *reached.entry(service).or_default() += sender.send(bytes).unwrap() as u64;
+        }
+        sender.wake();
+    }
+    assert!(launch.wait().success(), "{}", launch.log());
+    drop(others);
+    drop(tx);
+    drop(intruder);
+    let s = summary(&run);
     assert_eq!(s.rejected.by_service.get("tuples").copied(), Some(total));
+    for (service, n) in &reached {
+        assert_eq!(
+            s.rejected.by_service.get(*service).copied().unwrap_or(0),
+            *n,
+            "{service}: {:?}",
+            s.rejected
+        );
+    }
+    assert!(
+        reached.values().sum::<u64>() > 0,
+        "no garbage reached the other services"
+    );
     assert!(!s.learner.accepted_by_sampler.contains_key(&99));
     assert_exact_accounting(&s);
     assert_no_leftovers(&run);

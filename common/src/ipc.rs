@@ -9,12 +9,17 @@
 //!
 //! | service | pattern | from → to |
 //! | --- | --- | --- |
-//! | `tuples` | pub/sub bytes, no overflow | samplers → learner |
-//! | `acks` | pub/sub bytes, latest only | learner → samplers, launcher |
-//! | `models` | pub/sub bytes, history 1 | learner → evaluator, samplers, launcher |
+//! | `tuples` | pub/sub bytes | samplers → learner |
+//! | `acks` | pub/sub bytes, history 1 | learner → samplers, launcher |
+//! | `models` | pub/sub bytes, history 1 | learner → evaluator, samplers |
 //! | `control` | pub/sub bytes, history 4 | launcher → learner, evaluator |
 //! | `scores` | pub/sub bytes | evaluator → launcher |
 //! | `wake/<role>` | event | anyone → the processes of a role |
+//!
+//! No service overwrites: a message either lands in a reader's buffer, where the reader will
+//! see (and, if bad, count) it, or is refused at send when that buffer is full, which the
+//! sender sees. Acknowledgement tables are cumulative and republished, and the final model is
+//! also on disk, so a refused one costs only latency.
 //!
 //! Delivery is made reliable above this module (sequence numbers, acknowledgements, an
 //! outbox, dedup): iceoryx2 drops a new publisher's samples until the subscriber has
@@ -361,9 +366,9 @@ impl Bus {
             Shape {
                 publishers: 2,
                 subscribers: n + 8,
-                buffer: 2,
+                buffer: 8,
                 history: 1,
-                overflow: true,
+                overflow: false,
             },
         )
     }
@@ -374,9 +379,9 @@ impl Bus {
             Shape {
                 publishers: 2,
                 subscribers: n + 8,
-                buffer: 1,
+                buffer: 2,
                 history: 1,
-                overflow: true,
+                overflow: false,
             },
         )
     }
@@ -388,7 +393,7 @@ impl Bus {
                 subscribers: 8,
                 buffer: 16,
                 history: 4,
-                overflow: true,
+                overflow: false,
             },
         )
     }
@@ -400,7 +405,7 @@ impl Bus {
                 subscribers: 4,
                 buffer: 64,
                 history: 0,
-                overflow: true,
+                overflow: false,
             },
         )
     }
@@ -474,7 +479,7 @@ impl Bus {
     }
     /// A receiver of acknowledgement tables.
     pub fn ack_receiver(&self) -> Result<Receiver, IpcError> {
-        Ok(Receiver(Self::subscriber(&self.acks()?, 2)?))
+        Ok(Receiver(Self::subscriber(&self.acks()?, 8)?))
     }
     /// The learner's sender of model blobs (wakes the evaluator, samplers and the launcher).
     pub fn model_sender(&self) -> Result<Sender, IpcError> {
@@ -489,7 +494,7 @@ impl Bus {
     }
     /// A receiver of model blobs; a late subscriber gets the latest one (history 1).
     pub fn model_receiver(&self) -> Result<Receiver, IpcError> {
-        Ok(Receiver(Self::subscriber(&self.models()?, 1)?))
+        Ok(Receiver(Self::subscriber(&self.models()?, 2)?))
     }
     /// The launcher's sender of control messages (wakes the learner and the evaluator).
     pub fn control_sender(&self) -> Result<Sender, IpcError> {
