@@ -9,8 +9,6 @@ use std::time::{Duration, Instant};
 
 /// One child process.
 pub struct Proc {
-    /// Its name (`learner`, `sampler-3`, …), which names its log.
-    pub name: String,
     child: Child,
     status: Option<ExitStatus>,
 }
@@ -44,7 +42,6 @@ impl Proc {
             .spawn()
             .with_context(|| format!("starting {name}"))?;
         Ok(Proc {
-            name: name.to_string(),
             child,
             status: None,
         })

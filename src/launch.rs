@@ -322,21 +322,13 @@ fn supervise(
             let done = read_json::<SamplerStats>(&run.stats_path(Who::Sampler(id)))
                 .is_ok_and(|s| s.finished);
             if !done {
-                samplers.push(OwnSampler {
-                    id,
-                    proc: spawn_sampler(run, id, None, true)?,
-                    restarts: 0,
-                });
+                samplers.push(OwnSampler::resume(run, id)?);
             }
         }
     } else {
         for _ in 0..config.run.samplers {
             let id = run.claim_sampler_id()?;
-            samplers.push(OwnSampler {
-                id,
-                proc: spawn_sampler(run, id, None, false)?,
-                restarts: 0,
-            });
+            samplers.push(OwnSampler::start(run, id, None)?);
         }
     }
     // Phase 1: until every sampler of the run, attached ones too, has ended.
@@ -432,15 +424,34 @@ fn wait_for(
     }
 }
 
-/// A sampler this launcher started, restarted with its id (continuing its sequence) when it
-/// dies of a signal, up to the configured number of times.
+/// A sampler this process (the launcher or `metastep attach`) started, restarted with its id
+/// (continuing its sequence) when it dies of a signal, up to the configured number of times.
 struct OwnSampler {
     id: u32,
     proc: Proc,
     restarts: u32,
+    meta_episodes: Option<u64>,
 }
 
 impl OwnSampler {
+    fn start(run: &RunDir, id: u32, meta_episodes: Option<u64>) -> anyhow::Result<Self> {
+        Ok(OwnSampler {
+            id,
+            proc: spawn_sampler(run, id, meta_episodes, false)?,
+            restarts: 0,
+            meta_episodes,
+        })
+    }
+
+    fn resume(run: &RunDir, id: u32) -> anyhow::Result<Self> {
+        Ok(OwnSampler {
+            id,
+            proc: spawn_sampler(run, id, None, true)?,
+            restarts: 0,
+            meta_episodes: None,
+        })
+    }
+
     fn restart_if_crashed(&mut self, run: &RunDir, max: u32) -> anyhow::Result<()> {
         use std::os::unix::process::ExitStatusExt;
         let Some(status) = self.proc.poll() else {
@@ -452,7 +463,7 @@ impl OwnSampler {
         }
         tracing::warn!(sampler = self.id, status = %children::describe(status), "restarting sampler");
         self.restarts += 1;
-        self.proc = spawn_sampler(run, self.id, None, true)?;
+        self.proc = spawn_sampler(run, self.id, self.meta_episodes, true)?;
         Ok(())
     }
 }
@@ -635,19 +646,34 @@ pub fn attach(args: AttachArgs) -> anyhow::Result<()> {
             run.root().display()
         );
     }
-    let mut procs = Vec::new();
+    let config = run.config()?;
+    let mut samplers = Vec::new();
     for _ in 0..args.samplers {
         let id = run.claim_sampler_id()?;
         eprintln!("metastep attach: sampler {id}");
-        procs.push(spawn_sampler(&run, id, args.meta_episodes, false)?);
+        samplers.push(OwnSampler::start(&run, id, args.meta_episodes)?);
     }
-    let mut failed = Vec::new();
-    for p in &mut procs {
-        let status = p.wait_or_kill(FINISH_TIMEOUT);
-        if !status.success() {
-            failed.push(format!("{} {}", p.name, children::describe(status)));
+    // Supervised as the launcher supervises its own: restarted when killed, never cut off
+    // (each sampler bounds its own waits). A signal to attach reaches them too: they are
+    // told when their parent dies.
+    loop {
+        for p in &mut samplers {
+            p.restart_if_crashed(&run, config.run.sampler_restarts)?;
         }
+        if samplers.iter_mut().all(|p| p.proc.poll().is_some()) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
     }
+    let failed: Vec<String> = samplers
+        .iter_mut()
+        .filter_map(|p| {
+            p.proc
+                .poll()
+                .filter(|s| !s.success())
+                .map(|s| format!("sampler {} {}", p.id, children::describe(s)))
+        })
+        .collect();
     if !failed.is_empty() {
         bail!("{}", failed.join("; "));
     }

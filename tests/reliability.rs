@@ -542,3 +542,51 @@ fn what_a_killed_run_left_is_cleaned_by_the_next_start() {
     assert_no_leftovers(&killed);
     assert_no_leftovers(&run);
 }
+
+#[test]
+fn a_killed_attached_sampler_is_restarted_by_attach() {
+    let base = scratch("attach-kill");
+    let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
+    let mut launch = Launch::with_config(&base, &config, 6000, &[]);
+    let run = launch.run_dir();
+    flowing(&run);
+    let mut attach = Reaped(
+        metastep()
+            .args([
+                "attach",
+                "--run",
+                run.root().to_str().unwrap(),
+                "--samplers",
+                "1",
+                "--meta-episodes",
+                "600",
+            ])
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let id = 2;
+    wait_until("the attached sampler to be acknowledged", || {
+        sampler_stats(&run, id).filter(|s| s.tuples_acked > 0)
+    });
+    let pid = wait_until("the attached sampler's pid", || sampler_pid(&run, id));
+    signal(pid, libc::SIGKILL);
+    let attached = wait_until("attach to end", || attach.0.try_wait().unwrap());
+    assert!(attached.success(), "attach failed");
+    assert!(launch.wait().success(), "{}", launch.log());
+    let s = summary(&run);
+    assert_eq!(s.samplers.len(), 3);
+    assert_per_sampler_accounting(&s);
+    let logged = read_tuple_log(&run.tuple_log()).unwrap();
+    let episodes = logged
+        .tuples
+        .iter()
+        .filter(|t| t.provenance.sampler_id == id)
+        .map(|t| t.provenance.meta_episode);
+    assert_eq!(
+        episodes.max(),
+        Some(599),
+        "the restarted sampler ran to its budget"
+    );
+    assert_no_leftovers(&run);
+}

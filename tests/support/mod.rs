@@ -177,3 +177,14 @@ pub fn signal(pid: u32, signal: i32) {
         "kill({pid}, {signal})"
     );
 }
+
+/// A child process that is killed and reaped when dropped (also when a test fails); its own
+/// children are told when it dies.
+pub struct Reaped(pub Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
