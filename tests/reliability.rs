@@ -590,3 +590,57 @@ fn a_killed_attached_sampler_is_restarted_by_attach() {
     );
     assert_no_leftovers(&run);
 }
+
+#[test]
+fn a_torn_last_record_is_cut_off_and_counted_when_the_learner_starts() {
+    use metastep_common::config::Config;
+    use metastep_common::env::EnvKind;
+    use metastep_common::run::{LearnerStats, RunDir, TupleLog, Who};
+    let base = scratch("torn");
+    let run = RunDir::create(&base, "t", &Config::for_env(EnvKind::Nav2d)).unwrap();
+    let mut log = TupleLog::open(&run.tuple_log()).unwrap();
+    for seq in 0..3 {
+        log.append(&wire::encode_tuple(&MetaTuple {
+            x: vec![0.5; 14],
+            h: 1.0,
+            x_next: vec![0.5; 14],
+            reward: 0.0,
+            guarded: false,
+            provenance: Provenance {
+                sampler_id: 0,
+                meta_episode: 0,
+                step: seq as u32,
+                seq,
+                model_version: None,
+            },
+        }))
+        .unwrap();
+    }
+    log.flush().unwrap();
+    drop(log);
+    let whole = std::fs::read(run.tuple_log()).unwrap();
+    let record = whole.len() / 3;
+    // A crash in the middle of writing the third record.
+    std::fs::write(run.tuple_log(), &whole[..2 * record + 11]).unwrap();
+    let learner = Reaped(
+        metastep()
+            .args(["learner", "--run", run.root().to_str().unwrap()])
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let stats: LearnerStats = wait_until("the learner's stats", || {
+        metastep_common::run::read_json::<LearnerStats>(&run.stats_path(Who::Learner)).ok()
+    });
+    signal(learner.0.id(), libc::SIGTERM);
+    drop(learner);
+    assert_eq!(stats.torn_records_dropped, 1);
+    assert_eq!(stats.tuples_accepted, 2);
+    assert_eq!(
+        std::fs::read(run.tuple_log()).unwrap(),
+        whole[..2 * record],
+        "the log is cut at the last whole record"
+    );
+    assert_eq!(read_tuple_log(&run.tuple_log()).unwrap().tuples.len(), 2);
+    metastep_common::ipc::remove_run_files(run.run_id());
+}
