@@ -5,7 +5,6 @@ mod support;
 
 use metastep_common::ipc::Bus;
 use metastep_common::run::read_tuple_log;
-use metastep_common::tuple::{MetaTuple, Provenance};
 use metastep_common::wire;
 use std::time::{Duration, Instant};
 use support::*;
@@ -28,10 +27,7 @@ fn assert_exact_accounting(s: &metastep_common::run::Summary) {
 
 #[test]
 fn a_killed_learner_is_restarted_and_resumes_from_its_log() {
-    let base = scratch("learner-kill");
-    let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
-    let mut launch = Launch::with_config(&base, &config, 4000, &[]);
-    let run = launch.run_dir();
+    let (mut launch, run) = start_heavy("learner-kill", "[run]\nrefit_every = 100000", 4000);
     flowing(&run);
     let pid = wait_until("the learner's pid", || pid_of("learner", &run));
     signal(pid, libc::SIGKILL);
@@ -48,10 +44,7 @@ fn a_killed_learner_is_restarted_and_resumes_from_its_log() {
 
 #[test]
 fn a_killed_evaluator_is_restarted_and_the_run_completes() {
-    let base = scratch("evaluator-kill");
-    let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
-    let mut launch = Launch::with_config(&base, &config, 3000, &[]);
-    let run = launch.run_dir();
+    let (mut launch, run) = start_heavy("evaluator-kill", "[run]\nrefit_every = 100000", 3000);
     flowing(&run);
     // Once the baselines are scored the evaluator has something to continue.
     wait_until("the baselines in scores.csv", || {
@@ -87,10 +80,7 @@ fn a_killed_evaluator_is_restarted_and_the_run_completes() {
 
 #[test]
 fn sigint_stops_every_process_within_five_seconds_and_keeps_the_data() {
-    let base = scratch("sigint");
-    let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
-    let mut launch = Launch::with_config(&base, &config, 100000, &[]);
-    let run = launch.run_dir();
+    let (mut launch, run) = start_heavy("sigint", "[run]\nrefit_every = 100000", 100000);
     flowing(&run);
     let learner = pid_of("learner", &run).unwrap();
     let sent = Instant::now();
@@ -133,27 +123,11 @@ fn children_alive(pid: u32) -> bool {
 
 #[test]
 fn garbage_from_a_foreign_publisher_is_counted_by_kind_and_source() {
-    let base = scratch("garbage");
-    let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
-    let mut launch = Launch::with_config(&base, &config, 3000, &[]);
-    let run = launch.run_dir();
+    let (mut launch, run) = start_heavy("garbage", "[run]\nrefit_every = 100000", 3000);
     flowing(&run);
     let intruder = Bus::join(run.run_id(), "intruder").unwrap();
     let tx = intruder.tuple_sender().unwrap();
-    let good = wire::encode_tuple(&MetaTuple {
-        x: vec![0.0; 14],
-        h: 1.0,
-        x_next: vec![0.0; 14],
-        reward: 0.0,
-        guarded: false,
-        provenance: Provenance {
-            sampler_id: 99,
-            meta_episode: 0,
-            step: 0,
-            seq: 0,
-            model_version: None,
-        },
-    });
+    let good = wire::encode_tuple(&nav2d_tuple(99, 0));
     let mut nan = wire::decode_tuple(&good).unwrap();
     nan.reward = f64::NAN;
     let mut wrong_version = good.clone();
@@ -312,10 +286,7 @@ fn assert_per_sampler_accounting(s: &metastep_common::run::Summary) {
 
 #[test]
 fn a_killed_sampler_is_restarted_with_its_id_and_continues_its_sequence() {
-    let base = scratch("sampler-restart");
-    let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
-    let mut launch = Launch::with_config(&base, &config, 3000, &[]);
-    let run = launch.run_dir();
+    let (mut launch, run) = start_heavy("sampler-restart", "[run]\nrefit_every = 100000", 3000);
     flowing(&run);
     let first = wait_until("sampler 0's pid", || sampler_pid(&run, 0));
     signal(first, libc::SIGKILL);
@@ -345,14 +316,11 @@ fn a_killed_sampler_is_restarted_with_its_id_and_continues_its_sequence() {
 #[test]
 fn chaos_ten_sampler_kills_and_a_learner_kill_keep_the_accounting_exact() {
     use rand::Rng;
-    let base = scratch("chaos");
-    let config = write_config(
-        &base,
-        150,
+    let (mut launch, run) = start_heavy(
+        "chaos",
         "[run]\nrefit_every = 3000\nsampler_restarts = 10",
+        6000,
     );
-    let mut launch = Launch::with_config(&base, &config, 6000, &[]);
-    let run = launch.run_dir();
     flowing(&run);
     let mut rng = metastep_common::rng::derive(2026, &[]);
     for k in 0..11 {
@@ -383,10 +351,7 @@ fn chaos_ten_sampler_kills_and_a_learner_kill_keep_the_accounting_exact() {
 
 #[test]
 fn a_run_whose_launcher_was_killed_resumes() {
-    let base = scratch("resume");
-    let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
-    let mut launch = Launch::with_config(&base, &config, 3000, &[]);
-    let run = launch.run_dir();
+    let (mut launch, run) = start_heavy("resume", "[run]\nrefit_every = 100000", 3000);
     flowing(&run);
     let learner = wait_until("the learner's pid", || pid_of("learner", &run));
     signal(launch.pid(), libc::SIGKILL);
@@ -423,25 +388,11 @@ fn corrupt_files_and_bad_config_are_errors_that_name_them() {
     let base = scratch("corrupt");
     let config = Config::for_env(EnvKind::Nav2d);
     let run = RunDir::create(&base, "t", &config).unwrap();
-    let tuple = MetaTuple {
-        x: vec![0.5; 14],
-        h: 1.0,
-        x_next: vec![0.5; 14],
-        reward: 0.0,
-        guarded: false,
-        provenance: Provenance {
-            sampler_id: 0,
-            meta_episode: 0,
-            step: 0,
-            seq: 0,
-            model_version: None,
-        },
-    };
+
     let mut log = TupleLog::open(&run.tuple_log()).unwrap();
     for seq in 0..3 {
-        let mut t = tuple.clone();
-        t.provenance.seq = seq;
-        log.append(&wire::encode_tuple(&t)).unwrap();
+        log.append(&wire::encode_tuple(&nav2d_tuple(0, seq)))
+            .unwrap();
     }
     log.flush().unwrap();
     drop(log);
@@ -545,10 +496,7 @@ fn what_a_killed_run_left_is_cleaned_by_the_next_start() {
 
 #[test]
 fn a_killed_attached_sampler_is_restarted_by_attach() {
-    let base = scratch("attach-kill");
-    let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
-    let mut launch = Launch::with_config(&base, &config, 6000, &[]);
-    let run = launch.run_dir();
+    let (mut launch, run) = start_heavy("attach-kill", "[run]\nrefit_every = 100000", 6000);
     flowing(&run);
     let mut attach = Reaped(
         metastep()
@@ -600,21 +548,8 @@ fn a_torn_last_record_is_cut_off_and_counted_when_the_learner_starts() {
     let run = RunDir::create(&base, "t", &Config::for_env(EnvKind::Nav2d)).unwrap();
     let mut log = TupleLog::open(&run.tuple_log()).unwrap();
     for seq in 0..3 {
-        log.append(&wire::encode_tuple(&MetaTuple {
-            x: vec![0.5; 14],
-            h: 1.0,
-            x_next: vec![0.5; 14],
-            reward: 0.0,
-            guarded: false,
-            provenance: Provenance {
-                sampler_id: 0,
-                meta_episode: 0,
-                step: seq as u32,
-                seq,
-                model_version: None,
-            },
-        }))
-        .unwrap();
+        log.append(&wire::encode_tuple(&nav2d_tuple(0, seq)))
+            .unwrap();
     }
     log.flush().unwrap();
     drop(log);

@@ -188,3 +188,31 @@ impl Drop for Reaped {
         let _ = self.0.wait();
     }
 }
+
+/// A valid Nav2D meta-tuple (meta state of 14 features) of `sampler_id` with sequence `seq`.
+pub fn nav2d_tuple(sampler_id: u32, seq: u64) -> metastep_common::tuple::MetaTuple {
+    metastep_common::tuple::MetaTuple {
+        x: vec![0.5; 14],
+        h: 1.0,
+        x_next: vec![0.5; 14],
+        reward: 0.0,
+        guarded: false,
+        provenance: metastep_common::tuple::Provenance {
+            sampler_id,
+            meta_episode: 0,
+            step: (seq % 1000) as u32,
+            seq,
+            model_version: None,
+        },
+    }
+}
+
+/// The usual start of a crash test: its own folder, batches of 150 trajectories (so samplers
+/// work for seconds), `extra` TOML, and a launch of `meta_episodes` meta-episodes.
+pub fn start_heavy(name: &str, extra: &str, meta_episodes: u64) -> (Launch, RunDir) {
+    let base = scratch(name);
+    let config = write_config(&base, 150, extra);
+    let launch = Launch::with_config(&base, &config, meta_episodes, &[]);
+    let run = launch.run_dir();
+    (launch, run)
+}
