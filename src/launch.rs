@@ -10,8 +10,9 @@ use crate::children::{self, Proc};
 use anyhow::{bail, Context};
 use clap::Args;
 use indicatif::{ProgressBar, ProgressStyle};
-use metastep_common::config::{Config, Explore};
+use metastep_common::config::{self, Config, Explore};
 use metastep_common::env::EnvKind;
+use metastep_common::experiment::ExperimentDir;
 use metastep_common::ipc::{self, Bus, Role};
 use metastep_common::run::{
     read_json, write_json, EvaluatorStats, LearnerStats, Rejects, RunDir, SamplerStats, Summary,
@@ -58,8 +59,16 @@ pub struct RunArgs {
     pub refit_every: Option<usize>,
     /// Continue the run in this folder (its launcher died): the learner reloads the tuple
     /// log, unfinished samplers continue their sequences. Other settings come from the run.
-    #[arg(long, conflicts_with_all = ["env", "samplers", "seed", "config", "explore", "meta_episodes", "refit_every"])]
+    #[arg(long, conflicts_with_all = ["env", "samplers", "seed", "config", "explore", "meta_episodes", "refit_every", "preset", "seeds"])]
     pub resume: Option<PathBuf>,
+    /// Run an experiment from a built-in preset: thesis-nav2d, thesis-minigolf or
+    /// thesis-cartpole (the config file and flags are laid over it).
+    #[arg(long, conflicts_with = "env")]
+    pub preset: Option<String>,
+    /// Run an experiment of this many independent runs (root seeds seed, seed+1, …) and
+    /// report means with 95% confidence intervals; 5 with a preset, else a single run.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=100))]
+    pub seeds: Option<u32>,
 }
 
 /// `metastep attach`.
@@ -76,19 +85,8 @@ pub struct AttachArgs {
     pub meta_episodes: Option<u64>,
 }
 
-/// Merges `over` into `base`, table by table.
-fn merge(base: &mut toml::Table, over: toml::Table) {
-    for (k, v) in over {
-        match (base.get_mut(&k), v) {
-            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge(b, o),
-            (_, v) => {
-                base.insert(k, v);
-            }
-        }
-    }
-}
-
-/// The defaults of the environment, then the config file, then the flags.
+/// The defaults of the environment (or a preset, itself laid over them), then the config
+/// file, then the flags.
 pub fn resolve_config(args: &RunArgs) -> anyhow::Result<Config> {
     let file: Option<toml::Table> = match &args.config {
         Some(path) => {
@@ -100,17 +98,32 @@ pub fn resolve_config(args: &RunArgs) -> anyhow::Result<Config> {
         }
         None => None,
     };
-    let env = match (args.env, file.as_ref().and_then(|f| f.get("env"))) {
-        (Some(env), _) => env,
-        (None, Some(v)) => v
-            .as_str()
-            .ok_or_else(|| Error::config("env", "must be a string"))?
-            .parse::<EnvKind>()?,
-        (None, None) => EnvKind::Nav2d,
+    let file_env = match file.as_ref().and_then(|f| f.get("env")) {
+        Some(v) => Some(
+            v.as_str()
+                .ok_or_else(|| Error::config("env", "must be a string"))?
+                .parse::<EnvKind>()?,
+        ),
+        None => None,
     };
-    let mut table = toml::Table::try_from(Config::for_env(env)).expect("defaults serialize");
+    let base = match &args.preset {
+        Some(name) => {
+            let preset = config::preset_config(name)?;
+            if let Some(env) = args.env.or(file_env).filter(|e| *e != preset.env) {
+                return Err(Error::config(
+                    "env",
+                    format!("preset {name} is for {}, not {env}", preset.env),
+                )
+                .into());
+            }
+            preset
+        }
+        None => Config::for_env(args.env.or(file_env).unwrap_or(EnvKind::Nav2d)),
+    };
+    let env = base.env;
+    let mut table = toml::Table::try_from(base).expect("a config serializes");
     if let Some(f) = file {
-        merge(&mut table, f);
+        config::merge_tables(&mut table, f);
     }
     table.insert("env".into(), toml::Value::String(env.name().into()));
     let mut config: Config = table
@@ -234,6 +247,11 @@ impl Progress {
 
 /// `metastep run`.
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
+    if args.preset.is_some() || args.seeds.is_some() {
+        let config = resolve_config(&args)?;
+        let seeds = args.seeds.unwrap_or(5) as usize;
+        return crate::experiment::run(&args, config, seeds);
+    }
     let (run, config, resume) = match &args.resume {
         Some(dir) => {
             let run = RunDir::open(dir)?;
@@ -263,6 +281,12 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
             )
         }
     };
+    run_job(&run, &config, resume).map(|_| ())
+}
+
+/// Runs the job of `run` to its end: every process started, supervised and reaped, the
+/// run's shared memory removed, `summary.json` and `report.md` written.
+pub fn run_job(run: &RunDir, config: &Config, resume: bool) -> anyhow::Result<Summary> {
     write_json(&run.root().join("launcher.json"), &std::process::id())?;
     for stale in ipc::reap_dead_runs() {
         tracing::info!(run_id = %stale, "removed what a killed run left in shared memory");
@@ -273,21 +297,21 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let per_sampler = config.run.episodes_per_sampler(config.data.meta_episodes);
     let mut progress =
         Progress::new(per_sampler * config.data.meta_horizon as u64 * config.run.samplers as u64);
-    let result = supervise(&run, &config, resume, &mut progress);
+    let result = supervise(run, config, resume, &mut progress);
     // Every child has been reaped by now (Proc's drop): nothing of the run is alive.
     let removed = ipc::remove_run_files(run.run_id());
     ipc::unregister_run(run.run_id());
     tracing::debug!(removed, "shared-memory files of the run removed");
     let summary = summarize(
-        &run,
-        &config,
+        run,
+        config,
         started.elapsed().as_secs_f64(),
         progress.rejected,
     );
     write_json(&run.summary_path(), &summary)?;
     result?;
-    metastep_common::report::write_report(&run)?;
-    print_summary(&run, &summary);
+    metastep_common::report::write_report(run)?;
+    print_summary(run, &summary);
     // A sampler that ended early (killed, say) costs only its unsent tuples: the run
     // completes and says so. The learner and the evaluator must finish.
     for p in &summary.problems {
@@ -296,7 +320,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     if !(summary.learner.finished && summary.evaluator.finished) {
         bail!("the run did not complete: {}", summary.problems.join("; "));
     }
-    Ok(())
+    Ok(summary)
 }
 
 fn supervise(
@@ -688,10 +712,15 @@ pub struct ReportArgs {
     pub run: PathBuf,
 }
 
-/// `metastep report`: rebuilds `report.md` from the run's CSV and summary.
+/// `metastep report`: rebuilds `report.md` from the run's CSV and summary, or an
+/// experiment's report, metric CSVs and plots from its raw CSVs.
 pub fn report(args: ReportArgs) -> anyhow::Result<()> {
-    let run = RunDir::open(&args.run)?;
-    metastep_common::report::write_report(&run)?;
-    println!("{}", run.root().join("report.md").display());
+    if ExperimentDir::is_experiment(&args.run) {
+        metastep_common::report::write_experiment_report(&args.run)?;
+    } else {
+        let run = RunDir::open(&args.run)?;
+        metastep_common::report::write_report(&run)?;
+    }
+    println!("{}", args.run.join("report.md").display());
     Ok(())
 }

@@ -3,6 +3,7 @@
 //! (`metastep sampler|learner|evaluator …`), so that one built binary is all a run needs.
 
 mod children;
+mod experiment;
 mod launch;
 
 use clap::{Parser, Subcommand};
@@ -25,7 +26,7 @@ enum Command {
     Run(launch::RunArgs),
     /// Launch extra samplers into a running job.
     Attach(launch::AttachArgs),
-    /// Rebuild a run's report.md from its scores.csv and summary.json.
+    /// Rebuild the report of a run (or of an experiment, with its plots) from its CSVs.
     Report(launch::ReportArgs),
     /// Be a sampler process of a run.
     Sampler(metastep_sampler::Args),

@@ -13,6 +13,7 @@ fn tuple(seq: u64) -> MetaTuple {
         h: 3.0,
         x_next: vec![0.5; 14],
         reward: -0.5,
+        j_next: -3.0,
         guarded: false,
         provenance: Provenance {
             sampler_id: 0,

@@ -3,7 +3,7 @@
 //! the FQI loop. Single thread unless a name says otherwise. See BENCHMARKS.md.
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
-use metastep_common::config::FqiConfig;
+use metastep_common::config::{FqiConfig, MetaReward};
 use metastep_common::env::{CartPole, Env};
 use metastep_common::fqi::{FqiModel, PieceScratch};
 use metastep_common::matrix::Matrix;
@@ -68,6 +68,7 @@ fn synthetic_tuples(rows: usize, rng: &mut Rng) -> Dataset {
                 h,
                 x_next: xn.clone(),
                 reward: gain,
+                j_next: gain,
                 guarded: false,
                 provenance: Provenance {
                     sampler_id: 0,
@@ -88,6 +89,7 @@ fn fqi_config(iterations: usize) -> FqiConfig {
         iterations,
         lambda: 0.75,
         gamma: 0.9,
+        reward: MetaReward::Gain,
         trees: ExtraTreesParams {
             n_trees: 100,
             min_samples_split: MinSamplesSplit::Fraction(0.01),

@@ -166,8 +166,35 @@ pub struct FqiConfig {
     pub lambda: f64,
     /// Meta discount γ̃ in [0, 1).
     pub gamma: f64,
+    /// The meta reward the targets are built on.
+    #[serde(default)]
+    pub reward: MetaReward,
     /// The ExtraTrees regressor of each ensemble.
     pub trees: ExtraTreesParams,
+}
+
+/// The meta reward of a tuple.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MetaReward {
+    /// The seed's gain L = Ĵ(θ′) − Ĵ(θ) (eq. 4.2). Its discounted sum telescopes, so speed
+    /// is rewarded only through γ̃; subtracting Ĵ(θ) removes the level of the state from
+    /// the target, which keeps the trees' splits on h.
+    #[default]
+    Gain,
+    /// The level Ĵ(θ′): its discounted sum is an area under the learning curve, which
+    /// rewards speed directly.
+    Level,
+}
+
+impl MetaReward {
+    /// `gain` or `level`.
+    pub fn name(self) -> &'static str {
+        match self {
+            MetaReward::Gain => "gain",
+            MetaReward::Level => "level",
+        }
+    }
 }
 
 /// Phase 3: evaluation on held-out contexts (seed Algorithm 12).
@@ -182,6 +209,43 @@ pub struct EvalConfig {
     pub fixed_alphas: Vec<f64>,
     /// α of the α/t baseline.
     pub decreasing_alpha: f64,
+    /// Trajectories of the independent batch that scores J(θ_t) at every meta-step (drawn
+    /// apart from the training batch, with the same random numbers for every method).
+    #[serde(default = "defaults::score_batch")]
+    pub score_batch: usize,
+    /// Step sizes the lookahead oracle and the HOOF-style rule choose among, evenly spaced
+    /// over [h_min, h_max].
+    #[serde(default = "defaults::candidates")]
+    pub candidates: usize,
+    /// The HOOF-style rule's bound on KL(π_θ ‖ π_θ′).
+    #[serde(default = "defaults::hoof_kl")]
+    pub hoof_kl: f64,
+    /// A fall of J larger than this in one meta-step counts as a drop.
+    #[serde(default = "defaults::drop")]
+    pub drop: f64,
+    /// Root seed of the held-out contexts, when it is not the run's `seed`: the runs of an
+    /// experiment share their held-out contexts, so that the spread over seeds measures
+    /// the method and not how hard each seed's contexts happen to be.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub context_seed: Option<u64>,
+}
+
+/// Defaults of fields that older configuration files may lack.
+mod defaults {
+    pub fn score_batch() -> usize {
+        50
+    }
+    pub fn candidates() -> usize {
+        17
+    }
+    pub fn hoof_kl() -> f64 {
+        0.5
+    }
+    /// Generic: a drop is a fall of more than 1 in J. The environments' defaults set
+    /// their own (see [`super::Config::for_env`]).
+    pub fn drop() -> f64 {
+        1.0
+    }
 }
 
 /// How a sampler picks h while collecting tuples.
@@ -278,6 +342,66 @@ impl RunSettings {
     }
 }
 
+/// The built-in presets: name and TOML text (partial configurations laid over the
+/// environment's defaults; each file says why it chose what the seed leaves open).
+pub const PRESETS: [(&str, &str); 3] = [
+    ("thesis-nav2d", include_str!("../presets/thesis-nav2d.toml")),
+    (
+        "thesis-minigolf",
+        include_str!("../presets/thesis-minigolf.toml"),
+    ),
+    (
+        "thesis-cartpole",
+        include_str!("../presets/thesis-cartpole.toml"),
+    ),
+];
+
+/// Lays `over` onto `base`, table by table: how a preset, then a config file, refine the
+/// environment's defaults.
+pub fn merge_tables(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge_tables(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
+}
+
+/// The configuration of preset `name`: its TOML laid over the defaults of its environment.
+pub fn preset_config(name: &str) -> Result<Config> {
+    let over: toml::Table = toml::from_str(preset(name)?)
+        .map_err(|e| Error::config(format!("preset {name}"), e.to_string()))?;
+    let env: EnvKind = over
+        .get("env")
+        .and_then(|v| v.as_str())
+        .ok_or_else(|| Error::config(format!("preset {name}"), "names no env"))?
+        .parse()?;
+    let mut table = toml::Table::try_from(Config::for_env(env)).expect("defaults serialize");
+    merge_tables(&mut table, over);
+    let config: Config = table.try_into().map_err(|e: toml::de::Error| {
+        Error::config(format!("preset {name}"), e.message().to_string())
+    })?;
+    config.validate()?;
+    Ok(config)
+}
+
+/// The TOML text of preset `name`, or an error listing the presets.
+pub fn preset(name: &str) -> Result<&'static str> {
+    PRESETS
+        .iter()
+        .find(|(n, _)| *n == name)
+        .map(|(_, text)| *text)
+        .ok_or_else(|| {
+            let names: Vec<&str> = PRESETS.iter().map(|(n, _)| *n).collect();
+            Error::config(
+                "--preset",
+                format!("must be one of {}, got `{name}`", names.join(", ")),
+            )
+        })
+}
+
 /// Everything a run of the method needs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -310,7 +434,7 @@ impl Config {
     /// Defaults for `env`, following the seed where it states a value (h range, trees, min
     /// split, initial θ) and the method notes where it does not (σ ≈ 1, γ̃ = 0.5).
     pub fn for_env(env: EnvKind) -> Self {
-        let (h_max, n_trees, min_split, init, fixed_alphas, decreasing_alpha) = match env {
+        let (h_max, n_trees, min_split, init, fixed_alphas, decreasing_alpha, drop) = match env {
             EnvKind::Nav2d => (
                 8.0,
                 50,
@@ -321,6 +445,7 @@ impl Config {
                 },
                 vec![1.0, 2.0, 5.0, 8.0],
                 8.0,
+                0.5,
             ),
             EnvKind::Minigolf => (
                 1.0,
@@ -332,6 +457,7 @@ impl Config {
                 },
                 vec![0.05, 0.1, 0.5, 1.0],
                 1.0,
+                5.0,
             ),
             EnvKind::Cartpole => (
                 10.0,
@@ -342,6 +468,7 @@ impl Config {
                     std: 0.1,
                 },
                 vec![1.0, 2.5, 5.0, 7.5, 10.0],
+                10.0,
                 10.0,
             ),
         };
@@ -369,6 +496,7 @@ impl Config {
                 iterations: 5,
                 lambda: 0.75,
                 gamma: 0.5,
+                reward: MetaReward::Gain,
                 trees: ExtraTreesParams {
                     n_trees,
                     min_samples_split: MinSamplesSplit::Fraction(min_split),
@@ -380,6 +508,11 @@ impl Config {
                 meta_horizon: 20,
                 fixed_alphas,
                 decreasing_alpha,
+                score_batch: defaults::score_batch(),
+                candidates: defaults::candidates(),
+                hoof_kl: defaults::hoof_kl(),
+                drop,
+                context_seed: None,
             },
             run: RunSettings::default(),
         }
@@ -517,6 +650,10 @@ impl Config {
             ));
         }
         positive("eval.decreasing_alpha", self.eval.decreasing_alpha)?;
+        at_least("eval.score_batch", self.eval.score_batch, 1)?;
+        at_least("eval.candidates", self.eval.candidates, 2)?;
+        positive("eval.hoof_kl", self.eval.hoof_kl)?;
+        positive("eval.drop", self.eval.drop)?;
         if !(1..=64).contains(&self.run.samplers) {
             return Err(Error::config(
                 "run.samplers",
@@ -559,6 +696,42 @@ mod tests {
         for env in EnvKind::ALL {
             Config::for_env(env).validate().unwrap();
         }
+    }
+
+    #[test]
+    fn presets_carry_the_seeds_settings() {
+        let expect = [
+            ("thesis-nav2d", EnvKind::Nav2d, 8.0, 50, 0.01),
+            ("thesis-minigolf", EnvKind::Minigolf, 1.0, 50, 0.01),
+            ("thesis-cartpole", EnvKind::Cartpole, 10.0, 150, 0.025),
+        ];
+        assert_eq!(PRESETS.len(), expect.len());
+        for (name, env, h_max, trees, split) in expect {
+            let c = preset_config(name).unwrap();
+            assert_eq!(c.env, env, "{name}");
+            assert_eq!((c.meta.h_min, c.meta.h_max), (0.0, h_max), "{name}");
+            assert_eq!(c.fqi.trees.n_trees, trees, "{name}");
+            assert_eq!(
+                c.fqi.trees.min_samples_split,
+                MinSamplesSplit::Fraction(split),
+                "{name}"
+            );
+            assert_eq!(c.meta.meta_state, MetaStateKind::ThetaGradContext, "{name}");
+            assert_eq!(c.eval.contexts, 20, "{name}");
+            let init_ok = match (&c.policy.init, env) {
+                (InitDist::Uniform { low, high }, EnvKind::Minigolf) => {
+                    low == &[-1.0, -2.0] && high == &[2.0, 3.5]
+                }
+                (InitDist::Normal { mean, std }, _) => *mean == 0.0 && *std == 0.1,
+                _ => false,
+            };
+            assert!(init_ok, "{name}: {:?}", c.policy.init);
+        }
+        let err = preset("thesis-mars").unwrap_err().to_string();
+        assert!(
+            err.contains("thesis-nav2d, thesis-minigolf, thesis-cartpole"),
+            "{err}"
+        );
     }
 
     #[test]

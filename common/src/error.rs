@@ -58,6 +58,14 @@ pub enum Error {
         /// The underlying error.
         source: std::io::Error,
     },
+    /// A plot could not be drawn or written.
+    #[error("{path}: plot: {message}")]
+    Plot {
+        /// The image file.
+        path: PathBuf,
+        /// What went wrong.
+        message: String,
+    },
 }
 
 impl Error {

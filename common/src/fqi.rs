@@ -190,6 +190,15 @@ impl FqiModel {
                 format!("must be in [0, 1], got {}", config.lambda),
             ));
         }
+        // The level reward is the same tuples' Ĵ(θ′) in place of L.
+        let level;
+        let data = match config.reward {
+            crate::config::MetaReward::Gain => data,
+            crate::config::MetaReward::Level => {
+                level = data.with_level_reward()?;
+                &level
+            }
+        };
         let (halves, inputs) = split_halves(data, seed)?;
         let sub = |rows: &[usize]| {
             let d = inputs.cols();

@@ -38,6 +38,7 @@ pub mod config;
 pub mod env;
 mod error;
 pub mod evaluator;
+pub mod experiment;
 pub mod fqi;
 pub mod ipc;
 pub mod learner;

@@ -64,6 +64,25 @@ pub struct Batch {
     fisher_sum: Vec<f64>,
     /// Number of visited (s, a) pairs.
     steps: usize,
+    /// Observation and action at every visited step, trajectory-major (`Σ lens` rows), for
+    /// importance weights of other parameters ([`Batch::importance`]).
+    obs: Vec<f64>,
+    actions: Vec<f64>,
+    /// Steps each trajectory lasted.
+    lens: Vec<usize>,
+    obs_dim: usize,
+    act_dim: usize,
+}
+
+/// Ĵ(θ′) estimated from a batch drawn at θ, by weighted importance sampling.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImportanceEstimate {
+    /// `Σ wᵢ Rᵢ / Σ wᵢ` with `wᵢ = Π_t π_θ′(a_t|s_t) / π_θ(a_t|s_t)` over trajectory i.
+    pub j: f64,
+    /// KL(π_θ ‖ π_θ′) estimated on the batch's own (s, a) by the mean of `(r − 1) − log r`,
+    /// `r = π_θ′(a|s) / π_θ(a|s)`: unbiased because a ~ π_θ (E[r] = 1), and never negative,
+    /// unlike the plain mean of `−log r`, which small steps can push below zero.
+    pub kl: f64,
 }
 
 impl Batch {
@@ -95,6 +114,11 @@ impl Batch {
         self.fisher_sum.clear();
         self.fisher_sum.resize(p * p, 0.0);
         self.steps = 0;
+        self.obs_dim = env.obs_dim();
+        self.act_dim = act_dim;
+        self.obs.clear();
+        self.actions.clear();
+        self.lens.clear();
         let mut action = vec![0.0; act_dim];
         let mut score = vec![0.0; p];
         let mut cum = vec![0.0; p];
@@ -113,6 +137,8 @@ impl Batch {
                 let obs = env.observation();
                 policy.sample(theta, obs, rng, &mut action);
                 policy.grad_log_prob(theta, obs, &action, &mut score);
+                self.obs.extend_from_slice(obs);
+                self.actions.extend_from_slice(&action);
                 let tr = env.step(&action, rng);
                 for (c, s) in cum.iter_mut().zip(&score) {
                     *c += s;
@@ -138,6 +164,58 @@ impl Batch {
                 self.cum_scores[(i * h + pad) * p..(i * h + pad + 1) * p].copy_from_slice(&cum);
             }
             self.returns.push(ret);
+            self.lens.push(t);
+        }
+    }
+
+    /// Ĵ(θ): the mean discounted return; an error if it is not finite.
+    pub fn mean_return(&self) -> Result<f64> {
+        let j = self.returns.iter().sum::<f64>() / self.n as f64;
+        if j.is_finite() {
+            Ok(j)
+        } else {
+            Err(Error::NonFinite { what: "return" })
+        }
+    }
+
+    /// Ĵ at `theta_new` from this batch, drawn at `theta` (HOOF, Paul et al. 2019).
+    ///
+    /// The weights are normalised (self-normalised importance sampling): biased but with a
+    /// bounded variance, and exactly the batch mean at `theta_new == theta`.
+    pub fn importance(
+        &self,
+        policy: &dyn Policy,
+        theta: &[f64],
+        theta_new: &[f64],
+    ) -> ImportanceEstimate {
+        let (d, a) = (self.obs_dim, self.act_dim);
+        let mut log_w = Vec::with_capacity(self.n);
+        let mut kl = 0.0;
+        let mut row = 0;
+        for &len in &self.lens {
+            let mut lw = 0.0;
+            for k in row..row + len {
+                let (obs, act) = (
+                    &self.obs[k * d..(k + 1) * d],
+                    &self.actions[k * a..(k + 1) * a],
+                );
+                let diff = policy.log_prob(theta_new, obs, act) - policy.log_prob(theta, obs, act);
+                lw += diff;
+                kl += diff.exp_m1() - diff;
+            }
+            row += len;
+            log_w.push(lw);
+        }
+        let max = log_w.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        let (mut num, mut den) = (0.0, 0.0);
+        for (lw, r) in log_w.iter().zip(&self.returns) {
+            let w = (lw - max).exp();
+            num += w * r;
+            den += w;
+        }
+        ImportanceEstimate {
+            j: num / den,
+            kl: kl / row.max(1) as f64,
         }
     }
 
@@ -154,10 +232,7 @@ impl Batch {
     /// visited (s, a) pairs.
     pub fn estimate(&self) -> Result<Estimate> {
         let (n, h, p) = (self.n, self.horizon, self.n_params);
-        let j = self.returns.iter().sum::<f64>() / n as f64;
-        if !j.is_finite() {
-            return Err(Error::NonFinite { what: "return" });
-        }
+        let j = self.mean_return()?;
         let mut grad = vec![0.0; p];
         let mut num = vec![0.0; p];
         let mut den = vec![0.0; p];
@@ -313,6 +388,9 @@ pub struct MetaEpisode<'c> {
     batch: Batch,
     rng: Rng,
     guarded_steps: usize,
+    /// Buffer of batches that are not the training batch (lookahead, evaluation).
+    scratch: Batch,
+    extra_trajectories: u64,
 }
 
 impl<'c> MetaEpisode<'c> {
@@ -349,6 +427,8 @@ impl<'c> MetaEpisode<'c> {
             batch,
             rng,
             guarded_steps: 0,
+            scratch: Batch::default(),
+            extra_trajectories: 0,
         })
     }
 
@@ -380,26 +460,69 @@ impl<'c> MetaEpisode<'c> {
         self.guarded_steps
     }
 
-    /// Applies step size `h`: θ′ = θ + h·ĝ (θ′ = θ when guarded), samples the batch at θ′ and
-    /// returns the meta transition. On error (a non-finite estimate) the episode is left at θ
-    /// and should be abandoned by the caller, which counts it.
-    pub fn step(&mut self, h: f64) -> Result<MetaStep> {
+    /// Trajectories drawn beyond the training batches: the lookahead batches of
+    /// [`MetaEpisode::lookahead`].
+    pub fn extra_trajectories(&self) -> u64 {
+        self.extra_trajectories
+    }
+
+    /// Whether the zero-gradient guard holds the next step back (h has no effect).
+    pub fn guarded(&self) -> bool {
+        matches!(self.direction, Direction::Guarded { .. })
+    }
+
+    /// θ′ = θ + h·ĝ, or θ when the guard holds the step back; an error if not finite.
+    fn stepped(&self, h: f64) -> Result<Vec<f64>> {
         if !h.is_finite() {
             return Err(Error::NonFinite { what: "step size" });
         }
-        let x = self.meta_state();
-        let (theta_next, guarded) = match &self.direction {
-            Direction::Step(dir) => (
-                self.theta.iter().zip(dir).map(|(t, d)| t + h * d).collect(),
-                false,
-            ),
-            Direction::Guarded { .. } => (self.theta.clone(), true),
+        let theta_next: Vec<f64> = match &self.direction {
+            Direction::Step(dir) => self.theta.iter().zip(dir).map(|(t, d)| t + h * d).collect(),
+            Direction::Guarded { .. } => self.theta.clone(),
         };
-        if theta_next.iter().any(|t: &f64| !t.is_finite()) {
+        if theta_next.iter().any(|t| !t.is_finite()) {
             return Err(Error::NonFinite {
                 what: "policy parameters",
             });
         }
+        Ok(theta_next)
+    }
+
+    /// Ĵ(θ + h·ĝ) from a fresh batch of the training batch's size drawn from `rng`, without
+    /// moving: what a lookahead oracle pays to try a step. Counted in
+    /// [`MetaEpisode::extra_trajectories`].
+    pub fn lookahead(&mut self, h: f64, rng: &mut Rng) -> Result<f64> {
+        let theta = self.stepped(h)?;
+        let n = self.config.npg.batch_size;
+        self.scratch
+            .sample(&mut self.task, &self.context, &theta, n, rng);
+        self.extra_trajectories += n as u64;
+        self.scratch.mean_return()
+    }
+
+    /// Ĵ(θ + h·ĝ) by importance sampling on the current training batch: no new samples.
+    pub fn importance_estimate(&self, h: f64) -> Result<ImportanceEstimate> {
+        let theta = self.stepped(h)?;
+        Ok(self
+            .batch
+            .importance(self.task.policy.as_ref(), &self.theta, &theta))
+    }
+
+    /// Ĵ(θ) from an independent batch of `n` trajectories drawn from `rng`: the score of
+    /// the current policy, kept apart from the batch the gradient came from.
+    pub fn score(&mut self, n: usize, rng: &mut Rng) -> Result<f64> {
+        self.scratch
+            .sample(&mut self.task, &self.context, &self.theta, n, rng);
+        self.scratch.mean_return()
+    }
+
+    /// Applies step size `h`: θ′ = θ + h·ĝ (θ′ = θ when guarded), samples the batch at θ′ and
+    /// returns the meta transition. On error (a non-finite estimate) the episode is left at θ
+    /// and should be abandoned by the caller, which counts it.
+    pub fn step(&mut self, h: f64) -> Result<MetaStep> {
+        let x = self.meta_state();
+        let guarded = self.guarded();
+        let theta_next = self.stepped(h)?;
         self.batch.sample(
             &mut self.task,
             &self.context,

@@ -21,92 +21,32 @@ pub struct Trace {
     pub context: Vec<f64>,
     /// The meta-steps made, in order.
     pub steps: Vec<crate::npg::MetaStep>,
-    /// Ĵ(θ₀), Ĵ(θ₁), …: one more than the steps.
+    /// Ĵ(θ₀), Ĵ(θ₁), … from the training batches: one more than the steps.
     pub returns: Vec<f64>,
+    /// J(θ₀), J(θ₁), … from independent scoring batches, when the streams have a scoring
+    /// stream (evaluation); empty otherwise.
+    pub scores: Vec<f64>,
+    /// Trajectories the rule drew beyond the training batches, in all after each step.
+    pub extra_trajectories: Vec<u64>,
     /// Why the meta-episode stopped early, if it did (a non-finite estimate).
     pub error: Option<Error>,
 }
 
-/// Runs up to `meta_horizon` meta-steps on the task of `context` with step sizes from `rule`.
-///
-/// `env_rng` drives θ₀ and every batch; `rule_rng` drives the rule's own choices. A
-/// non-finite estimate ends the meta-episode early: the steps made before it are kept and the
-/// error is returned with them for the caller to count.
-pub fn run_meta_episode(
-    config: &Config,
-    context: Vec<f64>,
-    env_rng: Rng,
-    rule: &dyn StepSizeRule,
-    rule_rng: &mut Rng,
-    meta_horizon: usize,
-) -> Trace {
-    run_meta_episode_on(
-        config,
-        Task::new(config),
-        context,
-        env_rng,
-        rule,
-        rule_rng,
-        meta_horizon,
-    )
-}
-
-/// As [`run_meta_episode`], on a task of the caller's.
-pub fn run_meta_episode_on(
-    config: &Config,
-    task: Task,
-    context: Vec<f64>,
-    env_rng: Rng,
-    rule: &dyn StepSizeRule,
-    rule_rng: &mut Rng,
-    meta_horizon: usize,
-) -> Trace {
-    let mut ep = match MetaEpisode::with_task(config, task, context.clone(), env_rng) {
-        Ok(ep) => ep,
-        Err(e) => {
-            return Trace {
-                context,
-                steps: Vec::new(),
-                returns: Vec::new(),
-                error: Some(e),
-            }
-        }
-    };
-    let mut trace = Trace {
-        context,
-        steps: Vec::with_capacity(meta_horizon),
-        returns: vec![ep.estimate().j],
-        error: None,
-    };
-    for t in 1..=meta_horizon {
-        let h = rule.step_size(t, &ep.meta_state(), rule_rng);
-        match ep.step(h) {
-            Ok(s) => {
-                trace.returns.push(s.j_next);
-                trace.steps.push(s);
-            }
-            Err(e) => {
-                trace.error = Some(e);
-                break;
-            }
-        }
-    }
-    trace
-}
-
-/// The task and random streams of meta-episode `episode` of sampler `sampler_id`: split from
-/// the run's root seed, so that every sampler, and an attached one, draws its own tasks.
+/// The task and random streams of one meta-episode.
 pub struct EpisodeStreams {
     /// The context c ~ U(c_min, c_max).
     pub context: Vec<f64>,
-    /// Drives θ₀ and every batch.
+    /// Drives θ₀ and every training batch.
     pub env_rng: Rng,
-    /// Drives the step-size rule's choices.
+    /// Drives the step-size rule's choices (and its lookahead batches).
     pub rule_rng: Rng,
+    /// Drives the independent batches that score J(θ_t), if the meta-episode is scored.
+    pub score_rng: Option<Rng>,
 }
 
 impl EpisodeStreams {
-    /// The streams of one training meta-episode.
+    /// The streams of training meta-episode `episode` of sampler `sampler_id`: split from the
+    /// run's root seed, so that every sampler, and an attached one, draws its own tasks.
     pub fn new(config: &Config, sampler_id: u32, episode: u64) -> Self {
         let mut env_rng = rng::derive(
             config.seed,
@@ -121,8 +61,104 @@ impl EpisodeStreams {
             context,
             env_rng,
             rule_rng,
+            score_rng: None,
         }
     }
+
+    /// The streams of the `k`-th held-out context: the same for every rule (common random
+    /// numbers), and never those of a training meta-episode.
+    pub fn held_out(config: &Config, k: usize) -> Self {
+        let k = k as u64;
+        EpisodeStreams {
+            context: held_out_context(config, k as usize),
+            env_rng: rng::derive(config.seed, &[purpose::EVAL, k, 1]),
+            rule_rng: rng::derive(config.seed, &[purpose::EVAL, k, 2]),
+            score_rng: Some(rng::derive(config.seed, &[purpose::EVAL, k, 3])),
+        }
+    }
+}
+
+/// Runs up to `meta_horizon` meta-steps on the task of `streams.context` with step sizes
+/// from `rule`.
+///
+/// A non-finite estimate ends the meta-episode early: the steps made before it are kept and
+/// the error is returned with them for the caller to count.
+pub fn run_meta_episode(
+    config: &Config,
+    streams: EpisodeStreams,
+    rule: &dyn StepSizeRule,
+    meta_horizon: usize,
+) -> Trace {
+    run_meta_episode_on(config, Task::new(config), streams, rule, meta_horizon)
+}
+
+/// As [`run_meta_episode`], on a task of the caller's.
+pub fn run_meta_episode_on(
+    config: &Config,
+    task: Task,
+    streams: EpisodeStreams,
+    rule: &dyn StepSizeRule,
+    meta_horizon: usize,
+) -> Trace {
+    let EpisodeStreams {
+        context,
+        env_rng,
+        mut rule_rng,
+        mut score_rng,
+    } = streams;
+    let mut trace = Trace {
+        context: context.clone(),
+        steps: Vec::with_capacity(meta_horizon),
+        returns: Vec::with_capacity(meta_horizon + 1),
+        scores: Vec::new(),
+        extra_trajectories: Vec::new(),
+        error: None,
+    };
+    let mut ep = match MetaEpisode::with_task(config, task, context, env_rng) {
+        Ok(ep) => ep,
+        Err(e) => {
+            trace.error = Some(e);
+            return trace;
+        }
+    };
+    // Scores J(θ_t) from the scoring stream, if there is one; false on a non-finite score.
+    let mut score = |ep: &mut MetaEpisode<'_>, trace: &mut Trace| match &mut score_rng {
+        Some(rng) => match ep.score(config.eval.score_batch, rng) {
+            Ok(j) => {
+                trace.scores.push(j);
+                true
+            }
+            Err(e) => {
+                trace.error = Some(e);
+                false
+            }
+        },
+        None => true,
+    };
+    trace.returns.push(ep.estimate().j);
+    if !score(&mut ep, &mut trace) {
+        return trace;
+    }
+    for t in 1..=meta_horizon {
+        let step = rule
+            .choose_at(t, &mut ep, &mut rule_rng)
+            .and_then(|choice| ep.step(choice.h));
+        match step {
+            Ok(s) => {
+                trace.returns.push(s.j_next);
+                trace.steps.push(s);
+                trace.extra_trajectories.push(ep.extra_trajectories());
+            }
+            Err(e) => {
+                trace.error = Some(e);
+                break;
+            }
+        }
+        if !score(&mut ep, &mut trace) {
+            break;
+        }
+    }
+    trace
 }
 
 /// What Phase 1 produced.
@@ -150,25 +186,13 @@ pub fn generate(config: &Config, sampler_id: u32, episodes: std::ops::Range<u64>
         h_min: config.meta.h_min,
         h_max: config.meta.h_max,
     };
-    let space = Task::new(config).env.context_space();
     let traces: Vec<(u64, Trace)> = episodes
         .into_par_iter()
         .map(|e| {
-            let path = [purpose::DATA, u64::from(sampler_id), e];
-            let mut env_rng = rng::derive(config.seed, &path);
-            let context = space.sample(&mut env_rng);
-            let mut rule_rng =
-                rng::derive(config.seed, &[purpose::EXPLORE, u64::from(sampler_id), e]);
+            let streams = EpisodeStreams::new(config, sampler_id, e);
             (
                 e,
-                run_meta_episode(
-                    config,
-                    context,
-                    env_rng,
-                    &rule,
-                    &mut rule_rng,
-                    config.data.meta_horizon,
-                ),
+                run_meta_episode(config, streams, &rule, config.data.meta_horizon),
             )
         })
         .collect();
@@ -186,6 +210,7 @@ pub fn generate(config: &Config, sampler_id: u32, episodes: std::ops::Range<u64>
                 h: s.h,
                 x_next: s.x_next,
                 reward: s.reward,
+                j_next: s.j_next,
                 guarded: s.guarded,
                 provenance: Provenance {
                     sampler_id,
@@ -205,10 +230,14 @@ pub fn generate(config: &Config, sampler_id: u32, episodes: std::ops::Range<u64>
 pub struct Curve {
     /// The rule's name.
     pub method: String,
-    /// `returns[k][t]` = Ĵ(θ_t) on context k; t = 0 is before the first step.
+    /// `returns[k][t]` = J(θ_t) on context k from the independent scoring batch; t = 0 is
+    /// before the first step.
     pub returns: Vec<Vec<f64>>,
     /// `step_sizes[k][t]` = h chosen at meta-step t + 1 on context k.
     pub step_sizes: Vec<Vec<f64>>,
+    /// `extra_trajectories[k][t]`: trajectories drawn beyond the training batches, in all,
+    /// after meta-step t + 1 on context k (the oracle's lookahead).
+    pub extra_trajectories: Vec<Vec<u64>>,
     /// Meta-episodes cut short by a non-finite estimate.
     pub failed: usize,
 }
@@ -242,11 +271,14 @@ pub struct Evaluation {
 /// The `k`-th held-out context of the run.
 pub fn held_out_context(config: &Config, k: usize) -> Vec<f64> {
     let space = Task::new(config).env.context_space();
-    space.sample(&mut rng::derive(config.seed, &[purpose::EVAL, k as u64]))
+    let seed = config.eval.context_seed.unwrap_or(config.seed);
+    space.sample(&mut rng::derive(seed, &[purpose::EVAL, k as u64]))
 }
 
 /// Phase 3 (seed Algorithm 12): every rule on `config.eval.contexts` held-out contexts for
-/// `config.eval.meta_horizon` meta-steps, with common random numbers across rules.
+/// `config.eval.meta_horizon` meta-steps, with common random numbers across rules. J(θ_t)
+/// is scored on an independent batch at every meta-step, not on the training batch whose
+/// gradient chose the step (that one is optimistic for the rule that picked h on it).
 pub fn evaluate(config: &Config, rules: &[&dyn StepSizeRule]) -> Evaluation {
     let _span = tracing::info_span!(
         "evaluate",
@@ -262,16 +294,8 @@ pub fn evaluate(config: &Config, rules: &[&dyn StepSizeRule]) -> Evaluation {
     let traces: Vec<Trace> = jobs
         .par_iter()
         .map(|&(m, k)| {
-            let env_rng = rng::derive(config.seed, &[purpose::EVAL, k as u64, 1]);
-            let mut rule_rng = rng::derive(config.seed, &[purpose::EVAL, k as u64, 2]);
-            run_meta_episode(
-                config,
-                contexts[k].clone(),
-                env_rng,
-                rules[m],
-                &mut rule_rng,
-                config.eval.meta_horizon,
-            )
+            let streams = EpisodeStreams::held_out(config, k);
+            run_meta_episode(config, streams, rules[m], config.eval.meta_horizon)
         })
         .collect();
     let mut curves: Vec<Curve> = rules
@@ -280,6 +304,7 @@ pub fn evaluate(config: &Config, rules: &[&dyn StepSizeRule]) -> Evaluation {
             method: r.name(),
             returns: Vec::with_capacity(n),
             step_sizes: Vec::with_capacity(n),
+            extra_trajectories: Vec::with_capacity(n),
             failed: 0,
         })
         .collect();
@@ -287,7 +312,8 @@ pub fn evaluate(config: &Config, rules: &[&dyn StepSizeRule]) -> Evaluation {
         let c = &mut curves[m];
         c.failed += usize::from(trace.error.is_some());
         c.step_sizes.push(trace.steps.iter().map(|s| s.h).collect());
-        c.returns.push(trace.returns);
+        c.returns.push(trace.scores);
+        c.extra_trajectories.push(trace.extra_trajectories);
     }
     Evaluation { contexts, curves }
 }

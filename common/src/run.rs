@@ -20,7 +20,7 @@ use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
 
-fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
+pub(crate) fn io_err(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
     move |source| Error::Io {
         path: path.to_path_buf(),
         source,
@@ -510,6 +510,7 @@ mod tests {
             h: 0.5,
             x_next: vec![2.0, 3.0],
             reward: -1.0,
+            j_next: -2.0,
             guarded: false,
             provenance: Provenance {
                 sampler_id: 1,

@@ -13,7 +13,7 @@ use crate::ipc::{Bus, Receiver, Role, Sender, Waker};
 use crate::npg::MetaEpisode;
 use crate::pipeline::EpisodeStreams;
 use crate::run::{read_json, write_json, RunDir, SamplerStats, Who};
-use crate::schedule::{EpsilonGreedy, Greedy, StepSizeRule, Uniform};
+use crate::schedule::{EpsilonGreedy, Greedy, MetaStateRule, Uniform};
 use crate::tuple::{MetaTuple, Provenance};
 use crate::wire::{self, Message};
 use crate::{Error, Result};
@@ -56,7 +56,7 @@ enum Rule {
 }
 
 impl Rule {
-    fn as_rule(&self) -> &dyn StepSizeRule {
+    fn as_rule(&self) -> &dyn MetaStateRule {
         match self {
             Rule::Uniform(u) => u,
             Rule::EpsilonGreedy(e) => e,
@@ -219,6 +219,7 @@ impl Sampler<'_> {
                     h: step.h,
                     x_next: step.x_next,
                     reward: step.reward,
+                    j_next: step.j_next,
                     guarded: step.guarded,
                     provenance: Provenance {
                         sampler_id: id,

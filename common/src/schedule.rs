@@ -1,15 +1,31 @@
 //! Step-size rules: how a meta-episode picks h at each meta-step.
+//!
+//! Most rules see only the meta state ([`MetaStateRule`]): the schedules, the exploration
+//! draws and the learned greedy rule. Two baselines look further, at the meta-episode itself
+//! ([`StepSizeRule`]): the lookahead [`Oracle`] tries every h on fresh batches, and [`Hoof`]
+//! weighs the current batch by importance sampling.
 
 use crate::fqi::FqiModel;
+use crate::npg::MetaEpisode;
 use crate::rng::Rng;
+use crate::Result;
 use rand::Rng as _;
 use std::sync::Arc;
 
-/// A rule that picks the step size h at meta-step `t` (1-based) in meta state `x`.
+/// A rule that picks the step size h at meta-step `t` (1-based) of a meta-episode.
 ///
 /// Rules hold no per-episode state, so one rule serves many meta-episodes at once; a rule
 /// that needs randomness draws it from the `rng` it is given.
 pub trait StepSizeRule: Send + Sync {
+    /// A short name for tables and plots, e.g. `fixed(5)`.
+    fn name(&self) -> String;
+    /// The step size for meta-step `t` of `ep`, with the model that chose it; an error when
+    /// what the rule looked at was not finite.
+    fn choose_at(&self, t: usize, ep: &mut MetaEpisode<'_>, rng: &mut Rng) -> Result<StepChoice>;
+}
+
+/// A rule that picks h from the meta state x alone (seed eq. 4.32 for the learned one).
+pub trait MetaStateRule: Send + Sync {
     /// A short name for tables and plots, e.g. `fixed(5)`.
     fn name(&self) -> String;
     /// The step size for meta-step `t` in meta state `x`, with the model that chose it.
@@ -17,6 +33,87 @@ pub trait StepSizeRule: Send + Sync {
     /// The step size alone.
     fn step_size(&self, t: usize, x: &[f64], rng: &mut Rng) -> f64 {
         self.choose(t, x, rng).h
+    }
+}
+
+impl<R: MetaStateRule> StepSizeRule for R {
+    fn name(&self) -> String {
+        MetaStateRule::name(self)
+    }
+    fn choose_at(&self, t: usize, ep: &mut MetaEpisode<'_>, rng: &mut Rng) -> Result<StepChoice> {
+        Ok(self.choose(t, &ep.meta_state(), rng))
+    }
+}
+
+/// `n` evenly spaced step sizes from `lo` to `hi` inclusive (`lo` alone when `n` < 2).
+pub fn grid(lo: f64, hi: f64, n: usize) -> Vec<f64> {
+    if n < 2 {
+        return vec![lo];
+    }
+    (0..n)
+        .map(|k| lo + (hi - lo) * k as f64 / (n - 1) as f64)
+        .collect()
+}
+
+/// The lookahead oracle: at every meta-step, tries each h of `grid` on a fresh batch and
+/// keeps the best. It is the ceiling of one-step greedy step-size choice (with the same
+/// batch size as training), bought with `grid.len()` extra batches per meta-step, which
+/// the meta-episode counts.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Oracle {
+    /// The candidate step sizes, in increasing order.
+    pub grid: Vec<f64>,
+}
+
+impl StepSizeRule for Oracle {
+    fn name(&self) -> String {
+        "oracle".into()
+    }
+    fn choose_at(&self, _: usize, ep: &mut MetaEpisode<'_>, rng: &mut Rng) -> Result<StepChoice> {
+        if ep.guarded() {
+            // No step is taken whatever h is: nothing to look at.
+            return Ok(StepChoice::plain(self.grid[0]));
+        }
+        let mut best = (self.grid[0], f64::NEG_INFINITY);
+        for &h in &self.grid {
+            let j = ep.lookahead(h, rng)?;
+            // Strictly better only: ties go to the smaller, more cautious step.
+            if j > best.1 {
+                best = (h, j);
+            }
+        }
+        Ok(StepChoice::plain(best.0))
+    }
+}
+
+/// A HOOF-style rule (Paul et al. 2019): among the candidates of `grid`, the h whose
+/// θ + h·ĝ has the highest return by weighted importance sampling on the current batch,
+/// among those whose estimated KL(π_θ ‖ π_θ+hĝ) is at most `kl_bound` (where the weights
+/// are still informative). No meta-training, no extra samples.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Hoof {
+    /// The candidate step sizes, in increasing order.
+    pub grid: Vec<f64>,
+    /// The largest KL divergence a candidate may have from the current policy.
+    pub kl_bound: f64,
+}
+
+impl StepSizeRule for Hoof {
+    fn name(&self) -> String {
+        "hoof".into()
+    }
+    fn choose_at(&self, _: usize, ep: &mut MetaEpisode<'_>, _: &mut Rng) -> Result<StepChoice> {
+        let mut best = (self.grid[0], f64::NEG_INFINITY);
+        if ep.guarded() {
+            return Ok(StepChoice::plain(best.0));
+        }
+        for &h in &self.grid {
+            let est = ep.importance_estimate(h)?;
+            if est.kl <= self.kl_bound && est.j > best.1 {
+                best = (h, est.j);
+            }
+        }
+        Ok(StepChoice::plain(best.0))
     }
 }
 
@@ -43,7 +140,7 @@ impl StepChoice {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Fixed(pub f64);
 
-impl StepSizeRule for Fixed {
+impl MetaStateRule for Fixed {
     fn name(&self) -> String {
         format!("fixed({})", self.0)
     }
@@ -56,7 +153,7 @@ impl StepSizeRule for Fixed {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Decreasing(pub f64);
 
-impl StepSizeRule for Decreasing {
+impl MetaStateRule for Decreasing {
     fn name(&self) -> String {
         format!("{}/t", self.0)
     }
@@ -74,7 +171,7 @@ pub struct Uniform {
     pub h_max: f64,
 }
 
-impl StepSizeRule for Uniform {
+impl MetaStateRule for Uniform {
     fn name(&self) -> String {
         format!("uniform[{}, {}]", self.h_min, self.h_max)
     }
@@ -106,7 +203,7 @@ impl Greedy {
     }
 }
 
-impl StepSizeRule for Greedy {
+impl MetaStateRule for Greedy {
     fn name(&self) -> String {
         format!("fqi(it {})", self.iteration + 1)
     }
@@ -130,7 +227,7 @@ pub struct EpsilonGreedy {
     pub greedy: Option<Greedy>,
 }
 
-impl StepSizeRule for EpsilonGreedy {
+impl MetaStateRule for EpsilonGreedy {
     fn name(&self) -> String {
         format!("epsilon-greedy({})", self.epsilon)
     }

@@ -40,6 +40,9 @@ pub struct MetaTuple {
     pub x_next: Vec<f64>,
     /// Meta reward L = Ĵ(θ′) − Ĵ(θ).
     pub reward: f64,
+    /// Ĵ(θ′), the level the step reached: kept so that a level meta reward can be fit
+    /// from the same tuples as the gain L.
+    pub j_next: f64,
     /// The zero-gradient guard held the step back (θ′ = θ).
     pub guarded: bool,
     /// Where it came from.
@@ -62,7 +65,7 @@ impl MetaTuple {
         if !self.h.is_finite() {
             return Err(Error::NonFinite { what: "step size" });
         }
-        if !self.reward.is_finite() {
+        if !self.reward.is_finite() || !self.j_next.is_finite() {
             return Err(Error::NonFinite {
                 what: "meta reward",
             });
@@ -82,6 +85,8 @@ pub struct Dataset {
     pub reward: Vec<f64>,
     /// Next meta states.
     pub x_next: Matrix,
+    /// Ĵ(θ′) of each tuple; `None` for a tuples CSV, whose format does not carry it.
+    pub j_next: Option<Vec<f64>>,
     /// Meta-episode of each tuple ([`Provenance::episode_key`]).
     pub episode: Vec<u64>,
     /// Sampler sequence number of each tuple (the row number for a CSV without one).
@@ -96,6 +101,7 @@ impl Dataset {
             h: Vec::new(),
             reward: Vec::new(),
             x_next: Matrix::with_cols(dim),
+            j_next: Some(Vec::new()),
             episode: Vec::new(),
             seq: Vec::new(),
         }
@@ -126,6 +132,9 @@ impl Dataset {
         self.h.push(t.h);
         self.reward.push(t.reward);
         self.x_next.push_row(&t.x_next);
+        if let Some(j) = &mut self.j_next {
+            j.push(t.j_next);
+        }
         self.episode.push(t.provenance.episode_key());
         self.seq.push(t.provenance.seq);
         Ok(())
@@ -137,16 +146,64 @@ impl Dataset {
         let mut order: Vec<usize> = (0..self.len()).collect();
         // The episode key holds the sampler id in its high bits; seq grows within a sampler.
         order.sort_by_key(|&i| (self.episode[i] >> 40, self.seq[i]));
+        self.rows(&order)
+    }
+
+    /// The rows `order`, in that order.
+    fn rows(&self, order: &[usize]) -> Dataset {
         let mut out = Dataset::new(self.dim());
-        for i in order {
+        out.j_next = self
+            .j_next
+            .as_ref()
+            .map(|_| Vec::with_capacity(order.len()));
+        for &i in order {
             out.x.push_row(self.x.row(i));
             out.h.push(self.h[i]);
             out.reward.push(self.reward[i]);
             out.x_next.push_row(self.x_next.row(i));
+            if let (Some(dst), Some(src)) = (&mut out.j_next, &self.j_next) {
+                dst.push(src[i]);
+            }
             out.episode.push(self.episode[i]);
             out.seq.push(self.seq[i]);
         }
         out
+    }
+
+    /// The same tuples with only the meta-state features `columns` (in both x and x′): the
+    /// meta-state ablations fit on exactly the tuples of the full meta state.
+    pub fn select_features(&self, columns: &[usize]) -> Result<Dataset> {
+        if let Some(&c) = columns.iter().find(|&&c| c >= self.dim()) {
+            return Err(Error::Shape(format!(
+                "feature {c} of a meta state of dimension {}",
+                self.dim()
+            )));
+        }
+        let pick = |m: &Matrix| {
+            let mut out = Matrix::with_cols(columns.len());
+            for row in m.iter_rows() {
+                let r: Vec<f64> = columns.iter().map(|&c| row[c]).collect();
+                out.push_row(&r);
+            }
+            out
+        };
+        Ok(Dataset {
+            x: pick(&self.x),
+            x_next: pick(&self.x_next),
+            ..self.clone()
+        })
+    }
+
+    /// The same tuples with the level meta reward Ĵ(θ′) in place of the gain L: its
+    /// discounted sum is an area under the learning curve, so it rewards speed directly.
+    pub fn with_level_reward(&self) -> Result<Dataset> {
+        let j = self.j_next.clone().ok_or_else(|| {
+            Error::Shape("the level reward needs Ĵ(θ′), which a tuples CSV does not carry".into())
+        })?;
+        Ok(Dataset {
+            reward: j,
+            ..self.clone()
+        })
     }
 
     /// Number of tuples.
@@ -202,6 +259,7 @@ impl Dataset {
             h: m.col(1 + d),
             reward: m.col(2 + d),
             x_next: m.select_cols(3 + d..3 + 2 * d),
+            j_next: None,
             episode: m.iter_rows().map(|r| r[0] as u64).collect(),
             seq: (0..m.rows() as u64).collect(),
         })
@@ -229,6 +287,7 @@ mod tests {
                 h: 7.0 / (i + 1) as f64,
                 x_next: vec![1e-17, std::f64::consts::PI],
                 reward: -(i as f64).sqrt(),
+                j_next: -1.0 - i as f64,
                 guarded: false,
                 provenance: Provenance {
                     sampler_id: 1,
@@ -245,7 +304,21 @@ mod tests {
             .unwrap();
         let back = Dataset::read_csv(&path).unwrap();
         std::fs::remove_file(&path).unwrap();
-        assert_eq!(back, data);
+        // The CSV format of the benchmark scripts has no Ĵ(θ′) column.
+        assert_eq!(
+            back,
+            Dataset {
+                j_next: None,
+                ..data.clone()
+            }
+        );
+        assert!(back.with_level_reward().is_err());
+        let level = data.with_level_reward().unwrap();
+        assert_eq!(level.reward, vec![-1.0, -2.0, -3.0, -4.0, -5.0]);
+        let theta_only = data.select_features(&[1]).unwrap();
+        assert_eq!(theta_only.x.row(2), &[-1.0 / 3.0]);
+        assert_eq!(theta_only.x_next.row(4), &[std::f64::consts::PI]);
+        assert!(data.select_features(&[2]).is_err());
         // Arrival order does not matter after canonical ordering.
         let mut reversed = tuples.clone();
         reversed.reverse();
@@ -277,6 +350,7 @@ mod tests {
             h: 1.0,
             x_next: vec![1.0],
             reward: 0.0,
+            j_next: 0.0,
             guarded: false,
             provenance: Provenance {
                 sampler_id: 0,

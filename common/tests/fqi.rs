@@ -1,6 +1,6 @@
 //! Double-clipped FQI on meta-MDPs whose optimal Q is known, and the exact max over h.
 
-use metastep_common::config::FqiConfig;
+use metastep_common::config::{FqiConfig, MetaReward};
 use metastep_common::fqi::{FqiModel, PieceScratch};
 use metastep_common::rng::derive;
 use metastep_common::trees::{ExtraTreesParams, MinSamplesSplit};
@@ -13,6 +13,7 @@ fn tuple(episode: u64, step: u32, x: f64, h: f64, reward: f64, x_next: f64) -> M
         h,
         x_next: vec![x_next],
         reward,
+        j_next: reward,
         guarded: false,
         provenance: Provenance {
             sampler_id: 0,
@@ -29,6 +30,7 @@ fn config(iterations: usize, lambda: f64, gamma: f64) -> FqiConfig {
         iterations,
         lambda,
         gamma,
+        reward: MetaReward::Gain,
         trees: ExtraTreesParams {
             n_trees: 50,
             min_samples_split: MinSamplesSplit::Count(10),

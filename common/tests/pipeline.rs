@@ -7,7 +7,7 @@ use metastep_common::npg::{MetaEpisode, Task};
 use metastep_common::pipeline;
 use metastep_common::policy::LinearGaussian;
 use metastep_common::rng::{derive, Rng};
-use metastep_common::schedule::{Decreasing, Fixed, StepChoice, StepSizeRule};
+use metastep_common::schedule::{Decreasing, Fixed, MetaStateRule, StepChoice};
 use metastep_common::Error;
 
 fn small(env: EnvKind) -> Config {
@@ -115,7 +115,7 @@ impl Env for Fragile {
 
 /// h = 0.5, then a step so large that the next batch breaks.
 struct Wild;
-impl StepSizeRule for Wild {
+impl MetaStateRule for Wild {
     fn name(&self) -> String {
         "wild".into()
     }
@@ -158,10 +158,13 @@ fn a_non_finite_estimate_ends_the_meta_episode_with_its_steps() {
                 sigma: 1.0,
             }),
         },
-        vec![0.5],
-        derive(1, &[]),
+        pipeline::EpisodeStreams {
+            context: vec![0.5],
+            env_rng: derive(1, &[]),
+            rule_rng: derive(2, &[]),
+            score_rng: None,
+        },
         &Wild,
-        &mut derive(2, &[]),
         5,
     );
     assert_eq!(trace.steps.len(), 1, "the good step is kept");

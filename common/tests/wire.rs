@@ -1,6 +1,6 @@
 //! Round trips and rejection of bad bytes for every format of the `wire` module.
 
-use metastep_common::config::FqiConfig;
+use metastep_common::config::{FqiConfig, MetaReward};
 use metastep_common::fqi::FqiModel;
 use metastep_common::trees::{ExtraTreesParams, MinSamplesSplit};
 use metastep_common::tuple::{Dataset, MetaTuple, Provenance};
@@ -13,6 +13,7 @@ fn sample_tuple() -> MetaTuple {
         h: 4.25,
         x_next: vec![0.2, -2.0, 0.0, -7.5],
         reward: -0.125,
+        j_next: -4.5,
         guarded: true,
         provenance: Provenance {
             sampler_id: 3,
@@ -40,6 +41,7 @@ fn sample_model() -> FqiModel {
         iterations: 2,
         lambda: 0.75,
         gamma: 0.5,
+        reward: MetaReward::Gain,
         trees: ExtraTreesParams {
             n_trees: 4,
             min_samples_split: MinSamplesSplit::Count(2),

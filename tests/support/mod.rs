@@ -128,11 +128,18 @@ impl Drop for Launch {
         let _ = self.child.wait();
         // After a failure the run may not have cleaned up after itself: remove what it left.
         if std::thread::panicking() {
-            let entry = std::fs::read_dir(self.base.join("runs"))
-                .ok()
-                .and_then(|mut d| d.next());
-            if let Some(Ok(run)) = entry.map(|e| RunDir::open(&e.unwrap().path())) {
-                ipc::remove_run_files(run.run_id());
+            // Run folders, and the run folders inside an experiment folder.
+            let entries = |dir: &Path| -> Vec<PathBuf> {
+                std::fs::read_dir(dir)
+                    .map(|d| d.flatten().map(|e| e.path()).collect())
+                    .unwrap_or_default()
+            };
+            for entry in entries(&self.base.join("runs")) {
+                for dir in std::iter::once(entry.clone()).chain(entries(&entry)) {
+                    if let Ok(run) = RunDir::open(&dir) {
+                        ipc::remove_run_files(run.run_id());
+                    }
+                }
             }
         }
     }
@@ -196,6 +203,7 @@ pub fn nav2d_tuple(sampler_id: u32, seq: u64) -> metastep_common::tuple::MetaTup
         h: 1.0,
         x_next: vec![0.5; 14],
         reward: 0.0,
+        j_next: -1.0,
         guarded: false,
         provenance: metastep_common::tuple::Provenance {
             sampler_id,

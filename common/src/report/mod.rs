@@ -1,5 +1,11 @@
-//! `report.md` of a run, rebuilt from its `scores.csv` and `summary.json` alone (so that
-//! `metastep report --run DIR` gives the same file long after the run).
+//! Reports, rebuilt from a folder's CSVs alone (so that `metastep report --run DIR` gives
+//! the same files long after the run): `report.md` of a single run from its `scores.csv` and
+//! `summary.json`, and the report of an experiment ([`write_experiment_report`]).
+
+mod experiment;
+pub mod plot;
+
+pub use experiment::{write_experiment_report, Estimate};
 
 use crate::run::{read_json, write_atomic, RunDir, Summary};
 use crate::{Error, Result};
@@ -103,9 +109,9 @@ pub fn write_report(run: &RunDir) -> Result<()> {
     let _ = writeln!(
         md,
         "Mean Ĵ over {} held-out contexts (the same contexts and seeds for every method), at \
-         meta-steps and over meta-steps 1..{t_max}. Ĵ is the batch estimate at each meta-step. \
-         Higher is better.\n",
-        config.eval.contexts
+         meta-steps and over meta-steps 1..{t_max}. Ĵ is scored at each meta-step on an \
+         independent batch of {} trajectories (not the training batch). Higher is better.\n",
+        config.eval.contexts, config.eval.score_batch
     );
     let mut header = "| method | tuples |".to_string();
     let mut rule = "| --- | ---: |".to_string();

@@ -1,0 +1,208 @@
+//! PNG plots with plotters: line charts with confidence bands, and bar charts.
+//!
+//! The font is embedded (DejaVu Sans, see `assets/DejaVuSans-LICENSE.txt`), so that
+//! plots render on a machine without any font library installed.
+
+use crate::{Error, Result};
+use plotters::prelude::*;
+use std::path::Path;
+use std::sync::Once;
+
+static FONT: &[u8] = include_bytes!("../../assets/DejaVuSans.ttf");
+
+fn register_font() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        // The font is ours and known to parse; a failure would show as missing text only.
+        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, FONT);
+    });
+}
+
+/// One line of a chart, with an optional band (e.g. a 95% confidence interval).
+#[derive(Debug, Clone)]
+pub struct Series {
+    /// The legend entry; empty for none.
+    pub label: String,
+    /// (x, y) points in increasing x.
+    pub points: Vec<(f64, f64)>,
+    /// (x, low, high) of the band around the line.
+    pub band: Vec<(f64, f64, f64)>,
+    /// Line width in pixels.
+    pub width: u32,
+    /// Colour index into the palette; `None` for grey.
+    pub colour: Option<usize>,
+}
+
+impl Series {
+    /// A line of `points` in palette colour `colour`.
+    pub fn line(label: impl Into<String>, points: Vec<(f64, f64)>, colour: usize) -> Self {
+        Series {
+            label: label.into(),
+            points,
+            band: Vec::new(),
+            width: 2,
+            colour: Some(colour),
+        }
+    }
+}
+
+fn colour(index: Option<usize>) -> RGBColor {
+    const PALETTE: [RGBColor; 10] = [
+        RGBColor(31, 119, 180),
+        RGBColor(255, 127, 14),
+        RGBColor(44, 160, 44),
+        RGBColor(214, 39, 40),
+        RGBColor(148, 103, 189),
+        RGBColor(140, 86, 75),
+        RGBColor(227, 119, 194),
+        RGBColor(127, 127, 127),
+        RGBColor(188, 189, 34),
+        RGBColor(23, 190, 207),
+    ];
+    match index {
+        Some(i) => PALETTE[i % PALETTE.len()],
+        None => RGBColor(170, 170, 170),
+    }
+}
+
+fn plot_err(path: &Path) -> impl Fn(String) -> Error + '_ {
+    move |message| Error::Plot {
+        path: path.to_path_buf(),
+        message,
+    }
+}
+
+/// The y range of the series and bands, padded by 5%.
+fn y_range(series: &[Series]) -> (f64, f64) {
+    let ys = series.iter().flat_map(|s| {
+        s.points
+            .iter()
+            .map(|p| p.1)
+            .chain(s.band.iter().flat_map(|b| [b.1, b.2]))
+    });
+    let (lo, hi) = ys
+        .filter(|y| y.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), y| {
+            (lo.min(y), hi.max(y))
+        });
+    if !lo.is_finite() {
+        return (0.0, 1.0);
+    }
+    let pad = ((hi - lo) * 0.05).max(1e-9);
+    (lo - pad, hi + pad)
+}
+
+/// Panels side by side, each a line chart of its series over the same x axis.
+pub fn line_panels(
+    path: &Path,
+    panels: &[(String, Vec<Series>)],
+    x_desc: &str,
+    y_desc: &str,
+) -> Result<()> {
+    register_font();
+    let err = plot_err(path);
+    let width = 640 * panels.len().max(1) as u32;
+    let root = BitMapBackend::new(path, (width, 480)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+    let areas = root.split_evenly((1, panels.len().max(1)));
+    for ((title, series), area) in panels.iter().zip(&areas) {
+        let x_max = series
+            .iter()
+            .flat_map(|s| s.points.iter().map(|p| p.0))
+            .fold(1.0f64, f64::max);
+        let (y0, y1) = y_range(series);
+        let mut chart = ChartBuilder::on(area)
+            .caption(title, ("sans-serif", 20))
+            .margin(12)
+            .x_label_area_size(40)
+            .y_label_area_size(60)
+            .build_cartesian_2d(0.0..x_max, y0..y1)
+            .map_err(|e| err(e.to_string()))?;
+        chart
+            .configure_mesh()
+            .x_desc(x_desc)
+            .y_desc(y_desc)
+            .label_style(("sans-serif", 14))
+            .draw()
+            .map_err(|e| err(e.to_string()))?;
+        for s in series.iter().filter(|s| !s.band.is_empty()) {
+            let c = colour(s.colour);
+            let mut outline: Vec<(f64, f64)> = s.band.iter().map(|b| (b.0, b.2)).collect();
+            outline.extend(s.band.iter().rev().map(|b| (b.0, b.1)));
+            chart
+                .draw_series(std::iter::once(Polygon::new(outline, c.mix(0.18).filled())))
+                .map_err(|e| err(e.to_string()))?;
+        }
+        let mut labelled = false;
+        for s in series {
+            let c = colour(s.colour);
+            let drawn = chart
+                .draw_series(LineSeries::new(
+                    s.points.iter().copied(),
+                    c.stroke_width(s.width),
+                ))
+                .map_err(|e| err(e.to_string()))?;
+            if !s.label.is_empty() {
+                labelled = true;
+                drawn.label(s.label.clone()).legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(3))
+                });
+            }
+        }
+        if labelled {
+            chart
+                .configure_series_labels()
+                .position(SeriesLabelPosition::LowerRight)
+                .label_font(("sans-serif", 14))
+                .background_style(WHITE.mix(0.85))
+                .border_style(BLACK)
+                .draw()
+                .map_err(|e| err(e.to_string()))?;
+        }
+    }
+    root.present().map_err(|e| err(e.to_string()))
+}
+
+/// A bar chart of `values` named by `labels`.
+pub fn bars(
+    path: &Path,
+    title: &str,
+    labels: &[String],
+    values: &[f64],
+    y_desc: &str,
+) -> Result<()> {
+    register_font();
+    let err = plot_err(path);
+    let width = (60 * labels.len() as u32 + 160).max(640);
+    let root = BitMapBackend::new(path, (width, 480)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+    let top = values.iter().copied().fold(0.0f64, f64::max).max(1e-9) * 1.08;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(60)
+        .y_label_area_size(60)
+        .build_cartesian_2d((0..labels.len()).into_segmented(), 0.0..top)
+        .map_err(|e| err(e.to_string()))?;
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(labels.len())
+        .x_label_formatter(&|v| match v {
+            SegmentValue::CenterOf(i) => labels.get(*i).cloned().unwrap_or_default(),
+            _ => String::new(),
+        })
+        .y_desc(y_desc)
+        .label_style(("sans-serif", 14))
+        .draw()
+        .map_err(|e| err(e.to_string()))?;
+    chart
+        .draw_series(
+            Histogram::vertical(&chart)
+                .style(colour(Some(0)).filled())
+                .margin(6)
+                .data(values.iter().enumerate().map(|(i, v)| (i, *v))),
+        )
+        .map_err(|e| err(e.to_string()))?;
+    root.present().map_err(|e| err(e.to_string()))
+}

@@ -1,0 +1,168 @@
+//! The experiment report is derived from the raw CSVs alone, and says what they say.
+
+use metastep_common::config::Config;
+use metastep_common::env::EnvKind;
+use metastep_common::experiment::{ExperimentDir, ExperimentInfo, SeedScores};
+use metastep_common::pipeline::Curve;
+use metastep_common::report::{write_experiment_report, Estimate};
+use std::path::PathBuf;
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("metastep-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+/// A curve whose J on context k at step t is `start + slope·t + k`, with h = `h`.
+fn curve(method: &str, start: f64, slope: f64, h: f64, extra: u64) -> Curve {
+    let (contexts, t_max) = (2, 3);
+    Curve {
+        method: method.into(),
+        returns: (0..contexts)
+            .map(|k| {
+                (0..=t_max)
+                    .map(|t| start + slope * t as f64 + k as f64)
+                    .collect()
+            })
+            .collect(),
+        step_sizes: (0..contexts).map(|_| vec![h; t_max]).collect(),
+        extra_trajectories: (0..contexts)
+            .map(|_| (1..=t_max as u64).map(|t| t * extra).collect())
+            .collect(),
+        failed: 0,
+    }
+}
+
+fn field<'a>(summary: &'a str, method: &str, column: &str) -> &'a str {
+    let mut lines = summary.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = header.iter().position(|h| *h == column).unwrap();
+    let row = lines
+        .find(|l| l.split(',').next() == Some(method))
+        .unwrap_or_else(|| panic!("no row {method}"));
+    row.split(',').nth(col).unwrap()
+}
+
+#[test]
+fn report_numbers_are_the_csv_numbers_and_rebuild_identically() {
+    let root = temp_dir("experiment-report");
+    let mut config = Config::for_env(EnvKind::Nav2d);
+    config.eval.drop = 0.5;
+    let info = ExperimentInfo {
+        preset: None,
+        seeds: 2,
+        base_seed: 0,
+        runs: Vec::new(),
+    };
+    let dir = ExperimentDir::create(&root, &config, &info).unwrap();
+    for seed in 0..2 {
+        let s = seed as f64;
+        let mut fqi_it1 = curve("fqi-it1", -9.0, 1.0, 3.0, 0);
+        // A drop of 2 at step 2 on context 0 (with the threshold at 0.5).
+        fqi_it1.returns[0][2] -= 3.0;
+        dir.append(&SeedScores {
+            seed,
+            curves: vec![
+                fqi_it1,
+                curve("fqi", -9.0, 2.0 + 0.02 * s, 6.0, 0),
+                curve("fixed(1)", -9.0, 1.0, 1.0, 0),
+                curve("fixed(2)", -9.0, 1.5 - 0.01 * s, 2.0, 0),
+                curve("8/t", -9.0, 1.2, 4.0, 0),
+                curve("oracle", -9.0, 2.5, 5.0, 30),
+                curve("hoof", -9.0, 1.4, 2.5, 0),
+            ],
+            importances: vec![(
+                "fqi".into(),
+                vec![
+                    ("theta0".into(), 0.25 + 0.1 * s),
+                    ("h".into(), 0.75 - 0.1 * s),
+                ],
+            )],
+        })
+        .unwrap();
+    }
+    write_experiment_report(&root).unwrap();
+    let summary = std::fs::read_to_string(root.join("summary.csv")).unwrap();
+    // FQI's seed curves over t = 1..3 (context mean −8.5): mean J = −8.5 + 2·slope.
+    let fqi = Estimate::of(&[-8.5 + 2.0 * 2.0, -8.5 + 2.0 * 2.02]);
+    let mean: f64 = field(&summary, "fqi", "mean_j").parse().unwrap();
+    let half: f64 = field(&summary, "fqi", "mean_j_ci").parse().unwrap();
+    assert!((mean - fqi.mean).abs() < 1e-12 && (half - fqi.half).abs() < 1e-12);
+    assert_eq!(field(&summary, "fixed(2)", "best_fixed"), "true");
+    assert_eq!(field(&summary, "fixed(1)", "best_fixed"), "false");
+    assert_eq!(field(&summary, "oracle", "extra_trajectories"), "90");
+    // One drop on one of two contexts, in both seeds.
+    assert_eq!(field(&summary, "fqi-it1", "drops"), "0.5");
+    assert_eq!(field(&summary, "fqi", "drops"), "0");
+    // Oracle: J₀ = −8.5, final −8.5 + 7.5 = −1; 90% of the gain is −1.75, reached at t = 3.
+    // FQI's mean curve (slope 2.01) ends at −8.5 + 3·2.01 = −2.47: never.
+    assert_eq!(field(&summary, "oracle", "steps_to_90_oracle"), "3");
+    assert_eq!(field(&summary, "fqi", "steps_to_90_oracle"), "");
+    // Regret: the best J per context is the oracle's last; the oracle's own regret at t is
+    // 2.5·(3 − t), mean over t = 1..3 is 2.5.
+    let regret: f64 = field(&summary, "oracle", "regret").parse().unwrap();
+    assert!((regret - 2.5).abs() < 1e-12, "{regret}");
+
+    let report = std::fs::read_to_string(root.join("report.md")).unwrap();
+    assert!(report.contains("fixed(2) **(best fixed)**"), "{report}");
+    assert!(report.contains(&format!("{:.3} ± {:.3}", fqi.mean, fqi.half)));
+    assert!(report
+        .contains("Does FQI beat the best fixed α, fixed(2)? Mean J over meta-steps 1..3: yes"));
+    for plot in [
+        "returns_per_context",
+        "step_sizes",
+        "fqi_iterations",
+        "baselines",
+        "fixed_alphas",
+        "meta_states",
+        "ablations",
+        "importances",
+    ] {
+        let png = std::fs::read(root.join("plots").join(format!("{plot}.png"))).unwrap();
+        assert_eq!(&png[..4], b"\x89PNG", "{plot}");
+    }
+    let importances = std::fs::read_to_string(root.join("importances_summary.csv")).unwrap();
+    assert!(importances.contains("fqi,h,0.7"), "{importances}");
+
+    // Rebuilt from the CSVs alone: the same report.
+    std::fs::remove_file(root.join("summary.csv")).unwrap();
+    std::fs::remove_dir_all(root.join("plots")).unwrap();
+    write_experiment_report(&root).unwrap();
+    assert_eq!(
+        std::fs::read_to_string(root.join("report.md")).unwrap(),
+        report
+    );
+    assert_eq!(
+        std::fs::read_to_string(root.join("summary.csv")).unwrap(),
+        summary
+    );
+    std::fs::remove_dir_all(&root).unwrap();
+}
+
+#[test]
+fn a_corrupt_evaluations_csv_names_its_line() {
+    let root = temp_dir("experiment-corrupt");
+    let info = ExperimentInfo {
+        preset: None,
+        seeds: 1,
+        base_seed: 0,
+        runs: Vec::new(),
+    };
+    let dir = ExperimentDir::create(&root, &Config::for_env(EnvKind::Nav2d), &info).unwrap();
+    let csv = dir.evaluations_csv();
+    let header = std::fs::read_to_string(&csv).unwrap();
+    std::fs::write(
+        &csv,
+        format!("{header}0,fqi,0,0,-3.5,,0\n0,fqi,0,1,oops,1,0\n"),
+    )
+    .unwrap();
+    let err = write_experiment_report(&root).unwrap_err().to_string();
+    assert!(
+        err.contains("line 3") && err.contains("J is not a number"),
+        "{err}"
+    );
+    std::fs::write(&csv, &header).unwrap();
+    let err = write_experiment_report(&root).unwrap_err().to_string();
+    assert!(err.contains("no scored seed"), "{err}");
+    std::fs::remove_dir_all(&root).unwrap();
+}

@@ -1,0 +1,127 @@
+//! `metastep run --seeds K`: an experiment of independent runs over the process system,
+//! scored and reported.
+
+mod support;
+
+use metastep_common::experiment::ExperimentDir;
+use metastep_common::run::RunDir;
+use std::collections::BTreeMap;
+use support::*;
+
+#[test]
+fn an_experiment_scores_every_method_on_every_seed_and_its_report_rebuilds() {
+    let base = scratch("experiment");
+    let config = write_config(&base, 8, "");
+    let mut launch = Launch::with_config(&base, &config, 24, &["--seeds", "2", "--seed", "3"]);
+    let status = launch.wait();
+    assert!(status.success(), "launcher failed: {}", launch.log());
+    let root = std::fs::read_dir(base.join("runs"))
+        .unwrap()
+        .flatten()
+        .next()
+        .unwrap()
+        .path();
+    let dir = ExperimentDir::open(&root).unwrap();
+    let info = dir.info().unwrap();
+    assert_eq!((info.seeds, info.base_seed, info.runs.len()), (2, 3, 2));
+    for (s, seed_runs) in info.runs.iter().enumerate() {
+        let explore = seed_runs.explore.as_ref().expect("an exploration run");
+        for (path, explore_name) in [
+            (&seed_runs.main, "uniform"),
+            (explore, "epsilon-greedy:0.3"),
+        ] {
+            let run = RunDir::open(&root.join(path)).unwrap();
+            let c = run.config().unwrap();
+            assert_eq!(c.seed, 3 + s as u64);
+            assert_eq!(c.run.explore.to_string(), explore_name);
+            // Every seed is scored on the experiment's held-out contexts.
+            assert_eq!(c.eval.context_seed, Some(3));
+            let sm = summary(&run);
+            assert_eq!(sm.tuples_sent, 24 * 5);
+            assert_eq!(sm.learner.tuples_accepted, sm.tuples_sent);
+            assert_no_leftovers(&run);
+        }
+    }
+
+    // Every method, seed, context and meta-step has its row.
+    let csv = std::fs::read_to_string(dir.evaluations_csv()).unwrap();
+    let mut methods: Vec<String> = Vec::new();
+    let mut start: BTreeMap<(String, String), Vec<String>> = BTreeMap::new();
+    let mut rows = 0;
+    for line in csv.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        rows += 1;
+        if !methods.iter().any(|m| m == f[1]) {
+            methods.push(f[1].to_string());
+        }
+        if f[3] == "0" {
+            start
+                .entry((f[0].to_string(), f[2].to_string()))
+                .or_default()
+                .push(f[4].to_string());
+        }
+    }
+    let expected = [
+        "fqi-it1",
+        "fqi",
+        "fixed(1)",
+        "fixed(2)",
+        "fixed(5)",
+        "fixed(8)",
+        "8/t",
+        "oracle",
+        "hoof",
+        "fqi[theta-grad]",
+        "fqi[theta-context]",
+        "fqi[gamma=0.9]",
+        "fqi[reward=level]",
+        "fqi[explore=epsilon-greedy:0.3]",
+    ];
+    assert_eq!(methods, expected);
+    assert_eq!(rows, 2 * expected.len() * 4 * 6);
+    // Common random numbers: within a seed and context every method starts from the same
+    // scored J(θ₀).
+    assert_eq!(start.len(), 2 * 4);
+    for (key, js) in &start {
+        assert_eq!(js.len(), expected.len());
+        assert!(js.iter().all(|j| j == &js[0]), "{key:?}: {js:?}");
+    }
+
+    let report = std::fs::read_to_string(root.join("report.md")).unwrap();
+    assert!(report.contains("2 of 2 seeds scored"), "{report}");
+    assert!(report.contains("Does FQI beat the best fixed α"));
+    for f in ["summary.csv", "curves.csv", "regret.csv", "step_sizes.csv"] {
+        assert!(root.join(f).is_file(), "{f}");
+    }
+    assert!(root.join("plots/baselines.png").is_file());
+    // `metastep report` rebuilds the same report from the CSVs.
+    std::fs::remove_file(root.join("report.md")).unwrap();
+    let out = metastep()
+        .args(["report", "--run", root.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert_eq!(
+        std::fs::read_to_string(root.join("report.md")).unwrap(),
+        report
+    );
+    std::fs::remove_dir_all(&base).unwrap();
+}
+
+#[test]
+fn an_unknown_preset_is_a_config_error_naming_the_presets() {
+    let out = metastep()
+        .args(["run", "--preset", "thesis-mars"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--preset") && err.contains("thesis-nav2d, thesis-minigolf, thesis-cartpole"),
+        "{err}"
+    );
+}
