@@ -645,8 +645,11 @@ fn print_summary(run: &RunDir, s: &Summary) {
         s.rejected.total()
     );
     println!(
-        "  learner: {} refits, {} model versions, last model {} bytes",
-        s.learner.refits, s.learner.model_versions, s.learner.model_bytes
+        "  learner: {} refits, {} model versions, last model {} bytes, peak memory {:.0} MiB",
+        s.learner.refits,
+        s.learner.model_versions,
+        s.learner.model_bytes,
+        s.learner.peak_rss_bytes as f64 / (1024.0 * 1024.0)
     );
     if let Some(l) = &s.evaluator.latest {
         println!(

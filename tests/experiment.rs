@@ -73,7 +73,7 @@ fn an_experiment_scores_every_method_on_every_seed_and_its_report_rebuilds() {
         "hoof",
         "fqi[theta-grad]",
         "fqi[theta-context]",
-        "fqi[gamma=0.9]",
+        "fqi[gamma=0.5]",
         "fqi[reward=level]",
         "fqi[explore=epsilon-greedy:0.3]",
     ];

@@ -432,7 +432,7 @@ pub struct Config {
 
 impl Config {
     /// Defaults for `env`, following the seed where it states a value (h range, trees, min
-    /// split, initial θ) and the method notes where it does not (σ ≈ 1, γ̃ = 0.5).
+    /// split, initial θ) and the method notes or our measurements where it does not (σ ≈ 1, γ̃ = 0.9).
     pub fn for_env(env: EnvKind) -> Self {
         let (h_max, n_trees, min_split, init, fixed_alphas, decreasing_alpha, drop) = match env {
             EnvKind::Nav2d => (
@@ -495,7 +495,7 @@ impl Config {
             fqi: FqiConfig {
                 iterations: 5,
                 lambda: 0.75,
-                gamma: 0.5,
+                gamma: 0.9,
                 reward: MetaReward::Gain,
                 trees: ExtraTreesParams {
                     n_trees,

@@ -421,6 +421,7 @@ impl Learner<'_> {
     fn write_stats(&mut self) -> Result<()> {
         self.stats.seconds = self.started.elapsed().as_secs_f64();
         self.stats.tuples_per_s = self.stats.tuples_accepted as f64 / self.stats.seconds.max(1e-9);
+        self.stats.peak_rss_bytes = peak_rss_bytes();
         write_json(&self.run.stats_path(Who::Learner), &self.stats)
     }
 }
@@ -460,5 +461,16 @@ mod tests {
         assert_eq!(s.ack(7).contiguous, 7);
         assert_eq!(s.ack(7).accepted, 5);
         assert!(!s.accept(3, 0), "a given-up gap stays closed");
+    }
+}
+
+/// The process's peak resident set size so far (Linux reports it in KiB), 0 if unknown.
+fn peak_rss_bytes() -> u64 {
+    // SAFETY: getrusage only writes the struct it is given.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } == 0 {
+        usage.ru_maxrss.max(0) as u64 * 1024
+    } else {
+        0
     }
 }

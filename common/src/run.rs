@@ -346,6 +346,9 @@ pub struct LearnerStats {
     pub model_versions: u64,
     /// Size of the last model blob in bytes.
     pub model_bytes: u64,
+    /// Peak resident memory of the learner process (dataset, log buffers, models in fit).
+    #[serde(default)]
+    pub peak_rss_bytes: u64,
     /// Whether the learner ended on a finish request (false on a signal or mid-run).
     pub finished: bool,
     /// Seconds since the learner started.
