@@ -426,6 +426,17 @@ impl Learner<'_> {
     }
 }
 
+/// The process's peak resident set size so far (Linux reports it in KiB), 0 if unknown.
+fn peak_rss_bytes() -> u64 {
+    // SAFETY: getrusage only writes the struct it is given.
+    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
+    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } == 0 {
+        usage.ru_maxrss.max(0) as u64 * 1024
+    } else {
+        0
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::SeqState;
@@ -461,16 +472,5 @@ mod tests {
         assert_eq!(s.ack(7).contiguous, 7);
         assert_eq!(s.ack(7).accepted, 5);
         assert!(!s.accept(3, 0), "a given-up gap stays closed");
-    }
-}
-
-/// The process's peak resident set size so far (Linux reports it in KiB), 0 if unknown.
-fn peak_rss_bytes() -> u64 {
-    // SAFETY: getrusage only writes the struct it is given.
-    let mut usage: libc::rusage = unsafe { std::mem::zeroed() };
-    if unsafe { libc::getrusage(libc::RUSAGE_SELF, &mut usage) } == 0 {
-        usage.ru_maxrss.max(0) as u64 * 1024
-    } else {
-        0
     }
 }
