@@ -96,15 +96,7 @@ fn an_experiment_scores_every_method_on_every_seed_and_its_report_rebuilds() {
     assert!(root.join("plots/baselines.png").is_file());
     // `metastep report` rebuilds the same report from the CSVs.
     std::fs::remove_file(root.join("report.md")).unwrap();
-    let out = metastep()
-        .args(["report", "--run", root.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    metastep_ok(&["report", "--run", root.to_str().unwrap()]);
     assert_eq!(
         std::fs::read_to_string(root.join("report.md")).unwrap(),
         report

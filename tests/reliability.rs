@@ -361,15 +361,7 @@ fn a_run_whose_launcher_was_killed_resumes() {
         (!children_alive(learner)).then_some(())
     });
     let before = read_tuple_log(&run.tuple_log()).unwrap().tuples.len();
-    let out = metastep()
-        .args(["run", "--resume", run.root().to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    metastep_ok(&["run", "--resume", run.root().to_str().unwrap()]);
     let s = summary(&run);
     assert_eq!(s.learner.restarts, 1);
     assert_per_sampler_accounting(&s);

@@ -14,7 +14,9 @@ use crate::fqi::FqiModel;
 use crate::npg::Task;
 use crate::pipeline::{self, Curve};
 use crate::rng::{self, purpose, Rng};
-use crate::run::{io_err, read_json, read_tuple_log, write_atomic, write_json, RunDir, Summary};
+use crate::run::{
+    io_err, read_config, read_json, read_tuple_log, write_atomic, write_json, RunDir, Summary,
+};
 use crate::schedule::{
     self, Decreasing, Fixed, Greedy, Hoof, MetaStateRule, Oracle, StepChoice, StepSizeRule,
 };
@@ -120,15 +122,7 @@ impl ExperimentDir {
 
     /// The base configuration.
     pub fn config(&self) -> Result<Config> {
-        let path = self.config_path();
-        let text = std::fs::read_to_string(&path).map_err(io_err(&path))?;
-        let config: Config = toml::from_str(&text).map_err(|e| Error::Parse {
-            path: path.clone(),
-            line: 0,
-            message: e.to_string(),
-        })?;
-        config.validate()?;
-        Ok(config)
+        read_config(&self.config_path())
     }
 
     /// `experiment.json`.

@@ -109,15 +109,7 @@ impl RunDir {
 
     /// The resolved configuration of the run.
     pub fn config(&self) -> Result<Config> {
-        let path = self.config_path();
-        let text = std::fs::read_to_string(&path).map_err(io_err(&path))?;
-        let config: Config = toml::from_str(&text).map_err(|e| Error::Parse {
-            path: path.clone(),
-            line: 0,
-            message: e.to_string(),
-        })?;
-        config.validate()?;
-        Ok(config)
+        read_config(&self.config_path())
     }
 
     fn write_config(&self, config: &Config) -> Result<()> {
@@ -216,6 +208,19 @@ pub enum Who {
 
 /// Writes `bytes` to `path` through a temporary file and a rename, so that a reader (or a
 /// crash) never sees half a file.
+/// Reads and validates a configuration file written by a run or an experiment.
+pub fn read_config(path: &Path) -> Result<Config> {
+    let text = std::fs::read_to_string(path).map_err(io_err(path))?;
+    let config: Config = toml::from_str(&text).map_err(|e| Error::Parse {
+        path: path.to_path_buf(),
+        line: 0,
+        message: e.to_string(),
+    })?;
+    config.validate()?;
+    Ok(config)
+}
+
+/// Writes `bytes` to `path` atomically (a temporary file renamed over it).
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = path.with_extension(format!("tmp{}", std::process::id()));
     std::fs::write(&tmp, bytes).map_err(io_err(&tmp))?;

@@ -18,6 +18,17 @@ pub fn metastep() -> Command {
     Command::new(env!("CARGO_BIN_EXE_metastep"))
 }
 
+/// Runs `metastep ARGS` to its end and asserts that it succeeded, showing its stderr if not.
+pub fn metastep_ok(args: &[&str]) -> std::process::Output {
+    let out = metastep().args(args).output().expect("run metastep");
+    assert!(
+        out.status.success(),
+        "metastep {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    out
+}
+
 /// A folder of its own for one test.
 pub fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("metastep-test-{name}-{}", std::process::id()));

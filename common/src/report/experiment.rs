@@ -421,13 +421,7 @@ pub fn write_experiment_report(root: &Path) -> Result<()> {
     write_curve_csv(&root.join("curves.csv"), &stats, |s| &s.curve, 0)?;
     write_curve_csv(&root.join("regret.csv"), &stats, |s| &s.regret, 0)?;
     write_curve_csv(&root.join("step_sizes.csv"), &stats, |s| &s.step_size, 1)?;
-    let checkpoints: Vec<usize> = [1, 5, 10, 20]
-        .into_iter()
-        .filter(|&t| t <= t_max)
-        .chain([t_max])
-        .collect::<std::collections::BTreeSet<_>>()
-        .into_iter()
-        .collect();
+    let checkpoints = super::checkpoints(t_max);
     let mut csv = String::from("method,best_fixed,mean_j,mean_j_ci");
     for t in &checkpoints {
         let _ = write!(csv, ",j{t},j{t}_ci");
@@ -508,17 +502,14 @@ pub fn write_experiment_report(root: &Path) -> Result<()> {
         let contexts = &ev.episodes[&(m, first_seed)];
         let mut series: Vec<Series> = contexts
             .values()
-            .map(|e| Series {
-                label: String::new(),
-                points: e
-                    .j
-                    .iter()
-                    .enumerate()
-                    .map(|(t, j)| (t as f64, *j))
-                    .collect(),
-                band: Vec::new(),
-                width: 1,
-                colour: None,
+            .map(|e| {
+                Series::thin(
+                    e.j.iter()
+                        .enumerate()
+                        .map(|(t, j)| (t as f64, *j))
+                        .collect(),
+                    None,
+                )
             })
             .collect();
         let mean = mean_by_t(contexts.values().map(|e| e.j.clone()));
@@ -558,17 +549,14 @@ pub fn write_experiment_report(root: &Path) -> Result<()> {
     let fqi_h = ev.methods.iter().position(|n| n == FQI).map(|m| {
         ev.episodes[&(m, first_seed)]
             .values()
-            .map(|e| Series {
-                label: String::new(),
-                points: e
-                    .h
-                    .iter()
-                    .enumerate()
-                    .map(|(t, h)| ((t + 1) as f64, *h))
-                    .collect(),
-                band: Vec::new(),
-                width: 1,
-                colour: Some(0),
+            .map(|e| {
+                Series::thin(
+                    e.h.iter()
+                        .enumerate()
+                        .map(|(t, h)| ((t + 1) as f64, *h))
+                        .collect(),
+                    Some(0),
+                )
             })
             .collect::<Vec<_>>()
     });
@@ -669,59 +657,41 @@ pub fn write_experiment_report(root: &Path) -> Result<()> {
         "FQI against every baseline, with 95% CI bands, and regret".into(),
     ));
 
-    let fixed: Vec<&str> = std::iter::once(FQI)
-        .chain(
-            stats
-                .iter()
-                .filter(|s| s.name.starts_with("fixed("))
-                .map(|s| s.name.as_str()),
-        )
-        .collect();
-    plot::line_panels(
-        &plots.join("fixed_alphas.png"),
-        &[("every fixed α".into(), group(&fixed))],
-        "meta-step",
-        y,
-    )?;
-    written.push(("fixed_alphas.png", "every fixed α against FQI".into()));
-
-    let states: Vec<&str> = std::iter::once(FQI)
-        .chain(
-            stats
-                .iter()
-                .filter(|s| s.name.starts_with("fqi[theta"))
-                .map(|s| s.name.as_str()),
-        )
-        .collect();
-    plot::line_panels(
-        &plots.join("meta_states.png"),
-        &[("meta states compared".into(), group(&states))],
-        "meta-step",
-        y,
-    )?;
-    written.push((
-        "meta_states.png",
-        "meta states compared (same tuples, features dropped)".into(),
-    ));
-
-    let ablations: Vec<&str> = std::iter::once(FQI)
-        .chain(
-            stats
-                .iter()
-                .filter(|s| s.name.starts_with("fqi[") && !s.name.starts_with("fqi[theta"))
-                .map(|s| s.name.as_str()),
-        )
-        .collect();
-    plot::line_panels(
-        &plots.join("ablations.png"),
-        &[("γ̃, meta reward and exploration".into(), group(&ablations))],
-        "meta-step",
-        y,
-    )?;
-    written.push((
-        "ablations.png",
-        "γ̃, meta reward and exploration ablations".into(),
-    ));
+    // FQI against the methods whose names pass a filter, one plot each.
+    // (file, title, caption, which methods beside FQI)
+    type AgainstFqi = (&'static str, &'static str, &'static str, fn(&str) -> bool);
+    let against_fqi: [AgainstFqi; 3] = [
+        (
+            "fixed_alphas.png",
+            "every fixed α",
+            "every fixed α against FQI",
+            |n| n.starts_with("fixed("),
+        ),
+        (
+            "meta_states.png",
+            "meta states compared",
+            "meta states compared (same tuples, features dropped)",
+            |n| n.starts_with("fqi[theta"),
+        ),
+        (
+            "ablations.png",
+            "γ̃, meta reward and exploration",
+            "γ̃, meta reward and exploration ablations",
+            |n| n.starts_with("fqi[") && !n.starts_with("fqi[theta"),
+        ),
+    ];
+    for (file, title, caption, keep) in against_fqi {
+        let names: Vec<&str> = std::iter::once(FQI)
+            .chain(stats.iter().map(|s| s.name.as_str()).filter(|n| keep(n)))
+            .collect();
+        plot::line_panels(
+            &plots.join(file),
+            &[(title.into(), group(&names))],
+            "meta-step",
+            y,
+        )?;
+        written.push((file, caption.into()));
+    }
 
     let main_imp: Vec<&(String, String, Estimate)> =
         importances.iter().filter(|i| i.0 == FQI).collect();

@@ -68,19 +68,24 @@ pub fn read_scores(run: &RunDir) -> Result<Vec<ScoreRow>> {
     Ok(rows)
 }
 
+/// The meta-steps a report's tables show: 1, 5, 10, 20 (those up to `t_max`) and `t_max`.
+fn checkpoints(t_max: usize) -> Vec<usize> {
+    [1, 5, 10, 20]
+        .into_iter()
+        .filter(|&t| t <= t_max)
+        .chain([t_max])
+        .collect::<std::collections::BTreeSet<_>>()
+        .into_iter()
+        .collect()
+}
+
 /// Writes `report.md` of `run`.
 pub fn write_report(run: &RunDir) -> Result<()> {
     let rows = read_scores(run)?;
     let summary: Summary = read_json(&run.summary_path())?;
     let config = run.config()?;
     let t_max = rows.iter().map(|r| r.curve.len()).max().unwrap_or(1) - 1;
-    let steps: Vec<usize> = [1, 5, 10, 20]
-        .into_iter()
-        .filter(|&t| t <= t_max)
-        .chain([t_max])
-        .collect::<std::collections::BTreeSet<_>>()
-        .into_iter()
-        .collect();
+    let steps = checkpoints(t_max);
     let best_fixed = rows
         .iter()
         .filter(|r| r.method.starts_with("fixed("))

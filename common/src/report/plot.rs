@@ -46,6 +46,19 @@ impl Series {
     }
 }
 
+impl Series {
+    /// A thin unlabelled line: one context among many; `None` draws it grey.
+    pub fn thin(points: Vec<(f64, f64)>, colour: Option<usize>) -> Self {
+        Series {
+            label: String::new(),
+            points,
+            band: Vec::new(),
+            width: 1,
+            colour,
+        }
+    }
+}
+
 fn colour(index: Option<usize>) -> RGBColor {
     const PALETTE: [RGBColor; 10] = [
         RGBColor(31, 119, 180),
