@@ -215,7 +215,11 @@ impl MethodStats {
 
 /// Mean of a curve over t = 1..T.
 fn tail_mean(c: &[f64]) -> f64 {
-    c[1.min(c.len())..].iter().sum::<f64>() / (c.len().max(2) - 1) as f64
+    match c.get(1..) {
+        Some(tail) if !tail.is_empty() => tail.iter().sum::<f64>() / tail.len() as f64,
+        // No meta-step was made: no mean, rather than a zero.
+        _ => f64::NAN,
+    }
 }
 
 fn at(v: &[Estimate], t: usize) -> Estimate {
