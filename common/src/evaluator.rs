@@ -30,8 +30,7 @@ struct Evaluator<'a> {
 /// Mean Ĵ over contexts at each meta-step, its mean over steps 1..T, and its last value.
 fn summarize(curve: &Curve) -> (Vec<f64>, f64, f64) {
     let m = curve.mean_returns();
-    let tail = &m[1.min(m.len())..];
-    let mean = tail.iter().sum::<f64>() / tail.len().max(1) as f64;
+    let mean = pipeline::mean_after_start(&m);
     let last = m.last().copied().unwrap_or(f64::NAN);
     (m, mean, last)
 }

@@ -259,6 +259,15 @@ impl Curve {
     }
 }
 
+/// The mean of a curve J(θ₀), J(θ₁), … over the meta-steps after the start (t = 1..T): the
+/// one-number score of a rule. NaN when no meta-step was made.
+pub fn mean_after_start(curve: &[f64]) -> f64 {
+    match curve.get(1..) {
+        Some(tail) if !tail.is_empty() => tail.iter().sum::<f64>() / tail.len() as f64,
+        _ => f64::NAN,
+    }
+}
+
 /// Every rule's curves on the same held-out contexts.
 #[derive(Debug, Clone)]
 pub struct Evaluation {
@@ -346,12 +355,7 @@ impl Evaluation {
             for &t in &cols {
                 out += &format!("{:>10.3}", m.get(t).copied().unwrap_or(f64::NAN));
             }
-            let tail = &m[1.min(m.len())..];
-            out += &format!(
-                "{:>12.3}{:>8}\n",
-                tail.iter().sum::<f64>() / tail.len().max(1) as f64,
-                c.failed
-            );
+            out += &format!("{:>12.3}{:>8}\n", mean_after_start(&m), c.failed);
         }
         out
     }

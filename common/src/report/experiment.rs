@@ -16,6 +16,7 @@
 use super::plot::{self, Series};
 use crate::config::Config;
 use crate::experiment::{self, ExperimentDir, ExperimentInfo, FQI, HOOF, ORACLE};
+use crate::pipeline::mean_after_start;
 use crate::run::write_atomic;
 use crate::{Error, Result};
 use std::collections::BTreeMap;
@@ -213,15 +214,6 @@ impl MethodStats {
     }
 }
 
-/// Mean of a curve over t = 1..T.
-fn tail_mean(c: &[f64]) -> f64 {
-    match c.get(1..) {
-        Some(tail) if !tail.is_empty() => tail.iter().sum::<f64>() / tail.len() as f64,
-        // No meta-step was made: no mean, rather than a zero.
-        _ => f64::NAN,
-    }
-}
-
 fn at(v: &[Estimate], t: usize) -> Estimate {
     v.get(t).copied().unwrap_or(Estimate {
         mean: f64::NAN,
@@ -281,9 +273,17 @@ fn method_stats(ev: &Evaluations, drop: f64) -> Vec<MethodStats> {
                 curve: by_t(&curves),
                 regret: by_t(&regrets),
                 step_size: by_t(&hs),
-                mean_j: Estimate::of(&curves.iter().map(|c| tail_mean(c)).collect::<Vec<_>>()),
+                mean_j: Estimate::of(
+                    &curves
+                        .iter()
+                        .map(|c| mean_after_start(c))
+                        .collect::<Vec<_>>(),
+                ),
                 mean_regret: Estimate::of(
-                    &regrets.iter().map(|c| tail_mean(c)).collect::<Vec<_>>(),
+                    &regrets
+                        .iter()
+                        .map(|c| mean_after_start(c))
+                        .collect::<Vec<_>>(),
                 ),
                 drops: Estimate::of(&drops),
                 extra: Estimate::of(&extra),
@@ -352,6 +352,35 @@ fn write_curve_csv(
         }
     }
     write_atomic(path, out.as_bytes())
+}
+
+/// The line of `values` at t = `first_t`, `first_t` + 1, …, with its 95% band when `band`
+/// and every value has one.
+fn estimate_series(
+    label: &str,
+    values: &[Estimate],
+    first_t: usize,
+    colour: usize,
+    band: bool,
+) -> Series {
+    let t = |i: usize| (i + first_t) as f64;
+    let mut series = Series::line(
+        label,
+        values
+            .iter()
+            .enumerate()
+            .map(|(i, e)| (t(i), e.mean))
+            .collect(),
+        colour,
+    );
+    if band && values.iter().all(|e| e.half.is_finite()) {
+        series.band = values
+            .iter()
+            .enumerate()
+            .map(|(i, e)| (t(i), e.low(), e.high()))
+            .collect();
+    }
+    series
 }
 
 /// What the report compares FQI with.
@@ -467,32 +496,12 @@ pub fn write_experiment_report(root: &Path) -> Result<()> {
         path: plots.clone(),
         source,
     })?;
-    let banded = |s: &MethodStats, colour: usize| {
-        let mut series = Series::line(
-            s.name.clone(),
-            s.curve
-                .iter()
-                .enumerate()
-                .map(|(t, e)| (t as f64, e.mean))
-                .collect(),
-            colour,
-        );
-        if s.curve.iter().all(|e| e.half.is_finite()) {
-            series.band = s
-                .curve
-                .iter()
-                .enumerate()
-                .map(|(t, e)| (t as f64, e.low(), e.high()))
-                .collect();
-        }
-        series
-    };
     let group = |names: &[&str]| -> Vec<Series> {
         names
             .iter()
             .filter_map(|n| find(n))
             .enumerate()
-            .map(|(c, s)| banded(s, c))
+            .map(|(c, s)| estimate_series(&s.name, &s.curve, 0, c, true))
             .collect()
     };
     let mut written: Vec<(&str, String)> = Vec::new();
@@ -568,26 +577,7 @@ pub fn write_experiment_report(root: &Path) -> Result<()> {
         .iter()
         .filter_map(|n| find(n))
         .enumerate()
-        .map(|(c, s)| {
-            let mut series = Series::line(
-                s.name.clone(),
-                s.step_size
-                    .iter()
-                    .enumerate()
-                    .map(|(t, e)| ((t + 1) as f64, e.mean))
-                    .collect(),
-                c,
-            );
-            if s.step_size.iter().all(|e| e.half.is_finite()) {
-                series.band = s
-                    .step_size
-                    .iter()
-                    .enumerate()
-                    .map(|(t, e)| ((t + 1) as f64, e.low(), e.high()))
-                    .collect();
-            }
-            series
-        })
+        .map(|(c, s)| estimate_series(&s.name, &s.step_size, 1, c, true))
         .collect();
     plot::line_panels(
         &plots.join("step_sizes.png"),
@@ -632,17 +622,7 @@ pub fn write_experiment_report(root: &Path) -> Result<()> {
         .iter()
         .filter_map(|n| find(n))
         .enumerate()
-        .map(|(c, s)| {
-            Series::line(
-                s.name.clone(),
-                s.regret
-                    .iter()
-                    .enumerate()
-                    .map(|(t, e)| (t as f64, e.mean))
-                    .collect(),
-                c,
-            )
-        })
+        .map(|(c, s)| estimate_series(&s.name, &s.regret, 0, c, false))
         .collect();
     plot::line_panels(
         &plots.join("baselines.png"),
@@ -831,7 +811,7 @@ fn markdown(
                     verdict(&fqi.mean_j, &o.mean_j),
                     fqi.mean_j.show(),
                     o.mean_j.show(),
-                    fqi.paired(o, tail_mean).show(),
+                    fqi.paired(o, mean_after_start).show(),
                     verdict(&at(&fqi.curve, t10), &at(&o.curve, t10)),
                     at(&fqi.curve, t10).show(),
                     at(&o.curve, t10).show(),
@@ -858,7 +838,7 @@ fn markdown(
                 "| {} | {} | {} | {} |",
                 s.name,
                 s.mean_j.show(),
-                s.paired(fqi, tail_mean).show(),
+                s.paired(fqi, mean_after_start).show(),
                 if s.mean_j.above(&fqi.mean_j) {
                     "better (intervals do not overlap)"
                 } else if fqi.mean_j.above(&s.mean_j) {
