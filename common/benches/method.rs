@@ -158,11 +158,12 @@ fn max_over_h(c: &mut Criterion) {
     g.throughput(Throughput::Elements(states.len() as u64));
     g.sample_size(10);
     g.bench_function("exact_2k_states_2x100_trees", |b| {
+        let exact = q.exact_max(0.75, 0.0, 8.0);
         let mut s = PieceScratch::default();
         b.iter(|| {
             states
                 .iter()
-                .map(|x| q.max_over_h(0.75, x, 0.0, 8.0, &mut s).value)
+                .map(|x| exact.max(x, &mut s).value)
                 .sum::<f64>()
         })
     });

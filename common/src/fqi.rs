@@ -8,18 +8,23 @@
 //!
 //! with the previous iteration's pair. The greedy rule takes the argmax of the same
 //! combination. The max over h is exact over `[h_min, h_max]`: with x fixed each tree is a
-//! piecewise-constant function of h (see [`Tree::pieces_along`]), so the combination is too,
-//! and its maximum is found on the merged breakpoints of all trees of both ensembles.
+//! piecewise-constant function of h, so the combination is too, and its maximum is found on
+//! the merged breakpoints of all trees of both ensembles (see [`ExactMax`]).
+
+mod exact;
+
+pub use exact::{ExactMax, PieceScratch};
 
 use crate::config::FqiConfig;
 use crate::matrix::Matrix;
 use crate::rng::{self, purpose};
-use crate::trees::{ExtraTrees, Tree};
+use crate::trees::ExtraTrees;
 use crate::tuple::Dataset;
 use crate::{Error, Result};
 use rand::seq::SliceRandom;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
+use std::sync::OnceLock;
 
 /// The two ensembles of one FQI iteration.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -45,15 +50,6 @@ fn clip(lambda: f64, a: f64, b: f64) -> f64 {
     lambda * a.min(b) + (1.0 - lambda) * a.max(b)
 }
 
-/// Reusable buffers for [`DoubleQ::pieces`].
-#[derive(Default)]
-pub struct PieceScratch {
-    row: Vec<f64>,
-    tree_pieces: Vec<(f64, f64)>,
-    /// (breakpoint, which ensemble, change of the tree sum at it)
-    events: Vec<(f64, u8, f64)>,
-}
-
 impl DoubleQ {
     /// Q(x, h) = λ·min(Q₁, Q₂) + (1 − λ)·max(Q₁, Q₂) at one h, by the trees' own predict.
     pub fn q(&self, lambda: f64, x: &[f64], h: f64) -> f64 {
@@ -63,118 +59,34 @@ impl DoubleQ {
         clip(lambda, self.q1.predict(&row), self.q2.predict(&row))
     }
 
-    /// Q(x, ·) over `[lo, hi]` as pieces `(right end, value)` in increasing h: the first
-    /// piece is `[lo, b₀]`, each next one `(b_{k−1}, b_k]`, the last ends at `hi`.
-    ///
-    /// Each tree contributes its pieces as changes of its value at its breakpoints; the
-    /// changes of all trees are sorted and swept once, so the cost is O(B log B) in the
-    /// number B of breakpoints instead of a prediction per grid point.
-    pub fn pieces(
-        &self,
-        lambda: f64,
-        x: &[f64],
-        lo: f64,
-        hi: f64,
-        s: &mut PieceScratch,
-    ) -> Vec<(f64, f64)> {
-        let hf = x.len();
-        s.row.clear();
-        s.row.extend_from_slice(x);
-        s.row.push(lo);
-        s.events.clear();
-        let mut base = [0.0f64; 2];
-        for (e, ens) in [&self.q1, &self.q2].into_iter().enumerate() {
-            for tree in ens.trees() {
-                tree_changes(
-                    tree,
-                    &s.row,
-                    hf,
-                    lo,
-                    hi,
-                    e as u8,
-                    &mut base[e],
-                    &mut s.tree_pieces,
-                    &mut s.events,
-                );
-            }
-        }
-        // Each tree's changes arrive sorted: the stable sort merges those runs.
-        s.events.sort_by(|a, b| a.0.total_cmp(&b.0));
-        let (n1, n2) = (self.q1.trees().len() as f64, self.q2.trees().len() as f64);
-        let mut sums = base;
-        let mut out = Vec::with_capacity(s.events.len() + 1);
-        let mut k = 0;
-        while k < s.events.len() {
-            let t = s.events[k].0;
-            out.push((t, clip(lambda, sums[0] / n1, sums[1] / n2)));
-            while k < s.events.len() && s.events[k].0 == t {
-                sums[s.events[k].1 as usize] += s.events[k].2;
-                k += 1;
-            }
-        }
-        out.push((hi, clip(lambda, sums[0] / n1, sums[1] / n2)));
-        out
-    }
-
-    /// The exact maximum of Q(x, ·) over `[lo, hi]` and its argmax.
-    ///
-    /// Tie rule: among pieces of equal value the one of smallest h wins (the more cautious
-    /// step), and h* is the midpoint of that piece, the point farthest from the breakpoints
-    /// that the trees placed at random thresholds. The value returned is recomputed at h* by
-    /// the trees' own predict, so it is exactly Q(x, h*).
-    pub fn max_over_h(
-        &self,
-        lambda: f64,
-        x: &[f64],
-        lo: f64,
-        hi: f64,
-        s: &mut PieceScratch,
-    ) -> GreedyChoice {
-        let pieces = self.pieces(lambda, x, lo, hi, s);
-        let mut best = 0;
-        for (k, p) in pieces.iter().enumerate() {
-            if p.1 > pieces[best].1 {
-                best = k;
-            }
-        }
-        let left = if best == 0 { lo } else { pieces[best - 1].0 };
-        let h = 0.5 * (left + pieces[best].0);
-        GreedyChoice {
-            h,
-            value: self.q(lambda, x, h),
-        }
-    }
-}
-
-/// Appends one tree's breakpoints as value changes, and adds its first value to `base`.
-#[allow(clippy::too_many_arguments)]
-fn tree_changes(
-    tree: &Tree,
-    row: &[f64],
-    hf: usize,
-    lo: f64,
-    hi: f64,
-    ensemble: u8,
-    base: &mut f64,
-    pieces: &mut Vec<(f64, f64)>,
-    events: &mut Vec<(f64, u8, f64)>,
-) {
-    pieces.clear();
-    tree.pieces_along(row, hf, lo, hi, pieces);
-    *base += pieces[0].1;
-    for w in pieces.windows(2) {
-        events.push((w[0].0, ensemble, w[1].1 - w[0].1));
+    /// This pair compiled for exact maxima of Q(x, ·) over `[lo, hi]`.
+    pub fn exact_max(&self, lambda: f64, lo: f64, hi: f64) -> ExactMax {
+        ExactMax::new(self, lambda, lo, hi)
     }
 }
 
 /// Every iteration's pair of ensembles, with what the greedy rule needs.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct FqiModel {
     iterations: Vec<DoubleQ>,
     lambda: f64,
     h_min: f64,
     h_max: f64,
     meta_state_dim: usize,
+    /// Each iteration compiled for the max over h, built on first use: derived from the
+    /// fields above, so neither stored nor compared.
+    #[serde(skip)]
+    exact: OnceLock<Vec<ExactMax>>,
+}
+
+impl PartialEq for FqiModel {
+    fn eq(&self, other: &Self) -> bool {
+        self.iterations == other.iterations
+            && self.lambda == other.lambda
+            && self.h_min == other.h_min
+            && self.h_max == other.h_max
+            && self.meta_state_dim == other.meta_state_dim
+    }
 }
 
 impl FqiModel {
@@ -213,12 +125,13 @@ impl FqiModel {
             h_min: h_range.0,
             h_max: h_range.1,
             meta_state_dim: data.dim(),
+            exact: OnceLock::new(),
         };
         let mut target = data.reward.clone();
         for it in 0..config.iterations {
             let _span = tracing::info_span!("iteration", it = it + 1).entered();
             if let Some(prev) = model.iterations.last() {
-                let v = model.values_with(prev, &data.x_next);
+                let v = values(&model.compile(prev), &data.x_next);
                 target = data
                     .reward
                     .iter()
@@ -287,27 +200,27 @@ impl FqiModel {
     /// The greedy choice of iteration `iteration` (0-based) at meta state `x`.
     pub fn greedy(&self, iteration: usize, x: &[f64]) -> GreedyChoice {
         let mut s = PieceScratch::default();
-        self.iterations[iteration].max_over_h(self.lambda, x, self.h_min, self.h_max, &mut s)
+        self.exact()[iteration].max(x, &mut s)
     }
 
     /// max_h Q(x, h) of the last iteration for every row of `x` (rows in parallel).
     pub fn values(&self, x: &Matrix) -> Vec<f64> {
-        self.values_with(
-            self.iterations
+        values(
+            self.exact()
                 .last()
                 .expect("a fitted model has an iteration"),
             x,
         )
     }
 
-    fn values_with(&self, q: &DoubleQ, x: &Matrix) -> Vec<f64> {
-        (0..x.rows())
-            .into_par_iter()
-            .map_init(PieceScratch::default, |s, i| {
-                q.max_over_h(self.lambda, x.row(i), self.h_min, self.h_max, s)
-                    .value
-            })
-            .collect()
+    /// Every iteration compiled for the max over h (compiled once, on first use).
+    fn exact(&self) -> &[ExactMax] {
+        self.exact
+            .get_or_init(|| self.iterations.iter().map(|q| self.compile(q)).collect())
+    }
+
+    fn compile(&self, q: &DoubleQ) -> ExactMax {
+        q.exact_max(self.lambda, self.h_min, self.h_max)
     }
 
     /// Feature importances of iteration `iteration`: the mean of both ensembles'. The last
@@ -320,6 +233,14 @@ impl FqiModel {
             .map(|(a, b)| 0.5 * (a + b))
             .collect()
     }
+}
+
+/// max_h Q(x, h) for every row of `x` (rows in parallel).
+fn values(q: &ExactMax, x: &Matrix) -> Vec<f64> {
+    (0..x.rows())
+        .into_par_iter()
+        .map_init(PieceScratch::default, |s, i| q.max(x.row(i), s).value)
+        .collect()
 }
 
 /// Splits the rows by meta-episode into two halves (a seeded shuffle of the episode keys) and

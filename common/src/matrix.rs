@@ -61,17 +61,6 @@ impl Matrix {
     pub fn iter_rows(&self) -> impl Iterator<Item = &[f64]> {
         self.data.chunks_exact(self.cols.max(1)).take(self.rows)
     }
-
-    /// The matrix transposed into one contiguous vector per column.
-    pub fn columns(&self) -> Vec<Vec<f64>> {
-        (0..self.cols)
-            .map(|j| {
-                (0..self.rows)
-                    .map(|i| self.data[i * self.cols + j])
-                    .collect()
-            })
-            .collect()
-    }
 }
 
 impl Matrix {

@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 /// `FEATURE_THRESHOLD`).
 const FEATURE_THRESHOLD: f64 = 1e-7;
 /// Marks a leaf in [`Node::feature`].
-const LEAF: u32 = u32::MAX;
+pub(crate) const LEAF: u32 = u32::MAX;
 
 /// The smallest node that may be split.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -91,11 +91,11 @@ impl ExtraTreesParams {
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct Node {
     /// The split feature, or `u32::MAX` for a leaf.
-    feature: u32,
+    pub(crate) feature: u32,
     /// Index of the right child (unused in a leaf).
-    right: u32,
+    pub(crate) right: u32,
     /// The threshold (`x[feature] <= threshold` goes left), or the leaf's value.
-    value: f64,
+    pub(crate) value: f64,
 }
 
 /// One regression tree.
@@ -135,61 +135,9 @@ impl Tree {
         self.nodes.len() <= 1
     }
 
-    /// The tree as a piecewise-constant function of feature `h_feature` over `[lo, hi]`, the
-    /// other features fixed by `row`: appends `(right end, value)` pieces in increasing order
-    /// of h. A split on h sends `h <= t` left, so pieces are `(a, b]` except the first,
-    /// `[lo, b]`.
-    ///
-    /// Only splits on h branch; every other split follows `row`, so one walk visits each leaf
-    /// reachable for this `row` once.
-    pub fn pieces_along(
-        &self,
-        row: &[f64],
-        h_feature: usize,
-        lo: f64,
-        hi: f64,
-        out: &mut Vec<(f64, f64)>,
-    ) {
-        self.walk_pieces(0, row, h_feature, (lo, false), hi, out);
-    }
-
-    /// Walks the subtree at `i` over the h-interval from `lo` (excluded when `lo.1`) to `hi`
-    /// (included). Excluding a left-open end matters when a descendant splits on the same
-    /// threshold again: its left side `(t, t]` is empty and must not become a piece.
-    fn walk_pieces(
-        &self,
-        mut i: usize,
-        row: &[f64],
-        hf: usize,
-        lo: (f64, bool),
-        hi: f64,
-        out: &mut Vec<(f64, f64)>,
-    ) {
-        loop {
-            let n = self.nodes[i];
-            if n.feature == LEAF {
-                out.push((hi, n.value));
-                return;
-            }
-            let f = n.feature as usize;
-            if f != hf {
-                i = if row[f] <= n.value {
-                    i + 1
-                } else {
-                    n.right as usize
-                };
-                continue;
-            }
-            let t = n.value;
-            if t >= hi {
-                i += 1; // the whole interval goes left
-            } else if t < lo.0 || (t == lo.0 && lo.1) {
-                i = n.right as usize; // the whole interval goes right
-            } else {
-                self.walk_pieces(i + 1, row, hf, lo, t, out);
-                return self.walk_pieces(n.right as usize, row, hf, (t, true), hi, out);
-            }
-        }
+    /// The nodes in pre-order.
+    pub(crate) fn nodes(&self) -> &[Node] {
+        &self.nodes
     }
 }
 
@@ -200,11 +148,19 @@ pub struct ExtraTrees {
     n_features: usize,
 }
 
-/// Per-node scratch space reused across the nodes of one tree.
+/// Per-feature scratch space reused across the nodes of one tree.
 struct Scratch {
-    xbuf: Vec<f64>,
-    ybuf: Vec<f64>,
+    /// Feature indices, permuted by the draws.
     features: Vec<usize>,
+    /// The features drawn and evaluated at this node, in draw order.
+    drawn: Vec<usize>,
+    lo: Vec<f64>,
+    hi: Vec<f64>,
+    /// The drawn threshold per feature; −∞ (nothing goes left) for features not drawn.
+    threshold: Vec<f64>,
+    /// Σ y and the count of the rows going left, per feature.
+    sum_left: Vec<f64>,
+    n_left: Vec<f64>,
 }
 
 impl ExtraTrees {
@@ -224,14 +180,13 @@ impl ExtraTrees {
         if let Some(i) = y.iter().position(|v| !v.is_finite()) {
             return Err(Error::Shape(format!("target {i} is not finite: {}", y[i])));
         }
-        let cols = x.columns();
         let min_split = params.min_samples_split.resolve(x.rows());
         let max_features = params.max_features.unwrap_or(x.cols()).min(x.cols());
         let trees = (0..params.n_trees)
             .into_par_iter()
             .map(|t| {
                 let mut rng = rng::derive(seed, &[rng::purpose::TREES, t as u64]);
-                build_tree(&cols, y, min_split, max_features, &mut rng)
+                build_tree(x, y, min_split, max_features, &mut rng)
             })
             .collect();
         Ok(ExtraTrees {
@@ -334,7 +289,7 @@ impl ExtraTrees {
     }
 }
 
-/// A pending node of the depth-first build: rows `samples[start..end]`, and the parent whose
+/// A pending node of the depth-first build: rows `start..end` of the build buffer, and the parent whose
 /// `right` must point at it (`None` for the root and for left children, which follow their
 /// parent).
 struct Pending {
@@ -343,22 +298,30 @@ struct Pending {
     patch_parent: Option<usize>,
 }
 
-fn build_tree(
-    cols: &[Vec<f64>],
-    y: &[f64],
-    min_split: usize,
-    max_features: usize,
-    rng: &mut Rng,
-) -> Tree {
+/// Builds one tree depth-first. The rows live in one row-major buffer, each row's features
+/// followed by its target, and a split moves whole rows so that every node's rows are one
+/// contiguous slice: the node's passes stream memory instead of gathering each feature from
+/// its column by row index. The rows are swapped exactly as an index partition would swap
+/// them, so sums run over the rows in the same order either way.
+fn build_tree(x: &Matrix, y: &[f64], min_split: usize, max_features: usize, rng: &mut Rng) -> Tree {
     let n = y.len();
-    let d = cols.len();
-    let mut samples: Vec<u32> = (0..n as u32).collect();
+    let d = x.cols();
+    let w = d + 1;
+    let mut data: Vec<f64> = Vec::with_capacity(n * w);
+    for (row, &target) in x.iter_rows().zip(y) {
+        data.extend_from_slice(row);
+        data.push(target);
+    }
     let mut nodes: Vec<Node> = Vec::with_capacity(2 * n / min_split.max(1) + 1);
     let mut importances = vec![0.0; d];
     let mut scratch = Scratch {
-        xbuf: Vec::with_capacity(n),
-        ybuf: Vec::with_capacity(n),
         features: (0..d).collect(),
+        drawn: Vec::with_capacity(d),
+        lo: vec![0.0; d],
+        hi: vec![0.0; d],
+        threshold: vec![0.0; d],
+        sum_left: vec![0.0; d],
+        n_left: vec![0.0; d],
     };
     let mut stack = vec![Pending {
         start: 0,
@@ -370,18 +333,15 @@ fn build_tree(
         if let Some(parent) = p.patch_parent {
             nodes[parent].right = index as u32;
         }
-        let rows = &mut samples[p.start..p.end];
-        let count = rows.len();
-        scratch.ybuf.clear();
-        scratch.ybuf.extend(rows.iter().map(|&r| y[r as usize]));
-        let (sum, sum_sq) = scratch
-            .ybuf
-            .iter()
-            .fold((0.0, 0.0), |(s, q), &v| (s + v, q + v * v));
+        let rows = &mut data[p.start * w..p.end * w];
+        let count = p.end - p.start;
+        let (sum, sum_sq) = rows
+            .chunks_exact(w)
+            .fold((0.0, 0.0), |(s, q), r| (s + r[d], q + r[d] * r[d]));
         let mean = sum / count as f64;
         let variance = sum_sq / count as f64 - mean * mean;
         let split = if count >= min_split && variance > f64::EPSILON {
-            find_split(cols, rows, sum, max_features, &mut scratch, rng)
+            find_split(rows, d, sum, max_features, &mut scratch, rng)
         } else {
             None
         };
@@ -395,11 +355,13 @@ fn build_tree(
         };
         // n·Var(node) − n_l·Var(left) − n_r·Var(right) = Σ_l²/n_l + Σ_r²/n_r − Σ²/n.
         importances[feature] += (proxy - sum * sum / count as f64).max(0.0);
-        let col = &cols[feature];
         let mut left = 0;
         for k in 0..count {
-            if col[rows[k] as usize] <= threshold {
-                rows.swap(left, k);
+            if rows[k * w + feature] <= threshold {
+                if left < k {
+                    let (head, tail) = rows.split_at_mut(k * w);
+                    head[left * w..(left + 1) * w].swap_with_slice(&mut tail[..w]);
+                }
                 left += 1;
             }
         }
@@ -424,50 +386,72 @@ fn build_tree(
 }
 
 /// Draws up to `max_features` non-constant features in random order, one uniform threshold
-/// each, and returns the best `(feature, threshold, Σ_l²/n_l + Σ_r²/n_r)`.
+/// each, and returns the best `(feature, threshold, Σ_l²/n_l + Σ_r²/n_r)`; ties go to the
+/// feature drawn first. `rows` is row-major, `d` features then the target per row.
+///
+/// Two passes over the rows serve every feature at once: their ranges, then (thresholds
+/// drawn) their left sums.
 fn find_split(
-    cols: &[Vec<f64>],
-    rows: &[u32],
+    rows: &[f64],
+    d: usize,
     sum: f64,
     max_features: usize,
-    scratch: &mut Scratch,
+    s: &mut Scratch,
     rng: &mut Rng,
 ) -> Option<(usize, f64, f64)> {
-    let d = cols.len();
-    let count = rows.len() as f64;
-    let mut best: Option<(usize, f64, f64)> = None;
-    let mut evaluated = 0;
+    let w = d + 1;
+    s.lo.fill(f64::INFINITY);
+    s.hi.fill(f64::NEG_INFINITY);
+    for r in rows.chunks_exact(w) {
+        for ((lo, hi), &v) in s.lo.iter_mut().zip(s.hi.iter_mut()).zip(&r[..d]) {
+            *lo = if v < *lo { v } else { *lo };
+            *hi = if v > *hi { v } else { *hi };
+        }
+    }
+    s.threshold.fill(f64::NEG_INFINITY);
+    s.drawn.clear();
     // Partial Fisher–Yates over the feature indices: features[..k] are the ones drawn.
     for k in 0..d {
-        if evaluated == max_features {
+        if s.drawn.len() == max_features {
             break;
         }
         let j = rng.random_range(k..d);
-        scratch.features.swap(k, j);
-        let f = scratch.features[k];
-        let col = &cols[f];
-        scratch.xbuf.clear();
-        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
-        for &r in rows {
-            let v = col[r as usize];
-            lo = lo.min(v);
-            hi = hi.max(v);
-            scratch.xbuf.push(v);
-        }
+        s.features.swap(k, j);
+        let f = s.features[k];
+        let (lo, hi) = (s.lo[f], s.hi[f]);
         if hi <= lo + FEATURE_THRESHOLD {
             continue; // constant in this node: does not count against max_features
         }
-        evaluated += 1;
         let mut t = lo + (hi - lo) * rng.random::<f64>();
         if t >= hi {
             t = lo;
         }
-        let (mut sl, mut nl) = (0.0, 0.0);
-        for (&xv, &yv) in scratch.xbuf.iter().zip(&scratch.ybuf) {
-            let m = if xv <= t { 1.0 } else { 0.0 };
-            sl += m * yv;
-            nl += m;
+        s.threshold[f] = t;
+        s.drawn.push(f);
+    }
+    if s.drawn.is_empty() {
+        return None;
+    }
+    s.sum_left.fill(0.0);
+    s.n_left.fill(0.0);
+    for r in rows.chunks_exact(w) {
+        let yv = r[d];
+        for (((sl, nl), &t), &v) in s
+            .sum_left
+            .iter_mut()
+            .zip(s.n_left.iter_mut())
+            .zip(&s.threshold)
+            .zip(&r[..d])
+        {
+            let m = if v <= t { 1.0 } else { 0.0 };
+            *sl += m * yv;
+            *nl += m;
         }
+    }
+    let count = (rows.len() / w) as f64;
+    let mut best: Option<(usize, f64, f64)> = None;
+    for &f in &s.drawn {
+        let (sl, nl) = (s.sum_left[f], s.n_left[f]);
         let nr = count - nl;
         if nl == 0.0 || nr == 0.0 {
             continue;
@@ -475,14 +459,14 @@ fn find_split(
         let sr = sum - sl;
         let proxy = sl * sl / nl + sr * sr / nr;
         if best.is_none_or(|(_, _, b)| proxy > b) {
-            best = Some((f, t, proxy));
+            best = Some((f, s.threshold[f], proxy));
         }
     }
     best
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::rng::derive;
 
@@ -611,26 +595,5 @@ mod tests {
         assert!(nodes(&small) > 10 * nodes(&big));
         assert_eq!(MinSamplesSplit::Fraction(0.01).resolve(20_000), 200);
         assert_eq!(MinSamplesSplit::Fraction(0.01).resolve(50), 2);
-    }
-
-    #[test]
-    fn pieces_along_h_agree_with_predict() {
-        let (x, y) = friedman(800, 4, 0.5, &mut derive(7, &[]));
-        let m = ExtraTrees::fit(&x, &y, &params(10, MinSamplesSplit::Count(5)), 0).unwrap();
-        let mut rng = derive(8, &[]);
-        let mut pieces = Vec::new();
-        for tree in m.trees() {
-            let mut row: Vec<f64> = (0..4).map(|_| rng.random::<f64>()).collect();
-            pieces.clear();
-            tree.pieces_along(&row, 3, 0.0, 1.0, &mut pieces);
-            assert!(pieces.windows(2).all(|w| w[0].0 < w[1].0), "pieces ordered");
-            assert_eq!(pieces.last().unwrap().0, 1.0);
-            for k in 0..=200 {
-                let h = k as f64 / 200.0;
-                row[3] = h;
-                let piece = pieces.iter().find(|p| h <= p.0).unwrap();
-                assert_eq!(piece.1, tree.predict(&row), "h = {h}");
-            }
-        }
     }
 }

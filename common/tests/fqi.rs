@@ -65,6 +65,7 @@ fn converges_to_the_closed_form_optimal_q() {
     let mut worst: f64 = 0.0;
     let mut worst_h: f64 = 0.0;
     let mut s = PieceScratch::default();
+    let exact = model.iterations()[last].exact_max(model.lambda(), 0.0, 1.0);
     for i in 1..20 {
         let x = i as f64 / 20.0;
         for j in 0..=10 {
@@ -72,7 +73,7 @@ fn converges_to_the_closed_form_optimal_q() {
             let q = model.iterations()[last].q(model.lambda(), &[x], h);
             worst = worst.max((q - q_star(x, h)).abs());
         }
-        let g = model.iterations()[last].max_over_h(model.lambda(), &[x], 0.0, 1.0, &mut s);
+        let g = exact.max(&[x], &mut s);
         worst_h = worst_h.max((g.h - x).abs());
         // V*(x) = x/(1 − γ̃)
         assert!(
@@ -118,10 +119,11 @@ fn stronger_clipping_gives_lower_values() {
     // the fitted values over the training rows (a leaf is the mean of its rows' targets).
     let mut s = PieceScratch::default();
     let q1 = &strict.iterations()[0];
+    let (max_strict, max_loose) = (q1.exact_max(1.0, 0.0, 1.0), q1.exact_max(0.5, 0.0, 1.0));
     for i in 0..data.len() {
         let xn = data.x_next.row(i);
-        let v_strict = q1.max_over_h(1.0, xn, 0.0, 1.0, &mut s).value;
-        let v_loose = q1.max_over_h(0.5, xn, 0.0, 1.0, &mut s).value;
+        let v_strict = max_strict.max(xn, &mut s).value;
+        let v_loose = max_loose.max(xn, &mut s).value;
         assert!(v_strict <= v_loose, "row {i}: {v_strict} > {v_loose}");
     }
     let mean_v = |m: &FqiModel| m.values(&data.x).iter().sum::<f64>() / data.len() as f64;
@@ -140,10 +142,11 @@ fn exact_max_is_at_least_any_grid_and_equal_on_the_breakpoints() {
     let q = model.iterations().last().unwrap();
     let lambda = model.lambda();
     let mut s = PieceScratch::default();
+    let compiled = q.exact_max(lambda, 0.0, 1.0);
     let mut rng = derive(8, &[]);
     for _ in 0..50 {
         let x = [rng.random::<f64>()];
-        let exact = q.max_over_h(lambda, &x, 0.0, 1.0, &mut s);
+        let exact = compiled.max(&x, &mut s);
         assert!(
             (exact.value - q.q(lambda, &x, exact.h)).abs() == 0.0,
             "value is Q at h*"
@@ -161,7 +164,7 @@ fn exact_max_is_at_least_any_grid_and_equal_on_the_breakpoints() {
             );
         }
         // A grid holding every breakpoint (each piece's right end) attains the exact max.
-        let pieces = q.pieces(lambda, &x, 0.0, 1.0, &mut s);
+        let pieces = compiled.pieces(&x, &mut s);
         let on_breakpoints = pieces
             .iter()
             .map(|p| q.q(lambda, &x, p.0))

@@ -1,0 +1,331 @@
+//! The exact max over h of the double-clipped Q (seed §4.4.2), without a grid.
+//!
+//! With the meta state x fixed, each tree is a piecewise-constant function of h whose
+//! breakpoints are its thresholds on h; so is the clipped combination of both ensembles, and
+//! its maximum over `[lo, hi]` is attained on a piece between two consecutive thresholds.
+//!
+//! [`ExactMax`] is a [`DoubleQ`] compiled once for this: every distinct h threshold of both
+//! ensembles inside `[lo, hi)` gets its rank, so the h-interval is cut into *segments* and a
+//! split on h becomes a split of segment ranges. One walk per tree then reaches each leaf
+//! that some h in range can reach, with the range of segments it covers, and adds its value
+//! into a difference array over segments. A sweep over the touched segments in order (found
+//! through a bitmap) yields the pieces of Q(x, ·): no per-state sort, no allocation, and the
+//! cost of a state is the nodes its walks visit plus one word per 64 segments.
+
+use super::{clip, DoubleQ, GreedyChoice};
+use crate::trees::{ExtraTrees, LEAF};
+
+/// In [`FlatNode::code`]: a split on h at segment code `code - H_SPLIT`; below it, the
+/// feature of a split on the meta state; [`LEAF`] for a leaf.
+const H_SPLIT: u32 = 1 << 31;
+
+/// A node of an ensemble flattened into one array, children indices absolute.
+#[derive(Debug, Clone, Copy)]
+struct FlatNode {
+    code: u32,
+    right: u32,
+    /// A split's threshold on the meta state, or a leaf's value.
+    value: f64,
+}
+
+/// One ensemble's trees in one array.
+#[derive(Debug, Clone)]
+struct FlatEnsemble {
+    nodes: Vec<FlatNode>,
+    roots: Vec<u32>,
+}
+
+/// A [`DoubleQ`] compiled for exact maxima over h on `[lo, hi]` (see the module docs).
+///
+/// Segment `j` in `1..=K+1` is `(bounds[j-1], bounds[j]]`, the first one closed at `lo`:
+/// `bounds[0] = lo`, `bounds[1..=K]` are the distinct h thresholds in `[lo, hi)` in
+/// increasing order, `bounds[K+1] = hi`. A split on h at threshold t sends segments
+/// `..=code` left, with `code` the rank of t, 0 for t < lo (all right) and K+1 for t ≥ hi
+/// (all left), which is `h <= t` for every h of a segment.
+#[derive(Debug, Clone)]
+pub struct ExactMax {
+    lambda: f64,
+    bounds: Vec<f64>,
+    ensembles: [FlatEnsemble; 2],
+}
+
+/// Reusable buffers of [`ExactMax::max`]: one per thread.
+#[derive(Debug, Default)]
+pub struct PieceScratch {
+    /// Per segment start, the change of each ensemble's tree sum there.
+    diff: Vec<[f64; 2]>,
+    /// Segment starts with a change.
+    touched: Vec<u64>,
+}
+
+impl ExactMax {
+    /// Compiles `q` for maxima over `[lo, hi]` with clipping weight `lambda`.
+    pub fn new(q: &DoubleQ, lambda: f64, lo: f64, hi: f64) -> Self {
+        assert!(lo < hi, "empty step-size range [{lo}, {hi}]");
+        let hf = q.q1.n_features() - 1;
+        let mut thresholds: Vec<f64> = [&q.q1, &q.q2]
+            .iter()
+            .flat_map(|e| e.trees())
+            .flat_map(|t| t.nodes())
+            .filter(|n| n.feature as usize == hf && n.value >= lo && n.value < hi)
+            .map(|n| n.value)
+            .collect();
+        thresholds.sort_unstable_by(f64::total_cmp);
+        thresholds.dedup();
+        let mut bounds = Vec::with_capacity(thresholds.len() + 2);
+        bounds.push(lo);
+        bounds.extend_from_slice(&thresholds);
+        bounds.push(hi);
+        let code = |t: f64| -> u32 {
+            if t < lo {
+                0
+            } else if t >= hi {
+                thresholds.len() as u32 + 1
+            } else {
+                thresholds.partition_point(|&u| u < t) as u32 + 1
+            }
+        };
+        let flatten = |e: &ExtraTrees| {
+            let mut flat = FlatEnsemble {
+                nodes: Vec::with_capacity(e.trees().iter().map(|t| t.len()).sum()),
+                roots: Vec::with_capacity(e.trees().len()),
+            };
+            for t in e.trees() {
+                let base = flat.nodes.len() as u32;
+                flat.roots.push(base);
+                flat.nodes.extend(t.nodes().iter().map(|n| match n.feature {
+                    LEAF => FlatNode {
+                        code: LEAF,
+                        right: 0,
+                        value: n.value,
+                    },
+                    f if f as usize == hf => FlatNode {
+                        code: H_SPLIT + code(n.value),
+                        right: base + n.right,
+                        value: n.value,
+                    },
+                    f => FlatNode {
+                        code: f,
+                        right: base + n.right,
+                        value: n.value,
+                    },
+                }));
+            }
+            flat
+        };
+        ExactMax {
+            lambda,
+            bounds,
+            ensembles: [flatten(&q.q1), flatten(&q.q2)],
+        }
+    }
+
+    /// The exact maximum of Q(x, ·) over `[lo, hi]` and its argmax.
+    ///
+    /// Tie rule: among pieces of equal value the one of smallest h wins (the more cautious
+    /// step), and h* is the midpoint of that piece, the point farthest from the breakpoints
+    /// that the trees placed at random thresholds. The value is summed in tree order at h*'s
+    /// leaves, as [`DoubleQ::q`] sums it, so it is exactly Q(x, h*).
+    pub fn max(&self, x: &[f64], s: &mut PieceScratch) -> GreedyChoice {
+        let mut best = (f64::NEG_INFINITY, 0.0, 0.0, 1);
+        self.sweep(x, s, |left, right, value, segment| {
+            if value > best.0 {
+                best = (value, left, right, segment);
+            }
+        });
+        let (_, left, right, segment) = best;
+        GreedyChoice {
+            h: 0.5 * (left + right),
+            value: self.value_at(x, segment),
+        }
+    }
+
+    /// Q(x, ·) over `[lo, hi]` as pieces `(right end, value)` in increasing h: the first
+    /// piece is `[lo, b₀]`, each next one `(b_{k−1}, b_k]`, the last ends at `hi`.
+    pub fn pieces(&self, x: &[f64], s: &mut PieceScratch) -> Vec<(f64, f64)> {
+        let mut out = Vec::new();
+        self.sweep(x, s, |_, right, value, _| out.push((right, value)));
+        out
+    }
+
+    /// Walks every tree for `x`, then calls `piece(left, right, value, first segment)` for
+    /// each piece of Q(x, ·) in increasing h. Pieces split wherever some tree changes leaf,
+    /// even to an equal value.
+    fn sweep(&self, x: &[f64], s: &mut PieceScratch, mut piece: impl FnMut(f64, f64, f64, u32)) {
+        let last = self.bounds.len() as u32 - 1; // K + 1, the last segment
+        let slots = last as usize + 1; // segment starts 1..=K+1
+        if s.diff.len() < slots {
+            s.diff.resize(slots, [0.0; 2]);
+            s.touched.resize(slots.div_ceil(64), 0);
+        }
+        for (e, ens) in self.ensembles.iter().enumerate() {
+            for &root in &ens.roots {
+                let mut prev = 0.0;
+                walk(&ens.nodes, root as usize, x, 1, last, e, &mut prev, s);
+            }
+        }
+        let n = [
+            self.ensembles[0].roots.len() as f64,
+            self.ensembles[1].roots.len() as f64,
+        ];
+        let mut sums = [0.0f64; 2];
+        let mut open: Option<(u32, f64)> = None;
+        for w in 0..s.touched.len() {
+            let mut word = std::mem::take(&mut s.touched[w]);
+            while word != 0 {
+                let j = (w * 64) as u32 + word.trailing_zeros();
+                word &= word - 1;
+                let change = std::mem::take(&mut s.diff[j as usize]);
+                if let Some((start, value)) = open {
+                    let b = &self.bounds;
+                    piece(b[start as usize - 1], b[j as usize - 1], value, start);
+                }
+                sums[0] += change[0];
+                sums[1] += change[1];
+                open = Some((j, clip(self.lambda, sums[0] / n[0], sums[1] / n[1])));
+            }
+        }
+        let (start, value) = open.expect("every walk starts at segment 1");
+        piece(
+            self.bounds[start as usize - 1],
+            self.bounds[last as usize],
+            value,
+            start,
+        );
+    }
+
+    /// Q(x, h) for the h of `segment`, summed in tree order like [`ExtraTrees::predict`].
+    fn value_at(&self, x: &[f64], segment: u32) -> f64 {
+        let mean = |ens: &FlatEnsemble| {
+            let mut sum = 0.0;
+            for &root in &ens.roots {
+                let mut i = root as usize;
+                loop {
+                    let n = ens.nodes[i];
+                    i = match n.code {
+                        LEAF => break,
+                        c if c >= H_SPLIT => {
+                            if segment <= c - H_SPLIT {
+                                i + 1
+                            } else {
+                                n.right as usize
+                            }
+                        }
+                        f => {
+                            if x[f as usize] <= n.value {
+                                i + 1
+                            } else {
+                                n.right as usize
+                            }
+                        }
+                    };
+                }
+                sum += ens.nodes[i].value;
+            }
+            sum / ens.roots.len() as f64
+        };
+        clip(
+            self.lambda,
+            mean(&self.ensembles[0]),
+            mean(&self.ensembles[1]),
+        )
+    }
+}
+
+/// Walks the subtree at `i` over segments `a..=b`, adding the change of the tree's value at
+/// each reached leaf's first segment into ensemble `e`'s difference array. Splits on the meta
+/// state follow `x`; a split on h inside the range walks both sides, left first, so a tree's
+/// leaves arrive in increasing h and `prev` is the value of the one before.
+#[allow(clippy::too_many_arguments)]
+fn walk(
+    nodes: &[FlatNode],
+    mut i: usize,
+    x: &[f64],
+    mut a: u32,
+    b: u32,
+    e: usize,
+    prev: &mut f64,
+    s: &mut PieceScratch,
+) {
+    loop {
+        let n = nodes[i];
+        if n.code == LEAF {
+            s.diff[a as usize][e] += n.value - *prev;
+            s.touched[a as usize / 64] |= 1 << (a % 64);
+            *prev = n.value;
+            return;
+        }
+        if n.code < H_SPLIT {
+            i = if x[n.code as usize] <= n.value {
+                i + 1
+            } else {
+                n.right as usize
+            };
+            continue;
+        }
+        let c = n.code - H_SPLIT;
+        if b <= c {
+            i += 1;
+        } else if a > c {
+            i = n.right as usize;
+        } else {
+            walk(nodes, i + 1, x, a, c, e, prev, s);
+            a = c + 1;
+            i = n.right as usize;
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::derive;
+    use crate::trees::tests::friedman;
+    use crate::trees::{ExtraTreesParams, MinSamplesSplit};
+    use rand::Rng as _;
+
+    fn pair() -> DoubleQ {
+        // Feature 3 plays h; fully grown trees put many thresholds on it, some repeated
+        // across trees of both ensembles only by chance, and some outside the ranges below.
+        let params = ExtraTreesParams {
+            n_trees: 8,
+            min_samples_split: MinSamplesSplit::Count(4),
+            max_features: None,
+        };
+        let (x, y) = friedman(600, 4, 0.5, &mut derive(7, &[]));
+        DoubleQ {
+            q1: ExtraTrees::fit(&x, &y, &params, 1).unwrap(),
+            q2: ExtraTrees::fit(&x, &y, &params, 2).unwrap(),
+        }
+    }
+
+    #[test]
+    fn pieces_are_q_at_every_h_of_the_range() {
+        let q = pair();
+        let mut rng = derive(8, &[]);
+        let mut s = PieceScratch::default();
+        for (lo, hi) in [(0.0, 1.0), (0.3, 0.55)] {
+            let exact = q.exact_max(0.75, lo, hi);
+            for _ in 0..20 {
+                let x: Vec<f64> = (0..3).map(|_| rng.random::<f64>()).collect();
+                let pieces = exact.pieces(&x, &mut s);
+                assert!(pieces.windows(2).all(|w| w[0].0 < w[1].0), "ordered");
+                assert_eq!(pieces.last().unwrap().0, hi);
+                for k in 0..=400 {
+                    let h = lo + (hi - lo) * k as f64 / 400.0;
+                    let piece = pieces.iter().find(|p| h <= p.0).unwrap();
+                    let direct = q.q(0.75, &x, h);
+                    assert!(
+                        (piece.1 - direct).abs() <= 1e-12,
+                        "h = {h}: {piece:?} vs {direct}"
+                    );
+                }
+                let best = exact.max(&x, &mut s);
+                assert!((lo..=hi).contains(&best.h));
+                assert_eq!(best.value, q.q(0.75, &x, best.h), "the value is Q at h*");
+                let top = pieces.iter().map(|p| p.1).fold(f64::NEG_INFINITY, f64::max);
+                assert!((best.value - top).abs() <= 1e-12);
+            }
+        }
+    }
+}
