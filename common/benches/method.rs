@@ -1,6 +1,6 @@
 //! Benchmarks of the method's hot paths, one group per performance target: environment
-//! stepping, ExtraTrees fit and predict, the exact max over h against a 30-point grid, and
-//! the FQI loop. Single thread unless a name says otherwise. See BENCHMARKS.md.
+//! stepping, ExtraTrees fit and predict (ours and smartcore's), the exact max over h against
+//! a 30-point grid, and the FQI loop. Single thread unless a name says otherwise. See BENCHMARKS.md.
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
 use metastep_common::config::{FqiConfig, MetaReward};
@@ -12,6 +12,10 @@ use metastep_common::trees::{ExtraTrees, ExtraTreesParams, MinSamplesSplit};
 use metastep_common::tuple::{Dataset, MetaTuple, Provenance};
 use rand::{Rng as _, RngCore};
 use rand_distr::{Distribution, StandardNormal};
+use smartcore::ensemble::extra_trees_regressor::{
+    ExtraTreesRegressor as SmartcoreExtraTrees, ExtraTreesRegressorParameters,
+};
+use smartcore::linalg::basic::matrix::DenseMatrix;
 use std::hint::black_box;
 
 fn single_thread<T>(f: impl FnOnce() -> T + Send) -> T
@@ -130,7 +134,7 @@ fn envs(c: &mut Criterion) {
 fn extratrees(c: &mut Criterion) {
     let mut rng = derive(1, &[]);
     let (x, y) = friedman(20_000, 13, &mut rng);
-    let (xt, _) = friedman(20_000, 13, &mut rng);
+    let (xt, yt) = friedman(20_000, 13, &mut rng);
     let params = ExtraTreesParams {
         n_trees: 100,
         min_samples_split: MinSamplesSplit::Fraction(0.01),
@@ -145,7 +149,39 @@ fn extratrees(c: &mut Criterion) {
     g.bench_function("predict_20k_rows_100_trees", |b| {
         b.iter(|| single_thread(|| model.predict_many(&xt)))
     });
+    // smartcore's ExtraTreesRegressor on the same rows and settings: every feature a
+    // candidate at each split, min split 1% of the rows (smartcore takes a count), one thread.
+    let to_dense = |m: &Matrix| {
+        let data: Vec<f64> = m.iter_rows().flatten().copied().collect();
+        DenseMatrix::new(m.rows(), m.cols(), data, false).unwrap()
+    };
+    let (sx, sxt) = (to_dense(&x), to_dense(&xt));
+    let sparams = ExtraTreesRegressorParameters::default()
+        .with_n_trees(100)
+        .with_m(13)
+        .with_min_samples_split(params.min_samples_split.resolve(x.rows()))
+        .with_seed(0);
+    g.bench_function("smartcore_fit_20k_rows_13_features_100_trees", |b| {
+        b.iter(|| SmartcoreExtraTrees::fit(&sx, &y, sparams.clone()).unwrap())
+    });
+    let theirs = SmartcoreExtraTrees::fit(&sx, &y, sparams.clone()).unwrap();
+    g.bench_function("smartcore_predict_20k_rows_100_trees", |b| {
+        b.iter(|| theirs.predict(&sxt).unwrap())
+    });
     g.finish();
+    // Accuracy beside the times: a faster fit must not be a worse one.
+    eprintln!(
+        "extratrees held-out R²: ours {:.4}, smartcore {:.4}",
+        r2(&model.predict_many(&xt), &yt),
+        r2(&theirs.predict(&sxt).unwrap(), &yt)
+    );
+}
+
+fn r2(pred: &[f64], y: &[f64]) -> f64 {
+    let mean = y.iter().sum::<f64>() / y.len() as f64;
+    let ss_res: f64 = pred.iter().zip(y).map(|(p, t)| (p - t).powi(2)).sum();
+    let ss_tot: f64 = y.iter().map(|t| (t - mean).powi(2)).sum();
+    1.0 - ss_res / ss_tot
 }
 
 fn max_over_h(c: &mut Criterion) {
