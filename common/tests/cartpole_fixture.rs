@@ -1,5 +1,5 @@
 //! CartPole against trajectories recorded from gymnasium 1.4.0's `CartPole-v1` dynamics with
-//! the seed's context variation. Every state must match to 1e-12 and every termination
+//! the seed's context variation. Every state must match bit for bit and every termination
 //! exactly. Set `METASTEP_CARTPOLE_FIXTURE` to check another recording of the same format.
 
 use metastep_common::env::{cartpole, CartPole};
@@ -61,7 +61,7 @@ fn replays_gymnasium_states_and_terminations() {
             let got = env.state();
             for k in 0..4 {
                 assert!(
-                    (got[k] - expected[k]).abs() <= 1e-12,
+                    got[k] == expected[k],
                     "{at} step {t} component {k}: ours {} gymnasium {}",
                     got[k],
                     expected[k]

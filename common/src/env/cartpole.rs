@@ -27,16 +27,24 @@ pub const HORIZON: usize = 100;
 pub struct CartPole {
     gravity: f64,
     mass_pole: f64,
+    /// `mass_pole + MASS_CART` and `mass_pole * HALF_LENGTH`, kept with the context as
+    /// gymnasium keeps them.
+    total_mass: f64,
+    polemass_length: f64,
     state: [f64; 4],
 }
 
 impl Default for CartPole {
     fn default() -> Self {
-        CartPole {
-            gravity: 9.8,
-            mass_pole: 0.1,
+        let mut env = CartPole {
+            gravity: 0.0,
+            mass_pole: 0.0,
+            total_mass: 0.0,
+            polemass_length: 0.0,
             state: [0.0; 4],
-        }
+        };
+        env.set_context(&[9.8, 0.1]);
+        env
     }
 }
 
@@ -60,14 +68,14 @@ impl CartPole {
     #[inline]
     pub fn push(&mut self, right: bool) -> Transition {
         let [x, x_dot, theta, theta_dot] = self.state;
-        let total_mass = self.mass_pole + MASS_CART;
-        let polemass_length = self.mass_pole * HALF_LENGTH;
+        let (total_mass, polemass_length) = (self.total_mass, self.polemass_length);
         let force = if right { FORCE_MAG } else { -FORCE_MAG };
         let costheta = theta.cos();
         let sintheta = theta.sin();
-        let temp = (force + polemass_length * theta_dot * theta_dot * sintheta) / total_mass;
+        // gymnasium squares with `np.square`: the square is rounded before it is multiplied.
+        let temp = (force + polemass_length * (theta_dot * theta_dot) * sintheta) / total_mass;
         let thetaacc = (self.gravity * sintheta - costheta * temp)
-            / (HALF_LENGTH * (4.0 / 3.0 - self.mass_pole * costheta * costheta / total_mass));
+            / (HALF_LENGTH * (4.0 / 3.0 - self.mass_pole * (costheta * costheta) / total_mass));
         let xacc = temp - polemass_length * thetaacc * costheta / total_mass;
         // Explicit Euler, as gymnasium's default `kinematics_integrator = "euler"`.
         let x = x + TAU * x_dot;
@@ -85,6 +93,8 @@ impl CartPole {
     pub fn set_context(&mut self, context: &[f64]) {
         self.gravity = context[0];
         self.mass_pole = context[1];
+        self.total_mass = self.mass_pole + MASS_CART;
+        self.polemass_length = self.mass_pole * HALF_LENGTH;
     }
 }
 
