@@ -1,5 +1,5 @@
 //! CartPole (seed §5.5) with gymnasium's `CartPole-v1` dynamics, bit for bit in the order of
-//! operations, so that recorded gymnasium trajectories replay to round-off.
+//! operations, so that recorded gymnasium trajectories replay exactly (`tests/cartpole_fixture.rs`).
 
 use super::{ActionSpace, ContextSpace, Env, Transition};
 use crate::rng::Rng;
