@@ -203,6 +203,17 @@ fn max_over_h(c: &mut Criterion) {
                 .sum::<f64>()
         })
     });
+    let mut block = Matrix::with_cols(data.x.cols());
+    states.iter().for_each(|x| block.push_row(x));
+    g.bench_function("exact_batched_2k_states_2x100_trees", |b| {
+        let exact = q.exact_max(0.75, 0.0, 8.0);
+        b.iter(|| {
+            single_thread(|| exact.max_many(&block))
+                .iter()
+                .map(|g| g.value)
+                .sum::<f64>()
+        })
+    });
     g.bench_function("grid30_2k_states_2x100_trees", |b| {
         b.iter(|| {
             states

@@ -22,7 +22,6 @@ use crate::trees::ExtraTrees;
 use crate::tuple::Dataset;
 use crate::{Error, Result};
 use rand::seq::SliceRandom;
-use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 use std::sync::OnceLock;
 
@@ -237,10 +236,7 @@ impl FqiModel {
 
 /// max_h Q(x, h) for every row of `x` (rows in parallel).
 fn values(q: &ExactMax, x: &Matrix) -> Vec<f64> {
-    (0..x.rows())
-        .into_par_iter()
-        .map_init(PieceScratch::default, |s, i| q.max(x.row(i), s).value)
-        .collect()
+    q.max_many(x).iter().map(|g| g.value).collect()
 }
 
 /// Splits the rows by meta-episode into two halves (a seeded shuffle of the episode keys) and

@@ -13,7 +13,9 @@
 //! cost of a state is the nodes its walks visit plus one word per 64 segments.
 
 use super::{clip, DoubleQ, GreedyChoice};
+use crate::matrix::Matrix;
 use crate::trees::{ExtraTrees, LEAF};
+use rayon::prelude::*;
 
 /// In [`FlatNode::code`]: a split on h at segment code `code - H_SPLIT`; below it, the
 /// feature of a split on the meta state; [`LEAF`] for a leaf.
@@ -58,7 +60,103 @@ pub struct PieceScratch {
     touched: Vec<u64>,
 }
 
+impl PieceScratch {
+    fn reserve(&mut self, slots: usize) {
+        if self.diff.len() < slots {
+            self.diff.resize(slots, [0.0; 2]);
+            self.touched.resize(slots.div_ceil(64), 0);
+        }
+    }
+}
+
+/// States walked together, tree by tree (see [`ExactMax::max_many`]).
+const BLOCK: usize = 128;
+
+/// Reusable buffers of [`ExactMax::max_many`]: one per thread.
+#[derive(Debug, Default)]
+struct BlockScratch {
+    /// Per state of the block, its walks' changes `(segment, ensemble, change)` in tree order.
+    changes: Vec<Vec<(u32, u32, f64)>>,
+    pieces: PieceScratch,
+}
+
 impl ExactMax {
+    /// [`ExactMax::max`] for every row of `x`, rows in parallel, with the same results.
+    ///
+    /// States are taken in blocks and each tree walks the whole block before the next tree:
+    /// a tree's nodes stay in the first-level cache and the walks of different states are
+    /// independent work for the processor, where one state's walks through all trees each
+    /// find their tree in a colder cache.
+    pub fn max_many(&self, x: &Matrix) -> Vec<GreedyChoice> {
+        let starts: Vec<usize> = (0..x.rows()).step_by(BLOCK).collect();
+        let blocks: Vec<Vec<GreedyChoice>> = starts
+            .into_par_iter()
+            .map_init(BlockScratch::default, |s, start| {
+                let end = (start + BLOCK).min(x.rows());
+                self.max_block(x, start..end, s)
+            })
+            .collect();
+        blocks.concat()
+    }
+
+    fn max_block(
+        &self,
+        x: &Matrix,
+        rows: std::ops::Range<usize>,
+        s: &mut BlockScratch,
+    ) -> Vec<GreedyChoice> {
+        let last = self.bounds.len() as u32 - 1;
+        s.changes.resize_with(rows.len(), Vec::new);
+        s.changes.iter_mut().for_each(Vec::clear);
+        for (e, ens) in self.ensembles.iter().enumerate() {
+            for &root in &ens.roots {
+                for (r, changes) in rows.clone().zip(s.changes.iter_mut()) {
+                    let mut prev = 0.0;
+                    walk(
+                        &ens.nodes,
+                        root as usize,
+                        x.row(r),
+                        1,
+                        last,
+                        &mut prev,
+                        &mut |a, d| changes.push((a, e as u32, d)),
+                    );
+                }
+            }
+        }
+        let p = &mut s.pieces;
+        p.reserve(last as usize + 1);
+        let choices: Vec<(f64, u32)> = s
+            .changes
+            .iter()
+            .map(|changes| {
+                for &(a, e, d) in changes {
+                    p.diff[a as usize][e as usize] += d;
+                    p.touched[a as usize / 64] |= 1 << (a % 64);
+                }
+                self.argmax(p, |q, s, piece| q.sweep_changes(s, piece))
+            })
+            .collect();
+        // The values at h*, also tree by tree, each state's sum in tree order.
+        let mut sums = vec![[0.0f64; 2]; choices.len()];
+        for (e, ens) in self.ensembles.iter().enumerate() {
+            for &root in &ens.roots {
+                for ((r, &(_, segment)), sum) in rows.clone().zip(&choices).zip(&mut sums) {
+                    sum[e] += leaf_value(&ens.nodes, root, x.row(r), segment);
+                }
+            }
+        }
+        let n = self.ensembles.each_ref().map(|e| e.roots.len() as f64);
+        choices
+            .iter()
+            .zip(&sums)
+            .map(|(&(h, _), sum)| GreedyChoice {
+                h,
+                value: clip(self.lambda, sum[0] / n[0], sum[1] / n[1]),
+            })
+            .collect()
+    }
+
     /// Compiles `q` for maxima over `[lo, hi]` with clipping weight `lambda`.
     pub fn new(q: &DoubleQ, lambda: f64, lo: f64, hi: f64) -> Self {
         assert!(lo < hi, "empty step-size range [{lo}, {hi}]");
@@ -127,17 +225,28 @@ impl ExactMax {
     /// that the trees placed at random thresholds. The value is summed in tree order at h*'s
     /// leaves, as [`DoubleQ::q`] sums it, so it is exactly Q(x, h*).
     pub fn max(&self, x: &[f64], s: &mut PieceScratch) -> GreedyChoice {
+        let (h, segment) = self.argmax(s, |q, s, piece| q.sweep(x, s, piece));
+        GreedyChoice {
+            h,
+            value: self.value_at(x, segment),
+        }
+    }
+
+    /// h* and the first segment of its piece, over the pieces that `sweep` yields, by the
+    /// tie rule of [`ExactMax::max`].
+    fn argmax(
+        &self,
+        s: &mut PieceScratch,
+        sweep: impl FnOnce(&Self, &mut PieceScratch, &mut dyn FnMut(f64, f64, f64, u32)),
+    ) -> (f64, u32) {
         let mut best = (f64::NEG_INFINITY, 0.0, 0.0, 1);
-        self.sweep(x, s, |left, right, value, segment| {
+        sweep(self, s, &mut |left, right, value, segment| {
             if value > best.0 {
                 best = (value, left, right, segment);
             }
         });
         let (_, left, right, segment) = best;
-        GreedyChoice {
-            h: 0.5 * (left + right),
-            value: self.value_at(x, segment),
-        }
+        (0.5 * (left + right), segment)
     }
 
     /// Q(x, ·) over `[lo, hi]` as pieces `(right end, value)` in increasing h: the first
@@ -151,19 +260,33 @@ impl ExactMax {
     /// Walks every tree for `x`, then calls `piece(left, right, value, first segment)` for
     /// each piece of Q(x, ·) in increasing h. Pieces split wherever some tree changes leaf,
     /// even to an equal value.
-    fn sweep(&self, x: &[f64], s: &mut PieceScratch, mut piece: impl FnMut(f64, f64, f64, u32)) {
+    fn sweep(&self, x: &[f64], s: &mut PieceScratch, piece: impl FnMut(f64, f64, f64, u32)) {
         let last = self.bounds.len() as u32 - 1; // K + 1, the last segment
-        let slots = last as usize + 1; // segment starts 1..=K+1
-        if s.diff.len() < slots {
-            s.diff.resize(slots, [0.0; 2]);
-            s.touched.resize(slots.div_ceil(64), 0);
-        }
+        s.reserve(last as usize + 1); // segment starts 1..=K+1
         for (e, ens) in self.ensembles.iter().enumerate() {
             for &root in &ens.roots {
                 let mut prev = 0.0;
-                walk(&ens.nodes, root as usize, x, 1, last, e, &mut prev, s);
+                walk(
+                    &ens.nodes,
+                    root as usize,
+                    x,
+                    1,
+                    last,
+                    &mut prev,
+                    &mut |a, d| {
+                        s.diff[a as usize][e] += d;
+                        s.touched[a as usize / 64] |= 1 << (a % 64);
+                    },
+                );
             }
         }
+        self.sweep_changes(s, piece);
+    }
+
+    /// Sweeps the changes in `s` (and clears them), calling `piece` as [`ExactMax::sweep`]
+    /// says.
+    fn sweep_changes(&self, s: &mut PieceScratch, mut piece: impl FnMut(f64, f64, f64, u32)) {
+        let last = self.bounds.len() as u32 - 1;
         let n = [
             self.ensembles[0].roots.len() as f64,
             self.ensembles[1].roots.len() as f64,
@@ -197,31 +320,9 @@ impl ExactMax {
     /// Q(x, h) for the h of `segment`, summed in tree order like [`ExtraTrees::predict`].
     fn value_at(&self, x: &[f64], segment: u32) -> f64 {
         let mean = |ens: &FlatEnsemble| {
-            let mut sum = 0.0;
-            for &root in &ens.roots {
-                let mut i = root as usize;
-                loop {
-                    let n = ens.nodes[i];
-                    i = match n.code {
-                        LEAF => break,
-                        c if c >= H_SPLIT => {
-                            if segment <= c - H_SPLIT {
-                                i + 1
-                            } else {
-                                n.right as usize
-                            }
-                        }
-                        f => {
-                            if x[f as usize] <= n.value {
-                                i + 1
-                            } else {
-                                n.right as usize
-                            }
-                        }
-                    };
-                }
-                sum += ens.nodes[i].value;
-            }
+            let sum = ens.roots.iter().fold(0.0, |sum, &root| {
+                sum + leaf_value(&ens.nodes, root, x, segment)
+            });
             sum / ens.roots.len() as f64
         };
         clip(
@@ -232,26 +333,48 @@ impl ExactMax {
     }
 }
 
-/// Walks the subtree at `i` over segments `a..=b`, adding the change of the tree's value at
-/// each reached leaf's first segment into ensemble `e`'s difference array. Splits on the meta
-/// state follow `x`; a split on h inside the range walks both sides, left first, so a tree's
-/// leaves arrive in increasing h and `prev` is the value of the one before.
-#[allow(clippy::too_many_arguments)]
+/// The value of the leaf that `x` and the h of `segment` reach from `root`.
+fn leaf_value(nodes: &[FlatNode], root: u32, x: &[f64], segment: u32) -> f64 {
+    let mut i = root as usize;
+    loop {
+        let n = nodes[i];
+        i = match n.code {
+            LEAF => return n.value,
+            c if c >= H_SPLIT => {
+                if segment <= c - H_SPLIT {
+                    i + 1
+                } else {
+                    n.right as usize
+                }
+            }
+            f => {
+                if x[f as usize] <= n.value {
+                    i + 1
+                } else {
+                    n.right as usize
+                }
+            }
+        };
+    }
+}
+
+/// Walks the subtree at `i` over segments `a..=b`, calling `emit(first segment, change)` for
+/// each reached leaf: the change of the tree's value where the leaf's segments begin. Splits
+/// on the meta state follow `x`; a split on h inside the range walks both sides, left first,
+/// so a tree's leaves arrive in increasing h and `prev` is the value of the one before.
 fn walk(
     nodes: &[FlatNode],
     mut i: usize,
     x: &[f64],
     mut a: u32,
     b: u32,
-    e: usize,
     prev: &mut f64,
-    s: &mut PieceScratch,
+    emit: &mut impl FnMut(u32, f64),
 ) {
     loop {
         let n = nodes[i];
         if n.code == LEAF {
-            s.diff[a as usize][e] += n.value - *prev;
-            s.touched[a as usize / 64] |= 1 << (a % 64);
+            emit(a, n.value - *prev);
             *prev = n.value;
             return;
         }
@@ -269,7 +392,7 @@ fn walk(
         } else if a > c {
             i = n.right as usize;
         } else {
-            walk(nodes, i + 1, x, a, c, e, prev, s);
+            walk(nodes, i + 1, x, a, c, prev, emit);
             a = c + 1;
             i = n.right as usize;
         }
@@ -326,6 +449,26 @@ mod tests {
                 let top = pieces.iter().map(|p| p.1).fold(f64::NEG_INFINITY, f64::max);
                 assert!((best.value - top).abs() <= 1e-12);
             }
+        }
+    }
+
+    #[test]
+    fn many_states_at_once_give_the_single_state_results_bit_for_bit() {
+        let q = pair();
+        let exact = q.exact_max(0.6, 0.1, 0.9);
+        let mut rng = derive(9, &[]);
+        // More rows than a block, and a last block that is not full.
+        let mut x = Matrix::with_cols(3);
+        for _ in 0..2 * BLOCK + 37 {
+            x.push_row(&[rng.random(), rng.random(), rng.random()]);
+        }
+        let many = exact.max_many(&x);
+        assert_eq!(many.len(), x.rows());
+        let mut s = PieceScratch::default();
+        for (i, got) in many.iter().enumerate() {
+            let one = exact.max(x.row(i), &mut s);
+            assert_eq!(got.h.to_bits(), one.h.to_bits(), "row {i}: h");
+            assert_eq!(got.value.to_bits(), one.value.to_bits(), "row {i}: value");
         }
     }
 }
