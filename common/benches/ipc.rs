@@ -1,5 +1,6 @@
 //! IPC throughput between two nodes over iceoryx2 (the samplers → learner path: encode,
-//! publish, receive, decode) and a 10 MB model to a subscriber. See BENCHMARKS.md.
+//! publish, receive, decode) and a 10 MB model to one and to four subscribers. See
+//! BENCHMARKS.md.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use metastep_common::ipc::{self, Bus};
@@ -56,29 +57,55 @@ fn tuples(c: &mut Criterion) {
             }
         })
     });
+    // The learner's model to every subscriber: one (a lone sampler) and four (samplers and
+    // the evaluator of a bigger job). The subscribers drain one after another on this thread,
+    // so the time is until the last of them holds the model.
     let models = learner.model_sender().unwrap();
-    let mrx = sampler.model_receiver().unwrap();
     let blob = vec![7u8; 10 << 20];
-    while models.send(&blob).unwrap() == 0 {
-        mrx.update_connections();
-        std::thread::sleep(Duration::from_millis(1));
-    }
-    mrx.drain(|_, _| {}).unwrap();
     g.throughput(Throughput::Bytes(blob.len() as u64));
     g.sample_size(20);
-    g.bench_function("model_10MB_send_receive", |b| {
-        b.iter(|| {
+    let mut nodes = Vec::new();
+    for subscribers in [1usize, 4] {
+        let receivers: Vec<_> = (0..subscribers)
+            .map(|k| {
+                let node = Bus::join(&run_id, &format!("bench-models-{subscribers}-{k}")).unwrap();
+                let rx = node.model_receiver().unwrap();
+                nodes.push(node);
+                rx
+            })
+            .collect();
+        let mut connected = vec![false; subscribers];
+        while !connected.iter().all(|&c| c) {
             models.send(&blob).unwrap();
-            let mut got = 0;
-            while got == 0 {
-                got = mrx
-                    .drain(|bytes, _| assert_eq!(bytes.len(), 10 << 20))
-                    .unwrap();
+            for (rx, c) in receivers.iter().zip(&mut connected) {
+                rx.update_connections();
+                *c |= rx.drain(|_, _| {}).unwrap() > 0;
             }
-        })
-    });
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        receivers.iter().for_each(|rx| {
+            rx.drain(|_, _| {}).unwrap();
+        });
+        let plural = if subscribers == 1 { "" } else { "s" };
+        g.bench_function(
+            format!("model_10MB_to_{subscribers}_subscriber{plural}"),
+            |b| {
+                b.iter(|| {
+                    models.send(&blob).unwrap();
+                    for rx in &receivers {
+                        let mut got = 0;
+                        while got == 0 {
+                            got = rx
+                                .drain(|bytes, _| assert_eq!(bytes.len(), 10 << 20))
+                                .unwrap();
+                        }
+                    }
+                })
+            },
+        );
+    }
     g.finish();
-    drop((tx, rx, models, mrx, sampler, _services, learner));
+    drop((tx, rx, models, nodes, sampler, _services, learner));
     ipc::remove_run_files(&run_id);
 }
 
