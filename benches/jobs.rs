@@ -64,22 +64,26 @@ fn jobs(c: &mut Criterion) {
             "--refit-every",
             "100000000",
         ];
-        g.bench_function(format!("sampling_40k_tuples_{samplers}_samplers"), |b| {
-            b.iter_custom(|iters| {
-                (0..iters)
-                    .map(|_| {
-                        let summary = run_job(&args, &dir);
-                        let slowest = summary["samplers"]
-                            .as_array()
-                            .expect("samplers in the summary")
-                            .iter()
-                            .map(|s| s["seconds"].as_f64().expect("a sampler's seconds"))
-                            .fold(0.0, f64::max);
-                        Duration::from_secs_f64(slowest)
-                    })
-                    .sum()
-            })
-        });
+        let plural = if samplers == "1" { "" } else { "s" };
+        g.bench_function(
+            format!("sampling_40k_tuples_{samplers}_sampler{plural}"),
+            |b| {
+                b.iter_custom(|iters| {
+                    (0..iters)
+                        .map(|_| {
+                            let summary = run_job(&args, &dir);
+                            let slowest = summary["samplers"]
+                                .as_array()
+                                .expect("samplers in the summary")
+                                .iter()
+                                .map(|s| s["seconds"].as_f64().expect("a sampler's seconds"))
+                                .fold(0.0, f64::max);
+                            Duration::from_secs_f64(slowest)
+                        })
+                        .sum()
+                })
+            },
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
     g.finish();
