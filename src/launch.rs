@@ -26,6 +26,9 @@ use std::time::{Duration, Instant};
 
 /// Longest wait for the learner's last refit and the evaluator's last score.
 const FINISH_TIMEOUT: Duration = Duration::from_secs(900);
+/// How long a resumed run waits for the processes of the interrupted one to end: they are
+/// told when their launcher dies and end within a meta-step.
+const RUN_END_PATIENCE: Duration = Duration::from_secs(60);
 
 /// `metastep run`.
 #[derive(Debug, Clone, Args)]
@@ -263,6 +266,22 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
                     run.root().display(),
                     launcher.unwrap_or(0)
                 );
+            }
+            // Its children are told when it dies, but a sampler may be inside a meta-step:
+            // removing the run's shared memory under it would let its exit remove ours.
+            let live = ipc::live_nodes(run.run_id());
+            if !live.is_empty() {
+                eprintln!(
+                    "metastep: waiting for the processes of the interrupted run to end ({})",
+                    live.join(", ")
+                );
+                ipc::wait_for_run_to_end(run.run_id(), RUN_END_PATIENCE).map_err(|live| {
+                    anyhow::anyhow!(
+                        "processes of the interrupted run are still running ({}); stop them, \
+                         or wait for them to end, and resume again",
+                        live.join(", ")
+                    )
+                })?;
             }
             // Nothing of the run is alive: what its processes left in shared memory goes.
             ipc::remove_run_files(run.run_id());

@@ -373,6 +373,35 @@ fn a_run_whose_launcher_was_killed_resumes() {
 }
 
 #[test]
+fn a_resume_waits_for_the_interrupted_runs_processes_to_end() {
+    let (mut launch, run) = start_heavy("resume-wait", "[run]\nrefit_every = 100000", 3000);
+    flowing(&run);
+    // A sampler that cannot end yet: stopped, it keeps its node (and the run's shared
+    // memory) alive after the launcher is killed. (The launch guard's group kill reaps it if
+    // this test fails.)
+    let sampler = wait_until("a sampler's pid", || pid_of("sampler", &run));
+    signal(sampler, libc::SIGSTOP);
+    signal(launch.pid(), libc::SIGKILL);
+    launch.wait();
+    let base = scratch("resume-wait-again");
+    let mut resumed = Launch::start(&base, &["--resume", run.root().to_str().unwrap()]);
+    wait_until("the resume to wait for the sampler", || {
+        resumed
+            .log()
+            .contains("waiting for the processes of the interrupted run to end")
+            .then_some(())
+    });
+    // Let it go: it handles the SIGTERM it was sent when its launcher died, and ends.
+    signal(sampler, libc::SIGCONT);
+    let status = resumed.wait();
+    assert!(status.success(), "{}", resumed.log());
+    let s = summary(&run);
+    assert_per_sampler_accounting(&s);
+    assert!(s.evaluator.finished);
+    assert_no_leftovers(&run);
+}
+
+#[test]
 fn corrupt_files_and_bad_config_are_errors_that_name_them() {
     use metastep_common::config::Config;
     use metastep_common::env::EnvKind;

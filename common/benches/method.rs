@@ -4,7 +4,7 @@
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
 use metastep_common::config::{FqiConfig, MetaReward};
-use metastep_common::env::{CartPole, Env};
+use metastep_common::env::{self, CartPole, Env, EnvKind, EnvParams};
 use metastep_common::fqi::{FqiModel, PieceScratch};
 use metastep_common::matrix::Matrix;
 use metastep_common::rng::{derive, Rng};
@@ -128,6 +128,12 @@ fn envs(c: &mut Criterion) {
             black_box(env.state())
         })
     });
+    for kind in [EnvKind::Nav2d, EnvKind::Minigolf] {
+        let mut env = kind.make(&EnvParams::default());
+        g.bench_function(format!("{}_1M_steps_random_actions", kind.name()), |b| {
+            b.iter(|| black_box(env::random_steps(&mut *env, steps, &mut derive(0, &[]))))
+        });
+    }
     g.finish();
 }
 

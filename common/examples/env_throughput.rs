@@ -8,9 +8,9 @@
 //! line, timed inside the process.
 
 use clap::Parser;
-use metastep_common::env::{cartpole, ActionSpace, CartPole, Env, EnvKind, EnvParams};
+use metastep_common::env::{self, cartpole, CartPole, Env, EnvKind, EnvParams};
 use metastep_common::rng::{self, Rng};
-use rand::{Rng as _, RngCore};
+use rand::RngCore;
 use std::time::Instant;
 
 #[derive(Parser)]
@@ -53,42 +53,13 @@ fn cartpole(steps: u64, rng: &mut Rng) -> (u64, u64) {
 }
 
 /// Any environment through the `Env` trait object.
-fn generic(kind: EnvKind, steps: u64, rng: &mut Rng) -> (u64, u64) {
-    let mut env = kind.make(&EnvParams::default());
-    let space = env.context_space();
-    let dim = match env.action_space() {
-        ActionSpace::Continuous { dim } => dim,
-        ActionSpace::Discrete { .. } => 1,
-    };
-    let mut action = vec![0.0; dim];
-    env.reset(&space.sample(rng), rng);
-    let (mut t, mut episodes, mut checksum) = (0usize, 0u64, 0u64);
-    for _ in 0..steps {
-        for a in action.iter_mut() {
-            *a = match env.action_space() {
-                ActionSpace::Continuous { .. } => rng.random_range(-1.0..1.0) * 10.0,
-                ActionSpace::Discrete { n } => rng.random_range(0..n) as f64,
-            };
-        }
-        let tr = env.step(&action, rng);
-        t += 1;
-        if tr.done || t == env.horizon() {
-            checksum = checksum.wrapping_add(t as u64);
-            env.reset(&space.sample(rng), rng);
-            t = 0;
-            episodes += 1;
-        }
-    }
-    (episodes, checksum)
-}
-
 fn main() {
     let args = Args::parse();
     let mut rng = rng::derive(args.seed, &[]);
     let start = Instant::now();
     let (episodes, checksum) = match args.env {
         EnvKind::Cartpole => cartpole(args.steps, &mut rng),
-        kind => generic(kind, args.steps, &mut rng),
+        kind => env::random_steps(&mut *kind.make(&EnvParams::default()), args.steps, &mut rng),
     };
     let seconds = start.elapsed().as_secs_f64();
     println!(

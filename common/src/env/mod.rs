@@ -148,6 +148,39 @@ impl FromStr for EnvKind {
     }
 }
 
+/// Steps `env` `steps` times with uniformly random actions (each continuous component in
+/// [−10, 10], a discrete index uniform), resetting on termination or at the horizon with a
+/// fresh context: the workload of the stepping benchmarks. Returns the number of episodes
+/// that ended and the sum of their lengths (a checksum that keeps the work observable).
+pub fn random_steps(env: &mut dyn Env, steps: u64, rng: &mut Rng) -> (u64, u64) {
+    let space = env.context_space();
+    let actions = env.action_space();
+    let dim = match actions {
+        ActionSpace::Continuous { dim } => dim,
+        ActionSpace::Discrete { .. } => 1,
+    };
+    let mut action = vec![0.0; dim];
+    env.reset(&space.sample(rng), rng);
+    let (mut t, mut episodes, mut checksum) = (0usize, 0u64, 0u64);
+    for _ in 0..steps {
+        for a in action.iter_mut() {
+            *a = match actions {
+                ActionSpace::Continuous { .. } => rng.random_range(-1.0..1.0) * 10.0,
+                ActionSpace::Discrete { n } => rng.random_range(0..n) as f64,
+            };
+        }
+        let tr = env.step(&action, rng);
+        t += 1;
+        if tr.done || t == env.horizon() {
+            checksum = checksum.wrapping_add(t as u64);
+            env.reset(&space.sample(rng), rng);
+            t = 0;
+            episodes += 1;
+        }
+    }
+    (episodes, checksum)
+}
+
 /// Environment parameters that are not part of the context.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
