@@ -2,6 +2,7 @@
 //! and always reaped — on success, on error, and when the launcher unwinds.
 
 use anyhow::Context;
+use metastep_common::run::RunDir;
 use std::os::unix::process::CommandExt;
 use std::path::Path;
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -104,6 +105,47 @@ pub fn describe(status: ExitStatus) -> String {
         (None, Some(s)) => format!("killed by signal {s}"),
         _ => "ended".into(),
     }
+}
+
+/// Waits up to `timeout` until none of the processes `run` has recorded (its learner,
+/// evaluator and samplers) is alive, saying so once if it has to wait; fails naming those
+/// still alive at the deadline. A recorded pid counts only while its command line is still
+/// `metastep <role> …`, so a reused pid does not hold the run up.
+pub fn wait_for_run_processes(run: &RunDir, timeout: Duration) -> anyhow::Result<()> {
+    let deadline = Instant::now() + timeout;
+    let mut said = false;
+    loop {
+        let live: Vec<String> = run
+            .recorded_pids()?
+            .into_iter()
+            .filter(|(role, pid)| alive(*pid) && runs_as(*pid, role))
+            .map(|(role, pid)| format!("{role} {pid}"))
+            .collect();
+        if live.is_empty() {
+            return Ok(());
+        }
+        if Instant::now() >= deadline {
+            anyhow::bail!(
+                "processes of the interrupted run are still running ({}); stop them, or wait \
+                 for them to end, and resume again",
+                live.join(", ")
+            );
+        }
+        if !said {
+            eprintln!(
+                "metastep: waiting for the processes of the interrupted run to end ({})",
+                live.join(", ")
+            );
+            said = true;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// Whether process `pid` runs `metastep <role> …`.
+fn runs_as(pid: u32, role: &str) -> bool {
+    std::fs::read(format!("/proc/{pid}/cmdline"))
+        .is_ok_and(|cmd| cmd.split(|&b| b == 0).nth(1) == Some(role.as_bytes()))
 }
 
 /// Whether process `pid` is alive (not a zombie), for samplers another launcher started.

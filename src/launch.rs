@@ -26,9 +26,6 @@ use std::time::{Duration, Instant};
 
 /// Longest wait for the learner's last refit and the evaluator's last score.
 const FINISH_TIMEOUT: Duration = Duration::from_secs(900);
-/// How long a resumed run waits for the processes of the interrupted one to end: they are
-/// told when their launcher dies and end within a meta-step.
-const RUN_END_PATIENCE: Duration = Duration::from_secs(60);
 
 /// `metastep run`.
 #[derive(Debug, Clone, Args)]
@@ -268,21 +265,12 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
                 );
             }
             // Its children are told when it dies, but a sampler may be inside a meta-step:
-            // removing the run's shared memory under it would let its exit remove ours.
-            let live = ipc::live_nodes(run.run_id());
-            if !live.is_empty() {
-                eprintln!(
-                    "metastep: waiting for the processes of the interrupted run to end ({})",
-                    live.join(", ")
-                );
-                ipc::wait_for_run_to_end(run.run_id(), RUN_END_PATIENCE).map_err(|live| {
-                    anyhow::anyhow!(
-                        "processes of the interrupted run are still running ({}); stop them, \
-                         or wait for them to end, and resume again",
-                        live.join(", ")
-                    )
-                })?;
-            }
+            // removing the run's shared memory under it would let its exit remove the
+            // services this launcher is about to create.
+            // Children end within a meta-step; an attached sampler gives up once the learner
+            // has been silent for `run.ack_timeout_s`.
+            let patience = Duration::from_secs_f64(config.run.ack_timeout_s + 30.0);
+            children::wait_for_run_processes(&run, patience)?;
             // Nothing of the run is alive: what its processes left in shared memory goes.
             ipc::remove_run_files(run.run_id());
             let _ = std::fs::remove_file(run.root().join("finishing"));
@@ -524,11 +512,13 @@ struct Supervised {
 
 impl Supervised {
     fn spawn(run: &RunDir, role: &'static str) -> anyhow::Result<Proc> {
-        Proc::spawn(
+        let p = Proc::spawn(
             role,
             &[os(role), os("--run"), run.root().as_os_str()],
             &run.log_path(role),
-        )
+        )?;
+        run.record_pid(role, p.pid())?;
+        Ok(p)
     }
 
     fn start(run: &RunDir, role: &'static str) -> anyhow::Result<Self> {

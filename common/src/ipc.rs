@@ -26,7 +26,6 @@
 //! connected to it, and a full subscriber buffer discards (never blocks) here, so that no
 //! sampler can hang on a dead learner.
 
-use iceoryx2::node::NodeView;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
@@ -229,58 +228,8 @@ pub fn unregister_run(run_id: &str) {
     let _ = std::fs::remove_file(registry_dir().join(run_id));
 }
 
-/// The iceoryx2 configuration of run `run_id`: built-in defaults, never a config file found
-/// in the working directory, and the run's own prefix.
-fn run_config(run_id: &str) -> Result<Config, IpcError> {
-    let mut config = Config::default();
-    config.global.prefix = ipc_try!(
-        FileName::new(prefix(run_id).as_bytes()),
-        "run id as a file prefix"
-    );
-    Ok(config)
-}
-
-/// The names of the nodes of run `run_id` whose processes are alive.
-pub fn live_nodes(run_id: &str) -> Vec<String> {
-    let Ok(config) = run_config(run_id) else {
-        return Vec::new();
-    };
-    let mut names = Vec::new();
-    let _ = Node::<Svc>::list(&config, |state| {
-        if let NodeState::Alive(view) = state {
-            names.push(
-                view.details()
-                    .as_ref()
-                    .map_or_else(|| "unnamed".to_string(), |d| d.name().to_string()),
-            );
-        }
-        CallbackProgression::Continue
-    });
-    names
-}
-
-/// Waits up to `timeout` until no process of run `run_id` is alive, and returns the names of
-/// those still alive at the deadline. A killed launcher's children end on their own (they are
-/// told when it dies), but a sampler may be in the middle of a meta-step: the run's shared
-/// memory must not be removed and created again under them, or their clean exit removes the
-/// new run's services.
-pub fn wait_for_run_to_end(run_id: &str, timeout: Duration) -> Result<(), Vec<String>> {
-    let deadline = std::time::Instant::now() + timeout;
-    loop {
-        let live = live_nodes(run_id);
-        if live.is_empty() {
-            return Ok(());
-        }
-        if std::time::Instant::now() >= deadline {
-            return Err(live);
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
-
-/// Removes the shared-memory files of every registered run whose launcher is dead and none of
-/// whose processes is still alive (they die with it, a moment later; a later launcher reaps
-/// what is left then), and their registrations; returns the run ids cleaned.
+/// Removes the shared-memory files of every registered run whose launcher is dead (its
+/// processes die with it), and their registrations; returns the run ids cleaned.
 pub fn reap_dead_runs() -> Vec<String> {
     let Ok(entries) = std::fs::read_dir(registry_dir()) else {
         return Vec::new();
@@ -293,7 +242,7 @@ pub fn reap_dead_runs() -> Vec<String> {
             .and_then(|t| t.trim().parse().ok());
         // SAFETY: kill with signal 0 only asks whether the process exists.
         let alive = pid.is_some_and(|p| unsafe { libc::kill(p, 0) } == 0);
-        if !alive && live_nodes(&run_id).is_empty() {
+        if !alive {
             remove_run_files(&run_id);
             let _ = std::fs::remove_file(e.path());
             reaped.push(run_id);
@@ -312,10 +261,16 @@ impl Bus {
     /// Joins run `run_id` as a node named `name`. Dead nodes of the run are cleaned on the
     /// way in (iceoryx2 does it on node creation).
     pub fn join(run_id: &str, name: &str) -> Result<Bus, IpcError> {
+        // Built-in defaults, never a config file found in the working directory.
+        let mut config = Config::default();
+        config.global.prefix = ipc_try!(
+            FileName::new(prefix(run_id).as_bytes()),
+            "run id as a file prefix"
+        );
         let node = ipc_try!(
             NodeBuilder::new()
                 .name(&ipc_try!(NodeName::new(name), "node name"))
-                .config(&run_config(run_id)?)
+                .config(&config)
                 .create::<Svc>(),
             "create node"
         );

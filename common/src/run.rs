@@ -174,6 +174,31 @@ impl RunDir {
         )
     }
 
+    /// Records the process id of the run's learner or evaluator (`role`), so that a resumed
+    /// run can wait for an interrupted one's processes to end.
+    pub fn record_pid(&self, role: &str, pid: u32) -> Result<()> {
+        write_atomic(
+            &self.root.join(format!("{role}.pid")),
+            pid.to_string().as_bytes(),
+        )
+    }
+
+    /// Every process the run has recorded, `(role, pid)`: the learner, the evaluator and
+    /// each claimed sampler (`sampler`), alive or not.
+    pub fn recorded_pids(&self) -> Result<Vec<(String, u32)>> {
+        let mut out: Vec<(String, u32)> = ["learner", "evaluator"]
+            .into_iter()
+            .filter_map(|role| {
+                let text = std::fs::read_to_string(self.root.join(format!("{role}.pid"))).ok()?;
+                Some((role.to_string(), text.trim().parse().ok()?))
+            })
+            .collect();
+        for (_, pid) in self.claimed_samplers()? {
+            out.extend(pid.map(|p| ("sampler".to_string(), p)));
+        }
+        Ok(out)
+    }
+
     /// Every claimed sampler id with its process id (if recorded yet).
     pub fn claimed_samplers(&self) -> Result<Vec<(u32, Option<u32>)>> {
         let dir = self.root.join("samplers");
