@@ -243,12 +243,22 @@ fn a_model_reaches_the_evaluator_and_the_samplers_with_the_same_version() {
     // The version the sampler holds is a published one, as the file says.
     let blob = wire::decode_model(&std::fs::read(run.model_path(v)).unwrap()).unwrap();
     assert_eq!(blob.version, v);
-    // The sampler chose steps with it: tuples record that version.
+    // The sampler chose steps with the models it received: its tuples record published
+    // versions, none newer than the last it holds. (That last one may have arrived after
+    // its final meta-step, so it need not appear in a tuple.)
     let logged = read_tuple_log(&run.tuple_log()).unwrap();
-    assert!(logged
+    let used = logged
         .tuples
         .iter()
-        .any(|t| t.provenance.model_version == Some(v)));
+        .filter_map(|t| t.provenance.model_version)
+        .max()
+        .expect("some tuples were chosen with a model");
+    assert!(
+        used <= v,
+        "a tuple names version {used}, the sampler's last is {v}"
+    );
+    let blob = wire::decode_model(&std::fs::read(run.model_path(used)).unwrap()).unwrap();
+    assert_eq!(blob.version, used);
     assert!(logged
         .tuples
         .iter()
