@@ -198,8 +198,12 @@ impl FqiModel {
 
     /// The greedy choice of iteration `iteration` (0-based) at meta state `x`.
     pub fn greedy(&self, iteration: usize, x: &[f64]) -> GreedyChoice {
-        let mut s = PieceScratch::default();
-        self.exact()[iteration].max(x, &mut s)
+        thread_local! {
+            // The sweep's buffers span every segment of the model (~10 k for 2 × 100
+            // trees): kept per thread, not allocated and zeroed at each meta-step.
+            static SCRATCH: std::cell::RefCell<PieceScratch> = Default::default();
+        }
+        SCRATCH.with_borrow_mut(|s| self.exact()[iteration].max(x, s))
     }
 
     /// max_h Q(x, h) of the last iteration for every row of `x` (rows in parallel).

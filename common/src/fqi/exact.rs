@@ -67,6 +67,13 @@ impl PieceScratch {
             self.touched.resize(slots.div_ceil(64), 0);
         }
     }
+
+    /// Adds `change` to ensemble `e`'s tree sum from segment `a` on.
+    #[inline]
+    fn add(&mut self, a: u32, e: usize, change: f64) {
+        self.diff[a as usize][e] += change;
+        self.touched[a as usize / 64] |= 1 << (a % 64);
+    }
 }
 
 /// States walked together, tree by tree (see [`ExactMax::max_many`]).
@@ -131,8 +138,7 @@ impl ExactMax {
             .iter()
             .map(|changes| {
                 for &(a, e, d) in changes {
-                    p.diff[a as usize][e as usize] += d;
-                    p.touched[a as usize / 64] |= 1 << (a % 64);
+                    p.add(a, e as usize, d);
                 }
                 self.argmax(p, |q, s, piece| q.sweep_changes(s, piece))
             })
@@ -146,7 +152,7 @@ impl ExactMax {
                 }
             }
         }
-        let n = self.ensembles.each_ref().map(|e| e.roots.len() as f64);
+        let n = self.tree_counts();
         choices
             .iter()
             .zip(&sums)
@@ -273,10 +279,7 @@ impl ExactMax {
                     1,
                     last,
                     &mut prev,
-                    &mut |a, d| {
-                        s.diff[a as usize][e] += d;
-                        s.touched[a as usize / 64] |= 1 << (a % 64);
-                    },
+                    &mut |a, d| s.add(a, e, d),
                 );
             }
         }
@@ -287,10 +290,7 @@ impl ExactMax {
     /// says.
     fn sweep_changes(&self, s: &mut PieceScratch, mut piece: impl FnMut(f64, f64, f64, u32)) {
         let last = self.bounds.len() as u32 - 1;
-        let n = [
-            self.ensembles[0].roots.len() as f64,
-            self.ensembles[1].roots.len() as f64,
-        ];
+        let n = self.tree_counts();
         let mut sums = [0.0f64; 2];
         let mut open: Option<(u32, f64)> = None;
         for w in 0..s.touched.len() {
@@ -315,6 +315,11 @@ impl ExactMax {
             value,
             start,
         );
+    }
+
+    /// The number of trees of each ensemble, the divisor of its tree sum.
+    fn tree_counts(&self) -> [f64; 2] {
+        self.ensembles.each_ref().map(|e| e.roots.len() as f64)
     }
 
     /// Q(x, h) for the h of `segment`, summed in tree order like [`ExtraTrees::predict`].
