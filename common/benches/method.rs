@@ -4,13 +4,13 @@
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
 use metastep_common::config::{FqiConfig, MetaReward};
-use metastep_common::env::{self, CartPole, Env, EnvKind, EnvParams};
+use metastep_common::env::{self, cartpole, EnvKind, EnvParams};
 use metastep_common::fqi::{FqiModel, PieceScratch};
 use metastep_common::matrix::Matrix;
 use metastep_common::rng::{derive, Rng};
 use metastep_common::trees::{ExtraTrees, ExtraTreesParams, MinSamplesSplit};
 use metastep_common::tuple::{Dataset, MetaTuple, Provenance};
-use rand::{Rng as _, RngCore};
+use rand::Rng as _;
 use rand_distr::{Distribution, StandardNormal};
 use smartcore::ensemble::extra_trees_regressor::{
     ExtraTreesRegressor as SmartcoreExtraTrees, ExtraTreesRegressorParameters,
@@ -107,26 +107,7 @@ fn envs(c: &mut Criterion) {
     let steps = 1_000_000u64;
     g.throughput(Throughput::Elements(steps));
     g.bench_function("cartpole_1M_steps_random_actions", |b| {
-        b.iter(|| {
-            let mut rng = derive(0, &[]);
-            let mut env = CartPole::new();
-            let space = env.context_space();
-            env.reset(&space.sample(&mut rng), &mut rng);
-            let (mut t, mut bits) = (0, 0u64);
-            for k in 0..steps {
-                if k % 64 == 0 {
-                    bits = rng.next_u64();
-                }
-                let tr = env.push(bits & 1 == 1);
-                bits >>= 1;
-                t += 1;
-                if tr.done || t == 100 {
-                    env.reset(&space.sample(&mut rng), &mut rng);
-                    t = 0;
-                }
-            }
-            black_box(env.state())
-        })
+        b.iter(|| black_box(cartpole::random_pushes(steps, &mut derive(0, &[]))))
     });
     for kind in [EnvKind::Nav2d, EnvKind::Minigolf] {
         let mut env = kind.make(&EnvParams::default());

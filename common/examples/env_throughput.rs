@@ -8,9 +8,8 @@
 //! line, timed inside the process.
 
 use clap::Parser;
-use metastep_common::env::{self, cartpole, CartPole, Env, EnvKind, EnvParams};
-use metastep_common::rng::{self, Rng};
-use rand::RngCore;
+use metastep_common::env::{self, cartpole, EnvKind, EnvParams};
+use metastep_common::rng;
 use std::time::Instant;
 
 #[derive(Parser)]
@@ -26,39 +25,12 @@ struct Args {
     seed: u64,
 }
 
-/// CartPole through its concrete type, drawing 64 actions per random word.
-fn cartpole(steps: u64, rng: &mut Rng) -> (u64, u64) {
-    let mut env = CartPole::new();
-    let space = env.context_space();
-    env.reset(&space.sample(rng), rng);
-    let (mut t, mut episodes, mut bits, mut left) = (0usize, 0u64, 0u64, 0u32);
-    let mut checksum = 0u64;
-    for _ in 0..steps {
-        if left == 0 {
-            bits = rng.next_u64();
-            left = 64;
-        }
-        let tr = env.push(bits & 1 == 1);
-        bits >>= 1;
-        left -= 1;
-        t += 1;
-        if tr.done || t == cartpole::HORIZON {
-            checksum = checksum.wrapping_add(t as u64);
-            env.reset(&space.sample(rng), rng);
-            t = 0;
-            episodes += 1;
-        }
-    }
-    (episodes, checksum)
-}
-
-/// Any environment through the `Env` trait object.
 fn main() {
     let args = Args::parse();
     let mut rng = rng::derive(args.seed, &[]);
     let start = Instant::now();
     let (episodes, checksum) = match args.env {
-        EnvKind::Cartpole => cartpole(args.steps, &mut rng),
+        EnvKind::Cartpole => cartpole::random_pushes(args.steps, &mut rng),
         kind => env::random_steps(&mut *kind.make(&EnvParams::default()), args.steps, &mut rng),
     };
     let seconds = start.elapsed().as_secs_f64();

@@ -98,6 +98,35 @@ impl CartPole {
     }
 }
 
+/// Steps a fresh CartPole `steps` times with uniformly random pushes (64 drawn per random
+/// word), resetting on failure or at the horizon with a fresh context: the stepping
+/// benchmarks' workload, through the concrete type rather than the [`Env`] trait object.
+/// Returns the number of episodes that ended and the sum of their lengths.
+pub fn random_pushes(steps: u64, rng: &mut Rng) -> (u64, u64) {
+    use rand::RngCore;
+    let mut env = CartPole::new();
+    let space = env.context_space();
+    env.reset(&space.sample(rng), rng);
+    let (mut t, mut episodes, mut checksum, mut bits, mut left) = (0usize, 0u64, 0u64, 0u64, 0u32);
+    for _ in 0..steps {
+        if left == 0 {
+            bits = rng.next_u64();
+            left = 64;
+        }
+        let tr = env.push(bits & 1 == 1);
+        bits >>= 1;
+        left -= 1;
+        t += 1;
+        if tr.done || t == HORIZON {
+            checksum = checksum.wrapping_add(t as u64);
+            env.reset(&space.sample(rng), rng);
+            t = 0;
+            episodes += 1;
+        }
+    }
+    (episodes, checksum)
+}
+
 impl Env for CartPole {
     fn obs_dim(&self) -> usize {
         4
