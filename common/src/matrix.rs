@@ -57,6 +57,11 @@ impl Matrix {
         &self.data[i * self.cols..(i + 1) * self.cols]
     }
 
+    /// Rows `range`, one after the other in one slice.
+    pub fn row_block(&self, range: std::ops::Range<usize>) -> &[f64] {
+        &self.data[range.start * self.cols..range.end * self.cols]
+    }
+
     /// The rows, in order.
     pub fn iter_rows(&self) -> impl Iterator<Item = &[f64]> {
         self.data.chunks_exact(self.cols.max(1)).take(self.rows)

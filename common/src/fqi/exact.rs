@@ -11,6 +11,10 @@
 //! into a difference array over segments. A sweep over the touched segments in order (found
 //! through a bitmap) yields the pieces of Q(x, ·): no per-state sort, no allocation, and the
 //! cost of a state is the nodes its walks visit plus one word per 64 segments.
+//!
+//! A tree is walked by a block of states at once: each node splits the list of states that
+//! reach it, without a branch per state. A walk of one state at a time would branch on every
+//! split it meets, and about half of those branches go the way the processor did not guess.
 
 use super::{clip, DoubleQ, GreedyChoice};
 use crate::matrix::Matrix;
@@ -51,16 +55,26 @@ pub struct ExactMax {
     ensembles: [FlatEnsemble; 2],
 }
 
-/// Reusable buffers of [`ExactMax::max`]: one per thread.
+/// Reusable buffers of [`ExactMax`]'s maxima: one per thread.
 #[derive(Debug, Default)]
 pub struct PieceScratch {
+    /// The lists of visits of a block walk (see [`walk`]).
+    arena: Vec<Visit>,
+    /// Per state of the block walked last, the leaves its walks reached, tree after tree.
+    reached: Vec<Vec<Reached>>,
+    changes: Changes,
+}
+
+/// The changes of both ensembles' tree sums over the segments, for one state's sweep.
+#[derive(Debug, Default)]
+struct Changes {
     /// Per segment start, the change of each ensemble's tree sum there.
     diff: Vec<[f64; 2]>,
     /// Segment starts with a change.
     touched: Vec<u64>,
 }
 
-impl PieceScratch {
+impl Changes {
     fn reserve(&mut self, slots: usize) {
         if self.diff.len() < slots {
             self.diff.resize(slots, [0.0; 2]);
@@ -79,88 +93,44 @@ impl PieceScratch {
 /// States walked together, tree by tree (see [`ExactMax::max_many`]).
 const BLOCK: usize = 128;
 
-/// Reusable buffers of [`ExactMax::max_many`]: one per thread.
-#[derive(Debug, Default)]
-struct BlockScratch {
-    /// Per state of the block, its walks' changes `(segment, ensemble, change)` in tree order.
-    changes: Vec<Vec<(u32, u32, f64)>>,
-    pieces: PieceScratch,
+/// A leaf that a state's walk reached: the first segment it covers, its ensemble and value.
+/// Every walk reaches its first leaf at segment 1 and no other there, so in a state's list a
+/// new tree begins exactly where `a == 1`.
+#[derive(Debug, Clone, Copy)]
+struct Reached {
+    a: u32,
+    e: u32,
+    value: f64,
+}
+
+/// A state of the block reaching a node for the segments `a..=b`.
+#[derive(Debug, Clone, Copy, Default)]
+struct Visit {
+    state: u32,
+    a: u32,
+    b: u32,
 }
 
 impl ExactMax {
-    /// [`ExactMax::max`] for every row of `x`, rows in parallel, with the same results.
+    /// [`ExactMax::max`] for every row of `x`, blocks of rows in parallel, with the same
+    /// results.
     ///
-    /// States are taken in blocks and each tree walks the whole block before the next tree:
-    /// a tree's nodes stay in the first-level cache and the walks of different states are
-    /// independent work for the processor, where one state's walks through all trees each
-    /// find their tree in a colder cache.
+    /// Each tree walks a whole block of states before the next tree: its nodes stay in the
+    /// first-level cache and its splits partition the block's list without a branch per
+    /// state.
     pub fn max_many(&self, x: &Matrix) -> Vec<GreedyChoice> {
         let starts: Vec<usize> = (0..x.rows()).step_by(BLOCK).collect();
         let blocks: Vec<Vec<GreedyChoice>> = starts
             .into_par_iter()
-            .map_init(BlockScratch::default, |s, start| {
+            .map_init(PieceScratch::default, |s, start| {
                 let end = (start + BLOCK).min(x.rows());
-                self.max_block(x, start..end, s)
+                self.walk_block(x.row_block(start..end), end - start, s);
+                (0..end - start)
+                    .map(|state| self.choose(state, s))
+                    .collect()
             })
             .collect();
         blocks.concat()
-    }
-
-    fn max_block(
-        &self,
-        x: &Matrix,
-        rows: std::ops::Range<usize>,
-        s: &mut BlockScratch,
-    ) -> Vec<GreedyChoice> {
-        let last = self.bounds.len() as u32 - 1;
-        s.changes.resize_with(rows.len(), Vec::new);
-        s.changes.iter_mut().for_each(Vec::clear);
-        for (e, ens) in self.ensembles.iter().enumerate() {
-            for &root in &ens.roots {
-                for (r, changes) in rows.clone().zip(s.changes.iter_mut()) {
-                    let mut prev = 0.0;
-                    walk(
-                        &ens.nodes,
-                        root as usize,
-                        x.row(r),
-                        1,
-                        last,
-                        &mut prev,
-                        &mut |a, d| changes.push((a, e as u32, d)),
-                    );
-                }
-            }
-        }
-        let p = &mut s.pieces;
-        p.reserve(last as usize + 1);
-        let choices: Vec<(f64, u32)> = s
-            .changes
-            .iter()
-            .map(|changes| {
-                for &(a, e, d) in changes {
-                    p.add(a, e as usize, d);
-                }
-                self.argmax(p, |q, s, piece| q.sweep_changes(s, piece))
-            })
-            .collect();
-        // The values at h*, also tree by tree, each state's sum in tree order.
-        let mut sums = vec![[0.0f64; 2]; choices.len()];
-        for (e, ens) in self.ensembles.iter().enumerate() {
-            for &root in &ens.roots {
-                for ((r, &(_, segment)), sum) in rows.clone().zip(&choices).zip(&mut sums) {
-                    sum[e] += leaf_value(&ens.nodes, root, x.row(r), segment);
-                }
-            }
-        }
-        let n = self.tree_counts();
-        choices
-            .iter()
-            .zip(&sums)
-            .map(|(&(h, _), sum)| GreedyChoice {
-                h,
-                value: clip(self.lambda, sum[0] / n[0], sum[1] / n[1]),
-            })
-            .collect()
     }
 
     /// Compiles `q` for maxima over `[lo, hi]` with clipping weight `lambda`.
@@ -231,74 +201,91 @@ impl ExactMax {
     /// that the trees placed at random thresholds. The value is summed in tree order at h*'s
     /// leaves, as [`DoubleQ::q`] sums it, so it is exactly Q(x, h*).
     pub fn max(&self, x: &[f64], s: &mut PieceScratch) -> GreedyChoice {
-        let (h, segment) = self.argmax(s, |q, s, piece| q.sweep(x, s, piece));
-        GreedyChoice {
-            h,
-            value: self.value_at(x, segment),
-        }
-    }
-
-    /// h* and the first segment of its piece, over the pieces that `sweep` yields, by the
-    /// tie rule of [`ExactMax::max`].
-    fn argmax(
-        &self,
-        s: &mut PieceScratch,
-        sweep: impl FnOnce(&Self, &mut PieceScratch, &mut dyn FnMut(f64, f64, f64, u32)),
-    ) -> (f64, u32) {
-        let mut best = (f64::NEG_INFINITY, 0.0, 0.0, 1);
-        sweep(self, s, &mut |left, right, value, segment| {
-            if value > best.0 {
-                best = (value, left, right, segment);
-            }
-        });
-        let (_, left, right, segment) = best;
-        (0.5 * (left + right), segment)
+        self.walk_block(x, 1, s);
+        self.choose(0, s)
     }
 
     /// Q(x, ·) over `[lo, hi]` as pieces `(right end, value)` in increasing h: the first
     /// piece is `[lo, b₀]`, each next one `(b_{k−1}, b_k]`, the last ends at `hi`.
     pub fn pieces(&self, x: &[f64], s: &mut PieceScratch) -> Vec<(f64, f64)> {
+        self.walk_block(x, 1, s);
         let mut out = Vec::new();
-        self.sweep(x, s, |_, right, value, _| out.push((right, value)));
+        self.sweep(0, s, |_, right, value, _| out.push((right, value)));
         out
     }
 
-    /// Walks every tree for `x`, then calls `piece(left, right, value, first segment)` for
-    /// each piece of Q(x, ·) in increasing h. Pieces split wherever some tree changes leaf,
-    /// even to an equal value.
-    fn sweep(&self, x: &[f64], s: &mut PieceScratch, piece: impl FnMut(f64, f64, f64, u32)) {
+    /// Walks every tree, tree after tree, for the `states` rows of `xs` (row-major), leaving
+    /// in `s.reached` each state's leaves.
+    fn walk_block(&self, xs: &[f64], states: usize, s: &mut PieceScratch) {
+        let cols = xs.len() / states;
         let last = self.bounds.len() as u32 - 1; // K + 1, the last segment
-        s.reserve(last as usize + 1); // segment starts 1..=K+1
+        if s.reached.len() < states {
+            s.reached.resize_with(states, Vec::new);
+        }
+        s.reached[..states].iter_mut().for_each(Vec::clear);
         for (e, ens) in self.ensembles.iter().enumerate() {
             for &root in &ens.roots {
-                let mut prev = 0.0;
+                let arena = &mut s.arena;
+                arena.clear();
+                arena.extend((0..states as u32).map(|state| Visit {
+                    state,
+                    a: 1,
+                    b: last,
+                }));
                 walk(
                     &ens.nodes,
                     root as usize,
-                    x,
-                    1,
-                    last,
-                    &mut prev,
-                    &mut |a, d| s.add(a, e, d),
+                    xs,
+                    cols,
+                    e as u32,
+                    arena,
+                    (0, states),
+                    &mut s.reached,
                 );
             }
         }
-        self.sweep_changes(s, piece);
     }
 
-    /// Sweeps the changes in `s` (and clears them), calling `piece` as [`ExactMax::sweep`]
-    /// says.
-    fn sweep_changes(&self, s: &mut PieceScratch, mut piece: impl FnMut(f64, f64, f64, u32)) {
+    /// The greedy choice of state `state` of the block walked last: h* by the tie rule of
+    /// [`ExactMax::max`] and Q(x, h*).
+    fn choose(&self, state: usize, s: &mut PieceScratch) -> GreedyChoice {
+        let mut best = (f64::NEG_INFINITY, 0.0, 0.0, 1);
+        self.sweep(state, s, |left, right, value, segment| {
+            if value > best.0 {
+                best = (value, left, right, segment);
+            }
+        });
+        let (_, left, right, segment) = best;
+        GreedyChoice {
+            h: 0.5 * (left + right),
+            value: self.value_at(&s.reached[state], segment),
+        }
+    }
+
+    /// Calls `piece(left, right, value, first segment)` for each piece of Q(x, ·) in
+    /// increasing h, x being state `state` of the block walked last. Pieces split wherever
+    /// some tree changes leaf, even to an equal value.
+    fn sweep(&self, state: usize, s: &mut PieceScratch, mut piece: impl FnMut(f64, f64, f64, u32)) {
         let last = self.bounds.len() as u32 - 1;
+        let c = &mut s.changes;
+        c.reserve(last as usize + 1); // segment starts 1..=K+1
+        let mut prev = 0.0;
+        for r in &s.reached[state] {
+            if r.a == 1 {
+                prev = 0.0; // a new tree
+            }
+            c.add(r.a, r.e as usize, r.value - prev);
+            prev = r.value;
+        }
         let n = self.tree_counts();
         let mut sums = [0.0f64; 2];
         let mut open: Option<(u32, f64)> = None;
-        for w in 0..s.touched.len() {
-            let mut word = std::mem::take(&mut s.touched[w]);
+        for w in 0..c.touched.len() {
+            let mut word = std::mem::take(&mut c.touched[w]);
             while word != 0 {
                 let j = (w * 64) as u32 + word.trailing_zeros();
                 word &= word - 1;
-                let change = std::mem::take(&mut s.diff[j as usize]);
+                let change = std::mem::take(&mut c.diff[j as usize]);
                 if let Some((start, value)) = open {
                     let b = &self.bounds;
                     piece(b[start as usize - 1], b[j as usize - 1], value, start);
@@ -322,85 +309,98 @@ impl ExactMax {
         self.ensembles.each_ref().map(|e| e.roots.len() as f64)
     }
 
-    /// Q(x, h) for the h of `segment`, summed in tree order like [`ExtraTrees::predict`].
-    fn value_at(&self, x: &[f64], segment: u32) -> f64 {
-        let mean = |ens: &FlatEnsemble| {
-            let sum = ens.roots.iter().fold(0.0, |sum, &root| {
-                sum + leaf_value(&ens.nodes, root, x, segment)
-            });
-            sum / ens.roots.len() as f64
-        };
-        clip(
-            self.lambda,
-            mean(&self.ensembles[0]),
-            mean(&self.ensembles[1]),
-        )
+    /// Q(x, h) for the h of `segment`, from the leaves x reached: per tree the last leaf that
+    /// begins at or before `segment`, summed in tree order like [`ExtraTrees::predict`].
+    fn value_at(&self, reached: &[Reached], segment: u32) -> f64 {
+        let mut sums = [0.0f64; 2];
+        let mut current: Option<&Reached> = None;
+        for r in reached {
+            if r.a == 1 {
+                if let Some(c) = current {
+                    sums[c.e as usize] += c.value;
+                }
+                current = Some(r);
+            } else if r.a <= segment {
+                current = Some(r);
+            }
+        }
+        if let Some(c) = current {
+            sums[c.e as usize] += c.value;
+        }
+        let n = self.tree_counts();
+        clip(self.lambda, sums[0] / n[0], sums[1] / n[1])
     }
 }
 
-/// The value of the leaf that `x` and the h of `segment` reach from `root`.
-fn leaf_value(nodes: &[FlatNode], root: u32, x: &[f64], segment: u32) -> f64 {
-    let mut i = root as usize;
-    loop {
-        let n = nodes[i];
-        i = match n.code {
-            LEAF => return n.value,
-            c if c >= H_SPLIT => {
-                if segment <= c - H_SPLIT {
-                    i + 1
-                } else {
-                    n.right as usize
-                }
-            }
-            f => {
-                if x[f as usize] <= n.value {
-                    i + 1
-                } else {
-                    n.right as usize
-                }
-            }
-        };
-    }
-}
-
-/// Walks the subtree at `i` over segments `a..=b`, calling `emit(first segment, change)` for
-/// each reached leaf: the change of the tree's value where the leaf's segments begin. Splits
-/// on the meta state follow `x`; a split on h inside the range walks both sides, left first,
-/// so a tree's leaves arrive in increasing h and `prev` is the value of the one before.
+/// Walks the subtree at `i` of ensemble `e` for the visits `arena[lo..hi]`, pushing onto
+/// `reached[state]` every leaf a visit reaches. A split on the meta state sends each visit
+/// the way its state's row of `xs` goes; a split on h inside a visit's segments sends it both
+/// ways, left first, so each state's leaves of the tree arrive in increasing h.
+///
+/// The lists live in `arena`: a split keeps its left list in place and puts its right list
+/// above everything in use, without a branch per visit (each visit is written to both sides
+/// and only its own side's cursor moves). A side without visits is not walked, so one
+/// state's walk never recurses on a split on the meta state.
+#[allow(clippy::too_many_arguments)]
 fn walk(
     nodes: &[FlatNode],
     mut i: usize,
-    x: &[f64],
-    mut a: u32,
-    b: u32,
-    prev: &mut f64,
-    emit: &mut impl FnMut(u32, f64),
+    xs: &[f64],
+    cols: usize,
+    e: u32,
+    arena: &mut Vec<Visit>,
+    (mut lo, mut hi): (usize, usize),
+    reached: &mut [Vec<Reached>],
 ) {
-    loop {
+    while lo < hi {
         let n = nodes[i];
         if n.code == LEAF {
-            emit(a, n.value - *prev);
-            *prev = n.value;
+            for v in &arena[lo..hi] {
+                reached[v.state as usize].push(Reached {
+                    a: v.a,
+                    e,
+                    value: n.value,
+                });
+            }
             return;
         }
+        let top = arena.len();
+        arena.resize(top + (hi - lo), Visit::default());
+        let (mut l, mut r) = (lo, top);
         if n.code < H_SPLIT {
-            i = if x[n.code as usize] <= n.value {
-                i + 1
-            } else {
-                n.right as usize
-            };
+            let f = n.code as usize;
+            for k in lo..hi {
+                let v = arena[k];
+                let left = xs[v.state as usize * cols + f] <= n.value;
+                arena[l] = v;
+                arena[r] = v;
+                l += usize::from(left);
+                r += usize::from(!left);
+            }
+        } else {
+            // Segments ..=c go left, c+1.. right.
+            let c = n.code - H_SPLIT;
+            for k in lo..hi {
+                let v = arena[k];
+                arena[r] = Visit {
+                    a: v.a.max(c + 1),
+                    ..v
+                };
+                arena[l] = Visit { b: v.b.min(c), ..v };
+                l += usize::from(v.a <= c);
+                r += usize::from(v.b > c);
+            }
+        }
+        arena.truncate(r);
+        if r == top {
+            (i, hi) = (i + 1, l);
             continue;
         }
-        let c = n.code - H_SPLIT;
-        if b <= c {
-            i += 1;
-        } else if a > c {
-            i = n.right as usize;
-        } else {
-            walk(nodes, i + 1, x, a, c, prev, emit);
-            a = c + 1;
-            i = n.right as usize;
+        if l > lo {
+            walk(nodes, i + 1, xs, cols, e, arena, (lo, l), reached);
+            arena.truncate(r);
         }
+        (i, lo, hi) = (n.right as usize, top, r);
     }
 }
 
