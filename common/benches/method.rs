@@ -107,7 +107,10 @@ fn envs(c: &mut Criterion) {
     let steps = 1_000_000u64;
     g.throughput(Throughput::Elements(steps));
     g.bench_function("cartpole_1M_steps_random_actions", |b| {
-        b.iter(|| black_box(cartpole::random_pushes(steps, &mut derive(0, &[]))))
+        b.iter(|| black_box(cartpole::random_pushes(steps, 1, &mut derive(0, &[]))))
+    });
+    g.bench_function("cartpole_1M_steps_random_actions_4_lanes", |b| {
+        b.iter(|| black_box(cartpole::random_pushes(steps, 4, &mut derive(0, &[]))))
     });
     for kind in [EnvKind::Nav2d, EnvKind::Minigolf] {
         let mut env = kind.make(&EnvParams::default());

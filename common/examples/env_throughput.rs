@@ -20,6 +20,9 @@ struct Args {
     /// Steps to take.
     #[arg(long, default_value_t = 2_000_000)]
     steps: u64,
+    /// CartPoles stepped side by side (CartPole only): 1 is a single environment.
+    #[arg(long, default_value_t = 1)]
+    lanes: usize,
     /// Seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -30,7 +33,7 @@ fn main() {
     let mut rng = rng::derive(args.seed, &[]);
     let start = Instant::now();
     let (episodes, checksum) = match args.env {
-        EnvKind::Cartpole => cartpole::random_pushes(args.steps, &mut rng),
+        EnvKind::Cartpole => cartpole::random_pushes(args.steps, args.lanes, &mut rng),
         kind => env::random_steps(&mut *kind.make(&EnvParams::default()), args.steps, &mut rng),
     };
     let seconds = start.elapsed().as_secs_f64();

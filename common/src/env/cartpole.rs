@@ -98,31 +98,67 @@ impl CartPole {
     }
 }
 
-/// Steps a fresh CartPole `steps` times with uniformly random pushes (64 drawn per random
-/// word), resetting on failure or at the horizon with a fresh context: the stepping
-/// benchmarks' workload, through the concrete type rather than the [`Env`] trait object.
-/// Returns the number of episodes that ended and the sum of their lengths.
-pub fn random_pushes(steps: u64, rng: &mut Rng) -> (u64, u64) {
+/// Steps `lanes` independent CartPoles side by side in one thread, `steps` steps in all, with
+/// uniformly random pushes (64 drawn per random word), resetting each on failure or at the
+/// horizon with a fresh context: the stepping benchmarks' workload, through the concrete type
+/// rather than the [`Env`] trait object.
+///
+/// Why lanes: one step is a chain of dependent divisions behind a `sincos` (gymnasium's order of
+/// operations, kept bit for bit), so a single environment waits on latency; stepping a few
+/// environments in turn lets the core overlap their chains, as a batched rollout would (the
+/// vectorized gymnasium and EnvPool peers batch too). Each lane's trajectory is still
+/// gymnasium's, bit for bit. Returns the number of episodes that ended and the sum of their
+/// lengths.
+pub fn random_pushes(steps: u64, lanes: usize, rng: &mut Rng) -> (u64, u64) {
     use rand::RngCore;
-    let mut env = CartPole::new();
-    let space = env.context_space();
-    env.reset(&space.sample(rng), rng);
-    let (mut t, mut episodes, mut checksum, mut bits, mut left) = (0usize, 0u64, 0u64, 0u64, 0u32);
-    for _ in 0..steps {
-        if left == 0 {
-            bits = rng.next_u64();
-            left = 64;
-        }
-        let tr = env.push(bits & 1 == 1);
-        bits >>= 1;
-        left -= 1;
-        t += 1;
-        if tr.done || t == HORIZON {
-            checksum = checksum.wrapping_add(t as u64);
+    assert!(lanes > 0, "random_pushes needs at least one lane");
+    struct Lane {
+        env: CartPole,
+        t: usize,
+        bits: u64,
+        left: u32,
+    }
+    let space = CartPole::new().context_space();
+    let mut lanes: Vec<Lane> = (0..lanes)
+        .map(|_| {
+            let mut env = CartPole::new();
             env.reset(&space.sample(rng), rng);
-            t = 0;
+            Lane {
+                env,
+                t: 0,
+                bits: 0,
+                left: 0,
+            }
+        })
+        .collect();
+    let (mut episodes, mut checksum) = (0u64, 0u64);
+    let (rounds, rest) = (
+        steps / lanes.len() as u64,
+        (steps % lanes.len() as u64) as usize,
+    );
+    let mut step = |lane: &mut Lane, rng: &mut Rng| {
+        if lane.left == 0 {
+            lane.bits = rng.next_u64();
+            lane.left = 64;
+        }
+        let tr = lane.env.push(lane.bits & 1 == 1);
+        lane.bits >>= 1;
+        lane.left -= 1;
+        lane.t += 1;
+        if tr.done || lane.t == HORIZON {
+            checksum = checksum.wrapping_add(lane.t as u64);
+            lane.env.reset(&space.sample(rng), rng);
+            lane.t = 0;
             episodes += 1;
         }
+    };
+    for _ in 0..rounds {
+        for lane in lanes.iter_mut() {
+            step(lane, rng);
+        }
+    }
+    for lane in lanes.iter_mut().take(rest) {
+        step(lane, rng);
     }
     (episodes, checksum)
 }
