@@ -316,10 +316,12 @@ fn a_killed_sampler_is_restarted_with_its_id_and_continues_its_sequence() {
 #[test]
 fn chaos_ten_sampler_kills_and_a_learner_kill_keep_the_accounting_exact() {
     use rand::Rng;
+    // Enough meta-episodes that both samplers are still at work when the last kill comes
+    // (the eleven kills take about a third of the samplers' time here).
     let (mut launch, run) = start_heavy(
         "chaos",
         "[run]\nrefit_every = 3000\nsampler_restarts = 10",
-        6000,
+        18000,
     );
     flowing(&run);
     let mut rng = metastep_common::rng::derive(2026, &[]);
@@ -328,9 +330,16 @@ fn chaos_ten_sampler_kills_and_a_learner_kill_keep_the_accounting_exact() {
             let learner = wait_until("the learner's pid", || pid_of("learner", &run));
             signal(learner, libc::SIGKILL);
         }
-        let id = rng.random_range(0..2u32);
+        // The victim is a sampler still at work: one that has finished its share would never
+        // come back to be killed.
+        let (id, pid) = wait_until("a live sampler that has not finished", || {
+            let working: Vec<(u32, u32)> = (0..2u32)
+                .filter(|&i| !sampler_stats(&run, i).is_some_and(|s| s.finished))
+                .filter_map(|i| Some((i, sampler_pid(&run, i)?)))
+                .collect();
+            (!working.is_empty()).then(|| working[rng.random_range(0..working.len())])
+        });
         let acked_before = sampler_stats(&run, id).map_or(0, |s| s.tuples_acked);
-        let pid = wait_until("a live sampler", || sampler_pid(&run, id));
         signal(pid, libc::SIGKILL);
         // The next kill waits until the restarted sampler has made progress.
         wait_until("the restarted sampler to make progress", || {
