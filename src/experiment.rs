@@ -11,7 +11,8 @@ use crate::launch::{self, RunArgs};
 use anyhow::Context;
 use metastep_common::config::{Config, Explore};
 use metastep_common::experiment::{self, ExperimentDir, ExperimentInfo, SeedInputs, SeedRuns};
-use metastep_common::run::RunDir;
+use metastep_common::run::{read_json, write_json, RunDir, Summary};
+use std::path::Path;
 use std::time::Instant;
 
 /// The ε of the ε-greedy arm of the exploration ablation.
@@ -25,7 +26,7 @@ fn other_exploration(explore: Explore) -> Explore {
     }
 }
 
-fn relative(root: &std::path::Path, run: &RunDir) -> String {
+fn relative(root: &Path, run: &RunDir) -> String {
     run.root()
         .strip_prefix(root)
         .unwrap_or(run.root())
@@ -50,19 +51,51 @@ pub fn run(args: &RunArgs, config: Config, seeds: usize) -> anyhow::Result<()> {
             .out
             .join(format!("{}__{name}__{stamp}_{k}", config.env));
     }
-    let mut info = ExperimentInfo {
+    let info = ExperimentInfo {
         preset: args.preset.clone(),
         seeds,
         base_seed: config.seed,
         runs: Vec::new(),
+        scored: Vec::new(),
     };
     let dir = ExperimentDir::create(&root, &config, &info)?;
     eprintln!(
         "metastep: experiment folder {} ({seeds} seeds)",
         root.display()
     );
+    run_seeds(&dir, &config, info, started)
+}
+
+/// Continues the experiment in `root` (`metastep run --resume`): the seeds scored stay,
+/// a seed's complete runs are reused, an interrupted run is resumed, the rest is run.
+pub fn resume(root: &Path) -> anyhow::Result<()> {
+    let started = Instant::now();
+    launch::ensure_not_running(root)?;
+    let dir = ExperimentDir::open(root)?;
+    let config = dir.config()?;
+    let info = dir.info()?;
+    dir.keep_seeds(&info.scored)?;
+    eprintln!(
+        "metastep: resuming experiment {} ({} of {} seeds scored)",
+        root.display(),
+        info.scored.len(),
+        info.seeds
+    );
+    run_seeds(&dir, &config, info, started)
+}
+
+/// Runs and scores every seed of `info` not scored yet, then writes the report.
+fn run_seeds(
+    dir: &ExperimentDir,
+    config: &Config,
+    mut info: ExperimentInfo,
+    started: Instant,
+) -> anyhow::Result<()> {
+    write_json(&dir.root().join("launcher.json"), &std::process::id())?;
+    let seeds = info.seeds;
     let other = other_exploration(config.run.explore);
-    for s in 0..seeds {
+    let todo: Vec<usize> = (0..seeds).filter(|s| !info.scored.contains(s)).collect();
+    for s in todo {
         let mut cfg = config.clone();
         cfg.seed = config.seed + s as u64;
         // Every seed is scored on the same held-out contexts (its batches are its own).
@@ -73,22 +106,14 @@ pub fn run(args: &RunArgs, config: Config, seeds: usize) -> anyhow::Result<()> {
             cfg.seed,
             cfg.run.explore
         );
-        let main = RunDir::create(&root, &format!("seed{s}"), &cfg)?;
-        launch::run_job(&main, &cfg, false)?;
+        let main = complete_run(dir, &mut info, s, Arm::Main, &cfg)?;
         let mut alt = cfg.clone();
         alt.run.explore = other;
         eprintln!(
             "metastep: seed {}/{seeds}: exploration ablation run with {other}",
             s + 1
         );
-        let alt_run = RunDir::create(&root, &format!("seed{s}-explore"), &alt)?;
-        launch::run_job(&alt_run, &alt, false)?;
-        info.runs.push(SeedRuns {
-            seed: s,
-            main: relative(&root, &main),
-            explore: Some(relative(&root, &alt_run)),
-        });
-        dir.write_info(&info)?;
+        let alt_run = complete_run(dir, &mut info, s, Arm::Explore, &alt)?;
         eprintln!(
             "metastep: seed {}/{seeds}: fitting the ablations and scoring every method",
             s + 1
@@ -105,18 +130,77 @@ pub fn run(args: &RunArgs, config: Config, seeds: usize) -> anyhow::Result<()> {
             explore: Some((other.to_string(), alt_model)),
         })?;
         dir.append(&scored)?;
+        info.scored.push(s);
+        dir.write_info(&info)?;
         eprintln!(
             "metastep: seed {}/{seeds} scored ({:.0} s so far)",
             s + 1,
             started.elapsed().as_secs_f64()
         );
     }
-    metastep_common::report::write_experiment_report(&root)?;
+    metastep_common::report::write_experiment_report(dir.root())?;
     println!(
         "experiment {} done in {:.0} s\n  report: {}",
-        root.display(),
+        dir.root().display(),
         started.elapsed().as_secs_f64(),
-        root.join("report.md").display()
+        dir.root().join("report.md").display()
     );
     Ok(())
+}
+
+/// The two runs of a seed.
+#[derive(Clone, Copy)]
+enum Arm {
+    /// With the configuration's exploration.
+    Main,
+    /// With the other exploration, for the ablation.
+    Explore,
+}
+
+/// Seed `s`'s run of `arm`, run to its end: the one `info` records (kept if it completed,
+/// resumed if not), else a new one, recorded in `experiment.json` before it starts so that
+/// a resume finds it.
+fn complete_run(
+    dir: &ExperimentDir,
+    info: &mut ExperimentInfo,
+    s: usize,
+    arm: Arm,
+    cfg: &Config,
+) -> anyhow::Result<RunDir> {
+    let entry = info.runs.iter().position(|r| r.seed == s);
+    let recorded = entry.and_then(|i| match arm {
+        Arm::Main => Some(info.runs[i].main.clone()),
+        Arm::Explore => info.runs[i].explore.clone(),
+    });
+    if let Some(path) = recorded {
+        let run = RunDir::open(&dir.root().join(path))?;
+        let done = read_json::<Summary>(&run.summary_path())
+            .is_ok_and(|s| s.learner.finished && s.evaluator.finished);
+        if done {
+            eprintln!("metastep: {} is complete: kept", run.root().display());
+        } else {
+            eprintln!("metastep: resuming {}", run.root().display());
+            let config = launch::prepare_resume(&run)?;
+            launch::run_job(&run, &config, true)?;
+        }
+        return Ok(run);
+    }
+    let name = match arm {
+        Arm::Main => format!("seed{s}"),
+        Arm::Explore => format!("seed{s}-explore"),
+    };
+    let run = RunDir::create(dir.root(), &name, cfg)?;
+    let path = relative(dir.root(), &run);
+    match (arm, entry) {
+        (Arm::Main, _) => info.runs.push(SeedRuns {
+            seed: s,
+            main: path,
+            explore: None,
+        }),
+        (Arm::Explore, Some(i)) => info.runs[i].explore = Some(path),
+        (Arm::Explore, None) => unreachable!("a seed's main run is recorded first"),
+    }
+    dir.write_info(info)?;
+    launch::run_job(&run, cfg, false)?;
+    Ok(run)
 }

@@ -21,7 +21,7 @@ use metastep_common::run::{
 use metastep_common::wire::{self, Control, Message};
 use metastep_common::Error;
 use std::ffi::OsStr;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 /// Longest wait for the learner's last refit and the evaluator's last score.
@@ -59,6 +59,8 @@ pub struct RunArgs {
     pub refit_every: Option<usize>,
     /// Continue the run in this folder (its launcher died): the learner reloads the tuple
     /// log, unfinished samplers continue their sequences. Other settings come from the run.
+    /// An experiment's folder continues the experiment: scored seeds are kept, complete
+    /// runs reused, the interrupted one resumed.
     #[arg(long, conflicts_with_all = ["env", "samplers", "seed", "config", "explore", "meta_episodes", "refit_every", "preset", "seeds"])]
     pub resume: Option<PathBuf>,
     /// Run an experiment from a built-in preset: thesis-nav2d, thesis-minigolf or
@@ -253,28 +255,12 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         return crate::experiment::run(&args, config, seeds);
     }
     let (run, config, resume) = match &args.resume {
+        Some(dir) if ExperimentDir::is_experiment(dir) => {
+            return crate::experiment::resume(dir);
+        }
         Some(dir) => {
             let run = RunDir::open(dir)?;
-            let config = run.config()?;
-            let launcher: Option<u32> = read_json(&run.root().join("launcher.json")).ok();
-            if launcher.is_some_and(children::alive) {
-                bail!(
-                    "{} is still running (launcher {})",
-                    run.root().display(),
-                    launcher.unwrap_or(0)
-                );
-            }
-            // Its children are told when it dies, but a sampler may be inside a meta-step:
-            // removing the run's shared memory under it would let its exit remove the
-            // services this launcher is about to create.
-            // Children end within a meta-step; an attached sampler gives up once the learner
-            // has been silent for `run.ack_timeout_s`.
-            let patience = Duration::from_secs_f64(config.run.ack_timeout_s + 30.0);
-            children::wait_for_run_processes(&run, patience)?;
-            // Nothing of the run is alive: what its processes left in shared memory goes.
-            ipc::remove_run_files(run.run_id());
-            let _ = std::fs::remove_file(run.root().join("finishing"));
-            let _ = std::fs::remove_file(run.summary_path());
+            let config = prepare_resume(&run)?;
             (run, config, true)
         }
         None => {
@@ -289,6 +275,34 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         }
     };
     run_job(&run, &config, resume).map(|_| ())
+}
+
+/// Bails if the launcher of the folder at `root` (its `launcher.json`) still runs.
+pub fn ensure_not_running(root: &Path) -> anyhow::Result<()> {
+    let launcher: Option<u32> = read_json(&root.join("launcher.json")).ok();
+    if let Some(pid) = launcher.filter(|&p| children::alive(p)) {
+        bail!("{} is still running (launcher {pid})", root.display());
+    }
+    Ok(())
+}
+
+/// Makes an interrupted run ready for [`run_job`] with `resume`: its launcher gone, its
+/// processes ended, what they left in shared memory removed. Returns the run's config.
+pub fn prepare_resume(run: &RunDir) -> anyhow::Result<Config> {
+    ensure_not_running(run.root())?;
+    let config = run.config()?;
+    // Its children are told when it dies, but a sampler may be inside a meta-step:
+    // removing the run's shared memory under it would let its exit remove the
+    // services this launcher is about to create.
+    // Children end within a meta-step; an attached sampler gives up once the learner
+    // has been silent for `run.ack_timeout_s`.
+    let patience = Duration::from_secs_f64(config.run.ack_timeout_s + 30.0);
+    children::wait_for_run_processes(run, patience)?;
+    // Nothing of the run is alive: what its processes left in shared memory goes.
+    ipc::remove_run_files(run.run_id());
+    let _ = std::fs::remove_file(run.root().join("finishing"));
+    let _ = std::fs::remove_file(run.summary_path());
+    Ok(config)
 }
 
 /// Runs the job of `run` to its end: every process started, supervised and reaped, the
@@ -347,20 +361,22 @@ fn supervise(
     let mut learner = Supervised::start(run, "learner")?;
     let mut evaluator = Supervised::start(run, "evaluator")?;
     let mut samplers: Vec<OwnSampler> = Vec::new();
+    let mut claimed = 0;
     if resume {
         // Every sampler of the run that had not finished continues where it stopped.
         for (id, _) in run.claimed_samplers()? {
+            claimed += 1;
             let done = read_json::<SamplerStats>(&run.stats_path(Who::Sampler(id)))
                 .is_ok_and(|s| s.finished);
             if !done {
                 samplers.push(OwnSampler::resume(run, id)?);
             }
         }
-    } else {
-        for _ in 0..config.run.samplers {
-            let id = run.claim_sampler_id()?;
-            samplers.push(OwnSampler::start(run, id, None)?);
-        }
+    }
+    // A fresh run's samplers, or those an interrupted launcher had not started yet.
+    for _ in claimed..config.run.samplers {
+        let id = run.claim_sampler_id()?;
+        samplers.push(OwnSampler::start(run, id, None)?);
     }
     // Phase 1: until every sampler of the run, attached ones too, has ended.
     loop {

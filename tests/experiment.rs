@@ -117,3 +117,80 @@ fn an_unknown_preset_is_a_config_error_naming_the_presets() {
         "{err}"
     );
 }
+
+#[test]
+fn an_interrupted_experiment_resumes_keeping_what_it_scored() {
+    use metastep_common::run::read_json;
+    let base = scratch("experiment-resume");
+    // Batches of 150 trajectories: a run works for a second or two, long enough to be
+    // interrupted in the middle.
+    let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
+    let mut launch = Launch::with_config(&base, &config, 1500, &["--seeds", "2"]);
+    let root = wait_until("the experiment folder", || {
+        let entry = std::fs::read_dir(base.join("runs"))
+            .ok()?
+            .flatten()
+            .next()?;
+        ExperimentDir::is_experiment(&entry.path()).then(|| entry.path())
+    });
+    let dir = ExperimentDir::open(&root).unwrap();
+    // The launcher dies while seed 1's main run is sampling, after seed 0 was scored.
+    let interrupted = wait_until("seed 1's main run to be sampling", || {
+        let info = dir.info().ok()?;
+        let run = RunDir::open(&root.join(&info.runs.get(1)?.main)).ok()?;
+        let s = sampler_stats(&run, 0)?;
+        (info.scored == [0] && s.tuples_acked > 0 && !s.finished).then_some(run)
+    });
+    signal(launch.pid(), libc::SIGKILL);
+    launch.wait();
+    let seed0 = dir.info().unwrap().runs[0].clone();
+    let seed0_summary = std::fs::read_to_string(root.join(&seed0.main).join("summary.json"))
+        .expect("seed 0's main run completed");
+
+    let out = metastep_ok(&["run", "--resume", root.to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("1 of 2 seeds scored"), "{err}");
+    let info = dir.info().unwrap();
+    assert_eq!(info.scored, [0, 1]);
+    assert_eq!(info.runs.len(), 2);
+    assert_eq!(info.runs[0], seed0, "seed 0's runs are kept");
+    assert_eq!(
+        std::fs::read_to_string(root.join(&seed0.main).join("summary.json")).unwrap(),
+        seed0_summary,
+        "seed 0's main run is not run again"
+    );
+    // Seed 1's main run was resumed, not made anew: four run folders in all.
+    assert_eq!(root.join(&info.runs[1].main), interrupted.root());
+    let run_folders = std::fs::read_dir(&root)
+        .unwrap()
+        .flatten()
+        .filter(|e| RunDir::open(&e.path()).is_ok())
+        .count();
+    assert_eq!(run_folders, 4);
+    let resumed: metastep_common::run::Summary = read_json(&interrupted.summary_path()).unwrap();
+    assert_eq!(
+        resumed.learner.restarts, 1,
+        "the learner reloaded the run's log"
+    );
+    assert!(resumed.learner.finished && resumed.evaluator.finished);
+    for seed_runs in &info.runs {
+        for path in [&seed_runs.main, seed_runs.explore.as_ref().unwrap()] {
+            assert_no_leftovers(&RunDir::open(&root.join(path)).unwrap());
+        }
+    }
+
+    // Each seed's rows once: seed 0's from before the interruption, seed 1's after.
+    let csv = std::fs::read_to_string(dir.evaluations_csv()).unwrap();
+    let mut rows_by_seed = BTreeMap::new();
+    for line in csv.lines().skip(1) {
+        *rows_by_seed
+            .entry(line.split(',').next().unwrap().to_string())
+            .or_insert(0) += 1;
+    }
+    let seeds: Vec<&String> = rows_by_seed.keys().collect();
+    assert_eq!(seeds, ["0", "1"]);
+    assert_eq!(rows_by_seed["0"], rows_by_seed["1"]);
+    let report = std::fs::read_to_string(root.join("report.md")).unwrap();
+    assert!(report.contains("2 of 2 seeds scored"), "{report}");
+    std::fs::remove_dir_all(&base).unwrap();
+}

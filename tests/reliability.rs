@@ -411,6 +411,32 @@ fn a_resume_waits_for_the_interrupted_runs_processes_to_end() {
 }
 
 #[test]
+fn a_run_whose_launcher_died_before_starting_samplers_resumes_with_all_of_them() {
+    use metastep_common::config::Config;
+    use metastep_common::env::EnvKind;
+    use metastep_common::run::RunDir;
+    // A run folder as a launcher leaves it when it dies right after making it: no sampler
+    // has claimed an id yet.
+    let base = scratch("resume-unstarted");
+    let mut config = Config::for_env(EnvKind::Nav2d);
+    config.npg.batch_size = 8;
+    config.data.meta_episodes = 24;
+    config.data.meta_horizon = 5;
+    config.fqi.iterations = 2;
+    config.fqi.trees.n_trees = 8;
+    config.eval.contexts = 4;
+    config.eval.meta_horizon = 5;
+    let run = RunDir::create(&base, "t", &config).unwrap();
+    metastep_ok(&["run", "--resume", run.root().to_str().unwrap()]);
+    let s = summary(&run);
+    assert_eq!(s.samplers.len(), config.run.samplers);
+    assert_per_sampler_accounting(&s);
+    assert_eq!(s.learner.tuples_accepted, 24 * 5);
+    assert!(s.evaluator.finished);
+    assert_no_leftovers(&run);
+}
+
+#[test]
 fn corrupt_files_and_bad_config_are_errors_that_name_them() {
     use metastep_common::config::Config;
     use metastep_common::env::EnvKind;

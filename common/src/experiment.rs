@@ -50,8 +50,12 @@ pub struct ExperimentInfo {
     /// Root seed of run `s` is `base_seed + s`.
     pub base_seed: u64,
     /// The run folders of each seed, relative to the experiment folder: the main run and
-    /// the exploration ablation's run.
+    /// the exploration ablation's run, each recorded as it is made.
     pub runs: Vec<SeedRuns>,
+    /// The seeds whose rows are in the raw CSVs, recorded once their rows are on disk;
+    /// rows of any other seed are what a crash left behind and go on resume.
+    #[serde(default)]
+    pub scored: Vec<usize>,
 }
 
 /// The two runs of one seed.
@@ -61,7 +65,7 @@ pub struct SeedRuns {
     pub seed: usize,
     /// The main run (the preset's exploration).
     pub main: String,
-    /// The run with the other exploration.
+    /// The run with the other exploration (none until it is made).
     pub explore: Option<String>,
 }
 
@@ -170,6 +174,26 @@ impl ExperimentDir {
             }
         }
         append(&self.importances_csv(), &rows)
+    }
+}
+
+impl ExperimentDir {
+    /// Rewrites both raw CSVs with the complete rows of `seeds` only, the header kept: the
+    /// rows of a seed whose append a crash interrupted go, a torn last line with them.
+    pub fn keep_seeds(&self, seeds: &[usize]) -> Result<()> {
+        for path in [self.evaluations_csv(), self.importances_csv()] {
+            let text = std::fs::read_to_string(&path).map_err(io_err(&path))?;
+            let mut lines = text.split_inclusive('\n').filter(|l| l.ends_with('\n'));
+            let mut kept: String = lines.next().unwrap_or_default().to_string();
+            for line in lines {
+                let seed = line.split(',').next().and_then(|f| f.parse::<usize>().ok());
+                if seed.is_some_and(|s| seeds.contains(&s)) {
+                    kept += line;
+                }
+            }
+            write_atomic(&path, kept.as_bytes())?;
+        }
+        Ok(())
     }
 }
 

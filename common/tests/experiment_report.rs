@@ -53,6 +53,7 @@ fn report_numbers_are_the_csv_numbers_and_rebuild_identically() {
         seeds: 2,
         base_seed: 0,
         runs: Vec::new(),
+        scored: Vec::new(),
     };
     let dir = ExperimentDir::create(&root, &config, &info).unwrap();
     for seed in 0..2 {
@@ -147,6 +148,7 @@ fn a_corrupt_evaluations_csv_names_its_line() {
         seeds: 1,
         base_seed: 0,
         runs: Vec::new(),
+        scored: Vec::new(),
     };
     let dir = ExperimentDir::create(&root, &Config::for_env(EnvKind::Nav2d), &info).unwrap();
     let csv = dir.evaluations_csv();
@@ -164,5 +166,50 @@ fn a_corrupt_evaluations_csv_names_its_line() {
     std::fs::write(&csv, &header).unwrap();
     let err = write_experiment_report(&root).unwrap_err().to_string();
     assert!(err.contains("no scored seed"), "{err}");
+    std::fs::remove_dir_all(&root).unwrap();
+}
+
+#[test]
+fn a_resume_keeps_the_complete_rows_of_the_scored_seeds_only() {
+    let root = temp_dir("experiment-keep");
+    let config = Config::for_env(EnvKind::Nav2d);
+    let info = ExperimentInfo {
+        preset: None,
+        seeds: 12,
+        base_seed: 0,
+        runs: Vec::new(),
+        scored: Vec::new(),
+    };
+    let dir = ExperimentDir::create(&root, &config, &info).unwrap();
+    for seed in [1, 12] {
+        dir.append(&SeedScores {
+            seed,
+            curves: vec![curve("fqi", 1.0, 0.5, 2.0, 0)],
+            importances: vec![("fqi".into(), vec![("h".into(), 0.5)])],
+        })
+        .unwrap();
+    }
+    let complete = std::fs::read_to_string(dir.evaluations_csv()).unwrap();
+    assert!(complete.contains("\n12,fqi,"));
+    // Seed 12's rows are on disk but it was never recorded as scored, and a crash tore the
+    // next append after its first character, "1", which would read as seed 1.
+    std::fs::write(dir.evaluations_csv(), complete + "1").unwrap();
+    dir.keep_seeds(&[1]).unwrap();
+    let kept = std::fs::read_to_string(dir.evaluations_csv()).unwrap();
+    let mut lines = kept.lines();
+    assert_eq!(
+        lines.next(),
+        Some(metastep_common::experiment::EVALUATIONS_HEADER)
+    );
+    let rows: Vec<&str> = lines.collect();
+    assert_eq!(
+        rows.len(),
+        2 * 4,
+        "seed 1's rows: 2 contexts × 4 meta-steps"
+    );
+    assert!(rows.iter().all(|r| r.starts_with("1,")), "{kept}");
+    let importances = std::fs::read_to_string(dir.importances_csv()).unwrap();
+    assert_eq!(importances.lines().count(), 2, "{importances}");
+    assert!(importances.lines().nth(1).unwrap().starts_with("1,"));
     std::fs::remove_dir_all(&root).unwrap();
 }
