@@ -385,23 +385,46 @@ fn a_run_whose_launcher_was_killed_resumes() {
 fn a_resume_waits_for_the_interrupted_runs_processes_to_end() {
     let (mut launch, run) = start_heavy("resume-wait", "[run]\nrefit_every = 100000", 3000);
     flowing(&run);
-    // A sampler that cannot end yet: stopped, it keeps its node (and the run's shared
-    // memory) alive after the launcher is killed. (The launch guard's group kill reaps it if
-    // this test fails.)
-    let sampler = wait_until("a sampler's pid", || pid_of("sampler", &run));
-    signal(sampler, libc::SIGSTOP);
+    // A sampler that outlives the launcher: an attached one, which keeps working (and then
+    // waits up to `run.ack_timeout_s` for a learner) when the job's launcher dies. (A stopped
+    // sampler would not do: when the launcher dies its process group is orphaned, and the
+    // kernel sends a stopped member SIGHUP and SIGCONT.)
+    let mut attach = Reaped(
+        metastep()
+            .args([
+                "attach",
+                "--run",
+                run.root().to_str().unwrap(),
+                "--samplers",
+                "1",
+                "--meta-episodes",
+                "600",
+            ])
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    let attached = 2;
+    wait_until("the attached sampler to be acknowledged", || {
+        sampler_stats(&run, attached).filter(|s| s.tuples_acked > 0)
+    });
+    let sampler = wait_until("the attached sampler's pid", || sampler_pid(&run, attached));
     signal(launch.pid(), libc::SIGKILL);
     launch.wait();
     let base = scratch("resume-wait-again");
     let mut resumed = Launch::start(&base, &["--resume", run.root().to_str().unwrap()]);
     wait_until("the resume to wait for the sampler", || {
-        resumed
-            .log()
-            .contains("waiting for the processes of the interrupted run to end")
-            .then_some(())
+        let log = resumed.log();
+        (log.contains("waiting for the processes of the interrupted run to end")
+            && log.contains(&format!("sampler {sampler}")))
+        .then_some(())
     });
-    // Let it go: it handles the SIGTERM it was sent when its launcher died, and ends.
-    signal(sampler, libc::SIGCONT);
+    assert!(
+        children_alive(sampler),
+        "the resume waited for a live sampler"
+    );
+    // Let it go: with `attach` gone the sampler is told (its parent died) and ends.
+    attach.0.kill().unwrap();
     let status = resumed.wait();
     assert!(status.success(), "{}", resumed.log());
     let s = summary(&run);
