@@ -364,6 +364,16 @@ fn walk(
             }
             return;
         }
+        if hi - lo == 1 && n.code < H_SPLIT {
+            // One visit left (one state's walk, or deep in the tree): no list to partition.
+            let v = arena[lo];
+            i = if xs[v.state as usize * cols + n.code as usize] <= n.value {
+                i + 1
+            } else {
+                n.right as usize
+            };
+            continue;
+        }
         let top = arena.len();
         arena.resize(top + (hi - lo), Visit::default());
         let (mut l, mut r) = (lo, top);
