@@ -121,18 +121,7 @@ fn an_attached_sampler_contributes_and_the_totals_still_add_up() {
     wait_until("the first acknowledged tuples", || {
         sampler_stats(&run, 0).filter(|s| s.tuples_acked > 0)
     });
-    let attach = metastep()
-        .args([
-            "attach",
-            "--run",
-            run.root().to_str().unwrap(),
-            "--samplers",
-            "1",
-            "--meta-episodes",
-            "20",
-        ])
-        .output()
-        .unwrap();
+    let attach = attach_one_sampler(&run, 20).output().unwrap();
     assert!(
         attach.status.success(),
         "attach failed: {}",

@@ -260,6 +260,25 @@ fn sampler_pid(run: &metastep_common::run::RunDir, id: u32) -> Option<u32> {
         .filter(|&p| children_alive(p))
 }
 
+/// The id of the first sampler attached to a job of two.
+const ATTACHED: u32 = 2;
+
+/// `metastep attach` of one sampler (600 meta-episodes) to the running job `run`, once that
+/// sampler's tuples are acknowledged: the attach process and the sampler's pid.
+fn attach_one(run: &metastep_common::run::RunDir) -> (Reaped, u32) {
+    let attach = Reaped(
+        attach_one_sampler(run, 600)
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    wait_until("the attached sampler to be acknowledged", || {
+        sampler_stats(run, ATTACHED).filter(|s| s.tuples_acked > 0)
+    });
+    let pid = wait_until("the attached sampler's pid", || sampler_pid(run, ATTACHED));
+    (attach, pid)
+}
+
 fn assert_per_sampler_accounting(s: &metastep_common::run::Summary) {
     for x in &s.samplers {
         assert!(x.finished, "sampler {} did not finish: {:?}", x.id, x.error);
@@ -389,26 +408,7 @@ fn a_resume_waits_for_the_interrupted_runs_processes_to_end() {
     // waits up to `run.ack_timeout_s` for a learner) when the job's launcher dies. (A stopped
     // sampler would not do: when the launcher dies its process group is orphaned, and the
     // kernel sends a stopped member SIGHUP and SIGCONT.)
-    let mut attach = Reaped(
-        metastep()
-            .args([
-                "attach",
-                "--run",
-                run.root().to_str().unwrap(),
-                "--samplers",
-                "1",
-                "--meta-episodes",
-                "600",
-            ])
-            .stderr(std::process::Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let attached = 2;
-    wait_until("the attached sampler to be acknowledged", || {
-        sampler_stats(&run, attached).filter(|s| s.tuples_acked > 0)
-    });
-    let sampler = wait_until("the attached sampler's pid", || sampler_pid(&run, attached));
+    let (mut attach, sampler) = attach_one(&run);
     signal(launch.pid(), libc::SIGKILL);
     launch.wait();
     let base = scratch("resume-wait-again");
@@ -577,26 +577,7 @@ fn what_a_killed_run_left_is_cleaned_by_the_next_start() {
 fn a_killed_attached_sampler_is_restarted_by_attach() {
     let (mut launch, run) = start_heavy("attach-kill", "[run]\nrefit_every = 100000", 6000);
     flowing(&run);
-    let mut attach = Reaped(
-        metastep()
-            .args([
-                "attach",
-                "--run",
-                run.root().to_str().unwrap(),
-                "--samplers",
-                "1",
-                "--meta-episodes",
-                "600",
-            ])
-            .stderr(std::process::Stdio::null())
-            .spawn()
-            .unwrap(),
-    );
-    let id = 2;
-    wait_until("the attached sampler to be acknowledged", || {
-        sampler_stats(&run, id).filter(|s| s.tuples_acked > 0)
-    });
-    let pid = wait_until("the attached sampler's pid", || sampler_pid(&run, id));
+    let (mut attach, pid) = attach_one(&run);
     signal(pid, libc::SIGKILL);
     let attached = wait_until("attach to end", || attach.0.try_wait().unwrap());
     assert!(attached.success(), "attach failed");
@@ -608,7 +589,7 @@ fn a_killed_attached_sampler_is_restarted_by_attach() {
     let episodes = logged
         .tuples
         .iter()
-        .filter(|t| t.provenance.sampler_id == id)
+        .filter(|t| t.provenance.sampler_id == ATTACHED)
         .map(|t| t.provenance.meta_episode);
     assert_eq!(
         episodes.max(),

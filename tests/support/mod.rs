@@ -18,6 +18,20 @@ pub fn metastep() -> Command {
     Command::new(env!("CARGO_BIN_EXE_metastep"))
 }
 
+/// `metastep attach` of one sampler with `meta_episodes` meta-episodes to the job `run`.
+pub fn attach_one_sampler(run: &RunDir, meta_episodes: u64) -> Command {
+    let mut c = metastep();
+    c.args([
+        "attach",
+        "--run",
+        run.root().to_str().unwrap(),
+        "--samplers",
+        "1",
+    ])
+    .args(["--meta-episodes", &meta_episodes.to_string()]);
+    c
+}
+
 /// Runs `metastep ARGS` to its end and asserts that it succeeded, showing its stderr if not.
 pub fn metastep_ok(args: &[&str]) -> std::process::Output {
     let out = metastep().args(args).output().expect("run metastep");
