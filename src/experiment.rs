@@ -11,7 +11,7 @@ use crate::launch::{self, RunArgs};
 use anyhow::Context;
 use metastep_common::config::{Config, Explore};
 use metastep_common::experiment::{self, ExperimentDir, ExperimentInfo, SeedInputs, SeedRuns};
-use metastep_common::run::{read_json, write_json, RunDir, Summary};
+use metastep_common::run::{read_json, RunDir, Summary};
 use std::path::Path;
 use std::time::Instant;
 
@@ -91,7 +91,7 @@ fn run_seeds(
     mut info: ExperimentInfo,
     started: Instant,
 ) -> anyhow::Result<()> {
-    write_json(&dir.root().join("launcher.json"), &std::process::id())?;
+    launch::record_launcher(dir.root())?;
     let seeds = info.seeds;
     let other = other_exploration(config.run.explore);
     let todo: Vec<usize> = (0..seeds).filter(|s| !info.scored.contains(s)).collect();

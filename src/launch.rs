@@ -277,10 +277,24 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     run_job(&run, &config, resume).map(|_| ())
 }
 
-/// Bails if the launcher of the folder at `root` (its `launcher.json`) still runs.
+/// Records this process as the launcher of the run or experiment folder `root`.
+pub fn record_launcher(root: &Path) -> anyhow::Result<()> {
+    Ok(write_json(
+        &root.join("launcher.json"),
+        &std::process::id(),
+    )?)
+}
+
+/// The launcher recorded in the folder at `root`, if it still runs.
+fn live_launcher(root: &Path) -> Option<u32> {
+    read_json::<u32>(&root.join("launcher.json"))
+        .ok()
+        .filter(|&p| children::alive(p))
+}
+
+/// Bails if the launcher of the folder at `root` still runs.
 pub fn ensure_not_running(root: &Path) -> anyhow::Result<()> {
-    let launcher: Option<u32> = read_json(&root.join("launcher.json")).ok();
-    if let Some(pid) = launcher.filter(|&p| children::alive(p)) {
+    if let Some(pid) = live_launcher(root) {
         bail!("{} is still running (launcher {pid})", root.display());
     }
     Ok(())
@@ -308,7 +322,7 @@ pub fn prepare_resume(run: &RunDir) -> anyhow::Result<Config> {
 /// Runs the job of `run` to its end: every process started, supervised and reaped, the
 /// run's shared memory removed, `summary.json` and `report.md` written.
 pub fn run_job(run: &RunDir, config: &Config, resume: bool) -> anyhow::Result<Summary> {
-    write_json(&run.root().join("launcher.json"), &std::process::id())?;
+    record_launcher(run.root())?;
     for stale in ipc::reap_dead_runs() {
         tracing::info!(run_id = %stale, "removed what a killed run left in shared memory");
     }
@@ -688,10 +702,9 @@ fn print_summary(run: &RunDir, s: &Summary) {
 /// `metastep attach`.
 pub fn attach(args: AttachArgs) -> anyhow::Result<()> {
     let run = RunDir::open(&args.run)?;
-    let launcher: Option<u32> = read_json(&run.root().join("launcher.json")).ok();
     if run.summary_path().exists()
         || run.root().join("finishing").exists()
-        || !launcher.is_some_and(children::alive)
+        || live_launcher(run.root()).is_none()
     {
         bail!(
             "{} is not a running job (its launcher has ended or is finishing)",
