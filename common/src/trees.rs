@@ -224,9 +224,11 @@ impl ExtraTrees {
     }
 
     /// Checks the structure of a model that came from outside (a file, a message): at least
-    /// one tree, every split's feature in range, children inside the tree and after their
-    /// parent (so every walk ends), finite thresholds and values. Walking a model that passes
-    /// cannot panic or loop.
+    /// one tree, every split's feature in range, each tree a tree in pre-order (a split's
+    /// left subtree follows it and its right child follows that, every node in exactly one
+    /// place), finite thresholds and values. Walking a model that passes cannot panic or
+    /// loop, and visits no node twice: a forged graph that shares subtrees could otherwise
+    /// make a walk over all its paths take exponential time.
     pub fn check(&self) -> std::result::Result<(), String> {
         if self.trees.is_empty() {
             return Err("ensemble without trees".into());
@@ -258,6 +260,21 @@ impl ExtraTrees {
                 {
                     return Err(format!("tree {k} node {i}: malformed split"));
                 }
+            }
+            // One past the last node of each subtree, from the leaves up: children come after
+            // their parent, so they are known when the parent is reached.
+            let mut end = vec![0usize; len];
+            for (i, n) in t.nodes.iter().enumerate().rev() {
+                end[i] = if n.feature == LEAF {
+                    i + 1
+                } else if end[i + 1] == n.right as usize {
+                    end[n.right as usize]
+                } else {
+                    return Err(format!("tree {k} node {i}: not a tree in pre-order"));
+                };
+            }
+            if end[0] != len {
+                return Err(format!("tree {k}: nodes outside the tree"));
             }
         }
         Ok(())
@@ -595,5 +612,38 @@ pub(crate) mod tests {
         assert!(nodes(&small) > 10 * nodes(&big));
         assert_eq!(MinSamplesSplit::Fraction(0.01).resolve(20_000), 200);
         assert_eq!(MinSamplesSplit::Fraction(0.01).resolve(50), 2);
+    }
+
+    #[test]
+    fn check_accepts_fitted_trees_and_refuses_graphs_that_are_not_trees() {
+        let (x, y) = friedman(300, 3, 1.0, &mut derive(7, &[]));
+        let fitted = ExtraTrees::fit(&x, &y, &params(4, MinSamplesSplit::Count(2)), 0).unwrap();
+        assert_eq!(fitted.check(), Ok(()));
+        let split = |right| Node {
+            feature: 0,
+            right,
+            value: 0.5,
+        };
+        let leaf = Node {
+            feature: LEAF,
+            right: 0,
+            value: 1.0,
+        };
+        let one = |nodes: Vec<Node>| ExtraTrees {
+            trees: vec![Tree {
+                nodes,
+                importances: vec![0.0],
+            }],
+            n_features: 1,
+        };
+        assert_eq!(one(vec![split(2), leaf, leaf]).check(), Ok(()));
+        // Node 1's left subtree (node 2) ends at 3 but its right child is 4, which is node
+        // 0's right child too; node 3 belongs to nobody.
+        let shared = one(vec![split(4), split(4), leaf, leaf, leaf]);
+        assert!(shared.check().unwrap_err().contains("not a tree"));
+        let stray = one(vec![split(2), leaf, leaf, leaf]);
+        assert!(stray.check().unwrap_err().contains("outside the tree"));
+        let backwards = one(vec![split(1), leaf]);
+        assert!(backwards.check().unwrap_err().contains("malformed split"));
     }
 }

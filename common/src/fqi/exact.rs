@@ -6,31 +6,36 @@
 //!
 //! [`ExactMax`] is a [`DoubleQ`] compiled once for this: every distinct h threshold of both
 //! ensembles inside `[lo, hi)` gets its rank, so the h-interval is cut into *segments* and a
-//! split on h becomes a split of segment ranges. One walk per tree then reaches each leaf
-//! that some h in range can reach, with the range of segments it covers, and adds its value
+//! split on h becomes a split of segment ranges. The segments that reach a node depend only
+//! on the splits on h above it, not on x: so the compiled trees drop every split on h that
+//! sends all of its segments one way, and each leaf knows the first segment it covers. One
+//! walk per tree then reaches each leaf that some h in range can reach, and adds its value
 //! into a difference array over segments. A sweep over the touched segments in order (found
 //! through a bitmap) yields the pieces of Q(x, ·): no per-state sort, no allocation, and the
 //! cost of a state is the nodes its walks visit plus one word per 64 segments.
 //!
-//! A tree is walked by a block of states at once: each node splits the list of states that
-//! reach it, without a branch per state. A walk of one state at a time would branch on every
-//! split it meets, and about half of those branches go the way the processor did not guess.
+//! A tree is walked by a block of states at once: each split on x partitions the list of
+//! states that reach it, without a branch per state, and a split on h hands the whole list to
+//! both sides. A walk of one state at a time would branch on every split it meets, and about
+//! half of those branches go the way the processor did not guess.
 
 use super::{clip, DoubleQ, GreedyChoice};
 use crate::matrix::Matrix;
-use crate::trees::{ExtraTrees, LEAF};
+use crate::trees::{ExtraTrees, Node, LEAF};
 use rayon::prelude::*;
 
-/// In [`FlatNode::code`]: a split on h at segment code `code - H_SPLIT`; below it, the
-/// feature of a split on the meta state; [`LEAF`] for a leaf.
+/// In [`FlatNode::code`]: a split on h that some segments reaching it pass on each side;
+/// below it, the feature of a split on the meta state; [`LEAF`] for a leaf.
 const H_SPLIT: u32 = 1 << 31;
 
-/// A node of an ensemble flattened into one array, children indices absolute.
+/// A node of an ensemble flattened into one array, in pre-order (a split's left child is the
+/// next node), children indices absolute.
 #[derive(Debug, Clone, Copy)]
 struct FlatNode {
     code: u32,
+    /// A split's right child, or the first segment a leaf covers.
     right: u32,
-    /// A split's threshold on the meta state, or a leaf's value.
+    /// A split's threshold, or a leaf's value.
     value: f64,
 }
 
@@ -58,8 +63,10 @@ pub struct ExactMax {
 /// Reusable buffers of [`ExactMax`]'s maxima: one per thread.
 #[derive(Debug, Default)]
 pub struct PieceScratch {
-    /// The lists of visits of a block walk (see [`walk`]).
-    arena: Vec<Visit>,
+    /// The lists of states of a block walk (see [`Walk::tree`]).
+    arena: Vec<u32>,
+    /// The subtrees a block walk has still to visit, with their lists in `arena`.
+    pending: Vec<Pending>,
     /// Per state of the block walked last, the leaves its walks reached, tree after tree.
     reached: Vec<Vec<Reached>>,
     changes: Changes,
@@ -103,12 +110,12 @@ struct Reached {
     value: f64,
 }
 
-/// A state of the block reaching a node for the segments `a..=b`.
-#[derive(Debug, Clone, Copy, Default)]
-struct Visit {
-    state: u32,
-    a: u32,
-    b: u32,
+/// A subtree to walk for the states `arena[lo..hi]`.
+#[derive(Debug, Clone, Copy)]
+struct Pending {
+    node: u32,
+    lo: u32,
+    hi: u32,
 }
 
 impl ExactMax {
@@ -159,31 +166,15 @@ impl ExactMax {
                 thresholds.partition_point(|&u| u < t) as u32 + 1
             }
         };
+        let last = thresholds.len() as u32 + 1;
         let flatten = |e: &ExtraTrees| {
             let mut flat = FlatEnsemble {
                 nodes: Vec::with_capacity(e.trees().iter().map(|t| t.len()).sum()),
                 roots: Vec::with_capacity(e.trees().len()),
             };
             for t in e.trees() {
-                let base = flat.nodes.len() as u32;
-                flat.roots.push(base);
-                flat.nodes.extend(t.nodes().iter().map(|n| match n.feature {
-                    LEAF => FlatNode {
-                        code: LEAF,
-                        right: 0,
-                        value: n.value,
-                    },
-                    f if f as usize == hf => FlatNode {
-                        code: H_SPLIT + code(n.value),
-                        right: base + n.right,
-                        value: n.value,
-                    },
-                    f => FlatNode {
-                        code: f,
-                        right: base + n.right,
-                        value: n.value,
-                    },
-                }));
+                flat.roots.push(flat.nodes.len() as u32);
+                compile(t.nodes(), hf as u32, &code, last, &mut flat.nodes);
             }
             flat
         };
@@ -217,31 +208,18 @@ impl ExactMax {
     /// Walks every tree, tree after tree, for the `states` rows of `xs` (row-major), leaving
     /// in `s.reached` each state's leaves.
     fn walk_block(&self, xs: &[f64], states: usize, s: &mut PieceScratch) {
-        let cols = xs.len() / states;
-        let last = self.bounds.len() as u32 - 1; // K + 1, the last segment
         if s.reached.len() < states {
             s.reached.resize_with(states, Vec::new);
         }
         s.reached[..states].iter_mut().for_each(Vec::clear);
+        let walk = Walk {
+            xs,
+            cols: xs.len() / states,
+            states,
+        };
         for (e, ens) in self.ensembles.iter().enumerate() {
             for &root in &ens.roots {
-                let arena = &mut s.arena;
-                arena.clear();
-                arena.extend((0..states as u32).map(|state| Visit {
-                    state,
-                    a: 1,
-                    b: last,
-                }));
-                walk(
-                    &ens.nodes,
-                    root as usize,
-                    xs,
-                    cols,
-                    e as u32,
-                    arena,
-                    (0, states),
-                    &mut s.reached,
-                );
+                walk.tree(&ens.nodes, root, e as u32, s);
             }
         }
     }
@@ -332,85 +310,146 @@ impl ExactMax {
     }
 }
 
-/// Walks the subtree at `i` of ensemble `e` for the visits `arena[lo..hi]`, pushing onto
-/// `reached[state]` every leaf a visit reaches. A split on the meta state sends each visit
-/// the way its state's row of `xs` goes; a split on h inside a visit's segments sends it both
-/// ways, left first, so each state's leaves of the tree arrive in increasing h.
-///
-/// The lists live in `arena`: a split keeps its left list in place and puts its right list
-/// above everything in use, without a branch per visit (each visit is written to both sides
-/// and only its own side's cursor moves). A side without visits is not walked, so one
-/// state's walk never recurses on a split on the meta state.
-#[allow(clippy::too_many_arguments)]
-fn walk(
-    nodes: &[FlatNode],
-    mut i: usize,
-    xs: &[f64],
-    cols: usize,
-    e: u32,
-    arena: &mut Vec<Visit>,
-    (mut lo, mut hi): (usize, usize),
-    reached: &mut [Vec<Reached>],
-) {
-    while lo < hi {
-        let n = nodes[i];
-        if n.code == LEAF {
-            for v in &arena[lo..hi] {
-                reached[v.state as usize].push(Reached {
-                    a: v.a,
-                    e,
+/// Appends `tree` to `out` for walks over the segments `1..=last`: a split on h (feature
+/// `hf`, threshold code `code(t)`) that sends every segment reaching it one way is replaced
+/// by that side, and a leaf records the first segment it covers. Iterative, so that a deep
+/// tree from outside cannot exhaust the stack; [`crate::trees::ExtraTrees::check`] makes
+/// sure that a tree is a tree, so the output is never larger than the input.
+fn compile(tree: &[Node], hf: u32, code: &impl Fn(f64) -> u32, last: u32, out: &mut Vec<FlatNode>) {
+    // (node, its segments a..=b, the compiled split whose right child it is)
+    let mut todo: Vec<(usize, u32, u32, Option<usize>)> = vec![(0, 1, last, None)];
+    while let Some((mut i, a, b, parent)) = todo.pop() {
+        // Segments ..=c go left, c+1.. right.
+        while tree[i].feature == hf {
+            let c = code(tree[i].value);
+            if c < a {
+                i = tree[i].right as usize;
+            } else if c >= b {
+                i += 1;
+            } else {
+                break;
+            }
+        }
+        if let Some(p) = parent {
+            out[p].right = out.len() as u32;
+        }
+        let n = tree[i];
+        let here = out.len();
+        match n.feature {
+            LEAF => out.push(FlatNode {
+                code: LEAF,
+                right: a,
+                value: n.value,
+            }),
+            f if f == hf => {
+                let c = code(n.value);
+                out.push(FlatNode {
+                    code: H_SPLIT,
+                    right: 0,
                     value: n.value,
                 });
+                todo.push((n.right as usize, c + 1, b, Some(here)));
+                todo.push((i + 1, a, c, None));
             }
-            return;
+            f => {
+                out.push(FlatNode {
+                    code: f,
+                    right: 0,
+                    value: n.value,
+                });
+                todo.push((n.right as usize, a, b, Some(here)));
+                todo.push((i + 1, a, b, None));
+            }
         }
-        if hi - lo == 1 && n.code < H_SPLIT {
-            // One visit left (one state's walk, or deep in the tree): no list to partition.
-            let v = arena[lo];
-            i = if xs[v.state as usize * cols + n.code as usize] <= n.value {
-                i + 1
-            } else {
-                n.right as usize
-            };
-            continue;
-        }
-        let top = arena.len();
-        arena.resize(top + (hi - lo), Visit::default());
-        let (mut l, mut r) = (lo, top);
-        if n.code < H_SPLIT {
+    }
+}
+
+/// The states of a block walk: `states` rows of `xs` (row-major, `cols` columns).
+struct Walk<'a> {
+    xs: &'a [f64],
+    cols: usize,
+    states: usize,
+}
+
+impl Walk<'_> {
+    /// Walks the tree at `root` of ensemble `e` for every state, pushing onto
+    /// `s.reached[state]` every leaf that state reaches for some h. A split on the meta state
+    /// sends each state the way its row goes; a split on h sends the whole list both ways,
+    /// left first, so each state's leaves of the tree arrive in increasing h.
+    ///
+    /// The lists live in `s.arena`: a split on x keeps its left list in place and puts its
+    /// right list above everything in use, without a branch per state (each state is written
+    /// to both sides and only its own side's cursor moves); a split on h copies the list
+    /// above for its right side. A side without states is not walked, and the right sides
+    /// wait in `s.pending`, last in first out, so a list is never overwritten before its
+    /// subtree is walked and the stack does not grow with the tree's depth.
+    fn tree(&self, nodes: &[FlatNode], root: u32, e: u32, s: &mut PieceScratch) {
+        let (arena, pending) = (&mut s.arena, &mut s.pending);
+        arena.clear();
+        arena.extend(0..self.states as u32);
+        pending.clear();
+        let (mut i, mut lo, mut hi) = (root as usize, 0, self.states);
+        loop {
+            let n = nodes[i];
+            if n.code == LEAF {
+                for &state in &arena[lo..hi] {
+                    s.reached[state as usize].push(Reached {
+                        a: n.right,
+                        e,
+                        value: n.value,
+                    });
+                }
+                let Some(p) = pending.pop() else { return };
+                arena.truncate(p.hi as usize);
+                (i, lo, hi) = (p.node as usize, p.lo as usize, p.hi as usize);
+                continue;
+            }
+            let top = arena.len();
+            if n.code == H_SPLIT {
+                arena.extend_from_within(lo..hi);
+                pending.push(Pending {
+                    node: n.right,
+                    lo: top as u32,
+                    hi: arena.len() as u32,
+                });
+                i += 1;
+                continue;
+            }
             let f = n.code as usize;
+            if hi - lo == 1 {
+                // One state left (one state's walk, or deep in the tree): no list to partition.
+                let state = arena[lo] as usize;
+                i = if self.xs[state * self.cols + f] <= n.value {
+                    i + 1
+                } else {
+                    n.right as usize
+                };
+                continue;
+            }
+            arena.resize(top + (hi - lo), 0);
+            let (mut l, mut r) = (lo, top);
             for k in lo..hi {
-                let v = arena[k];
-                let left = xs[v.state as usize * cols + f] <= n.value;
-                arena[l] = v;
-                arena[r] = v;
+                let state = arena[k];
+                let left = self.xs[state as usize * self.cols + f] <= n.value;
+                arena[l] = state;
+                arena[r] = state;
                 l += usize::from(left);
                 r += usize::from(!left);
             }
-        } else {
-            // Segments ..=c go left, c+1.. right.
-            let c = n.code - H_SPLIT;
-            for k in lo..hi {
-                let v = arena[k];
-                arena[r] = Visit {
-                    a: v.a.max(c + 1),
-                    ..v
-                };
-                arena[l] = Visit { b: v.b.min(c), ..v };
-                l += usize::from(v.a <= c);
-                r += usize::from(v.b > c);
+            arena.truncate(r);
+            if r == top {
+                (i, hi) = (i + 1, l);
+            } else if l == lo {
+                (i, lo, hi) = (n.right as usize, top, r);
+            } else {
+                pending.push(Pending {
+                    node: n.right,
+                    lo: top as u32,
+                    hi: r as u32,
+                });
+                (i, hi) = (i + 1, l);
             }
         }
-        arena.truncate(r);
-        if r == top {
-            (i, hi) = (i + 1, l);
-            continue;
-        }
-        if l > lo {
-            walk(nodes, i + 1, xs, cols, e, arena, (lo, l), reached);
-            arena.truncate(r);
-        }
-        (i, lo, hi) = (n.right as usize, top, r);
     }
 }
 
