@@ -80,7 +80,7 @@ pub struct ImportanceEstimate {
     /// `Σ wᵢ Rᵢ / Σ wᵢ` with `wᵢ = Π_t π_θ′(a_t|s_t) / π_θ(a_t|s_t)` over trajectory i.
     pub j: f64,
     /// KL(π_θ ‖ π_θ′) estimated on the batch's own (s, a) by the mean of `(r − 1) − log r`,
-    /// `r = π_θ′(a|s) / π_θ(a|s)`: unbiased because a ~ π_θ (E[r] = 1), and never negative,
+    /// `r = π_θ′(a|s) / π_θ(a|s)`: unbiased because a ~ π_θ (E\[r\] = 1), and never negative,
     /// unlike the plain mean of `−log r`, which small steps can push below zero.
     pub kl: f64,
 }
