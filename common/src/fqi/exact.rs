@@ -319,30 +319,34 @@ fn compile(tree: &[Node], hf: u32, code: &impl Fn(f64) -> u32, last: u32, out: &
     // (node, its segments a..=b, the compiled split whose right child it is)
     let mut todo: Vec<(usize, u32, u32, Option<usize>)> = vec![(0, 1, last, None)];
     while let Some((mut i, a, b, parent)) = todo.pop() {
-        // Segments ..=c go left, c+1.. right.
-        while tree[i].feature == hf {
-            let c = code(tree[i].value);
+        // Past the splits on h that send all of a..=b one way (segments ..=c go left, c+1..
+        // right), to the node that stands here, with its code if it is a split on h.
+        let h_split = loop {
+            let n = tree[i];
+            if n.feature != hf {
+                break None;
+            }
+            let c = code(n.value);
             if c < a {
-                i = tree[i].right as usize;
+                i = n.right as usize;
             } else if c >= b {
                 i += 1;
             } else {
-                break;
+                break Some(c);
             }
-        }
+        };
         if let Some(p) = parent {
             out[p].right = out.len() as u32;
         }
         let n = tree[i];
         let here = out.len();
-        match n.feature {
-            LEAF => out.push(FlatNode {
+        match (n.feature, h_split) {
+            (LEAF, _) => out.push(FlatNode {
                 code: LEAF,
                 right: a,
                 value: n.value,
             }),
-            f if f == hf => {
-                let c = code(n.value);
+            (_, Some(c)) => {
                 out.push(FlatNode {
                     code: H_SPLIT,
                     right: 0,
@@ -351,7 +355,7 @@ fn compile(tree: &[Node], hf: u32, code: &impl Fn(f64) -> u32, last: u32, out: &
                 todo.push((n.right as usize, c + 1, b, Some(here)));
                 todo.push((i + 1, a, c, None));
             }
-            f => {
+            (f, None) => {
                 out.push(FlatNode {
                     code: f,
                     right: 0,
