@@ -21,8 +21,8 @@ struct Args {
     #[arg(long, default_value_t = 2_000_000)]
     steps: u64,
     /// CartPoles stepped side by side (CartPole only): 1 is a single environment.
-    #[arg(long, default_value_t = 1)]
-    lanes: usize,
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..))]
+    lanes: u16,
     /// Seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
@@ -33,7 +33,7 @@ fn main() {
     let mut rng = rng::derive(args.seed, &[]);
     let start = Instant::now();
     let (episodes, checksum) = match args.env {
-        EnvKind::Cartpole => cartpole::random_pushes(args.steps, args.lanes, &mut rng),
+        EnvKind::Cartpole => cartpole::random_pushes(args.steps, args.lanes.into(), &mut rng),
         kind => env::random_steps(&mut *kind.make(&EnvParams::default()), args.steps, &mut rng),
     };
     let seconds = start.elapsed().as_secs_f64();
