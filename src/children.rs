@@ -1,8 +1,10 @@
-//! Child processes of the launcher: spawned from this same binary, logged to the run folder,
-//! and always reaped — on success, on error, and when the launcher unwinds.
+//! Child processes of the launcher and of `metastep attach`: spawned from this same binary,
+//! logged to the run folder, restarted when they die (a bounded number of times), and always
+//! reaped — on success, on error, and when the launcher unwinds.
 
-use anyhow::Context;
+use anyhow::{bail, Context};
 use metastep_common::run::RunDir;
+use std::ffi::OsStr;
 use std::os::unix::process::CommandExt;
 use std::path::Path;
 use std::process::{Child, Command, ExitStatus, Stdio};
@@ -93,6 +95,145 @@ impl Drop for Proc {
             self.terminate();
             self.wait_or_kill(Duration::from_secs(3));
         }
+    }
+}
+
+pub(crate) fn os(s: &str) -> &OsStr {
+    OsStr::new(s)
+}
+
+/// Starts sampler `id` of `run` as a child.
+fn spawn_sampler(
+    run: &RunDir,
+    id: u32,
+    meta_episodes: Option<u64>,
+    resume: bool,
+) -> anyhow::Result<Proc> {
+    let id_s = id.to_string();
+    let n_s = meta_episodes.map(|n| n.to_string());
+    let mut args = vec![
+        os("sampler"),
+        os("--run"),
+        run.root().as_os_str(),
+        os("--id"),
+        os(&id_s),
+    ];
+    if let Some(n) = &n_s {
+        args.extend([os("--meta-episodes"), os(n)]);
+    }
+    if resume {
+        args.push(os("--resume"));
+    }
+    let p = Proc::spawn(
+        &format!("sampler-{id}"),
+        &args,
+        &run.log_path(&format!("sampler-{id}")),
+    )?;
+    run.record_sampler_pid(id, p.pid())?;
+    Ok(p)
+}
+
+/// A sampler this process (the launcher or `metastep attach`) started, restarted with its id
+/// (continuing its sequence) when it dies of a signal, up to the configured number of times.
+pub struct OwnSampler {
+    /// The sampler id.
+    pub id: u32,
+    /// The process.
+    pub proc: Proc,
+    restarts: u32,
+    meta_episodes: Option<u64>,
+}
+
+impl OwnSampler {
+    /// Starts sampler `id`, for `meta_episodes` (default: the run's per-sampler share).
+    pub fn start(run: &RunDir, id: u32, meta_episodes: Option<u64>) -> anyhow::Result<Self> {
+        Ok(OwnSampler {
+            id,
+            proc: spawn_sampler(run, id, meta_episodes, false)?,
+            restarts: 0,
+            meta_episodes,
+        })
+    }
+
+    /// Starts sampler `id` again, continuing its sequence where the learner says.
+    pub fn resume(run: &RunDir, id: u32) -> anyhow::Result<Self> {
+        Ok(OwnSampler {
+            id,
+            proc: spawn_sampler(run, id, None, true)?,
+            restarts: 0,
+            meta_episodes: None,
+        })
+    }
+
+    /// Restarts it if a signal killed it, at most `max` times.
+    pub fn restart_if_crashed(&mut self, run: &RunDir, max: u32) -> anyhow::Result<()> {
+        use std::os::unix::process::ExitStatusExt;
+        let Some(status) = self.proc.poll() else {
+            return Ok(());
+        };
+        // A sampler that exited on its own (done, or given up with a message) stays ended.
+        if status.signal().is_none() || self.restarts >= max {
+            return Ok(());
+        }
+        tracing::warn!(sampler = self.id, status = %describe(status), "restarting sampler");
+        self.restarts += 1;
+        self.proc = spawn_sampler(run, self.id, self.meta_episodes, true)?;
+        Ok(())
+    }
+}
+
+/// Times the learner or the evaluator is started again after it died, before the run fails.
+pub const MAX_RESTARTS: u32 = 3;
+
+/// The learner or the evaluator, started again when it dies (a bounded number of times):
+/// the learner resumes from the tuple log, the evaluator continues its scores.
+pub struct Supervised {
+    /// The process.
+    pub proc: Proc,
+    /// `learner` or `evaluator`.
+    pub role: &'static str,
+    /// Times it was started again.
+    pub restarts: u32,
+}
+
+impl Supervised {
+    fn spawn(run: &RunDir, role: &'static str) -> anyhow::Result<Proc> {
+        let p = Proc::spawn(
+            role,
+            &[os(role), os("--run"), run.root().as_os_str()],
+            &run.log_path(role),
+        )?;
+        run.record_pid(role, p.pid())?;
+        Ok(p)
+    }
+
+    /// Starts the `role` process of `run`.
+    pub fn start(run: &RunDir, role: &'static str) -> anyhow::Result<Self> {
+        Ok(Supervised {
+            proc: Self::spawn(run, role)?,
+            role,
+            restarts: 0,
+        })
+    }
+
+    /// Starts it again if it has ended; fails the run after [`MAX_RESTARTS`].
+    pub fn keep_alive(&mut self, run: &RunDir) -> anyhow::Result<()> {
+        let Some(status) = self.proc.poll() else {
+            return Ok(());
+        };
+        if self.restarts >= MAX_RESTARTS {
+            bail!(
+                "the {} ended ({}) and was restarted {} times already; see {}",
+                self.role,
+                describe(status),
+                self.restarts,
+                run.log_path(self.role).display()
+            );
+        }
+        tracing::warn!(role = self.role, status = %describe(status), "restarting");
+        self.restarts += 1;
+        self.proc = Self::spawn(run, self.role)?;
+        Ok(())
     }
 }
 

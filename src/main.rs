@@ -2,11 +2,9 @@
 //! shared memory — adds samplers to a running job, and is each of those processes itself
 //! (`metastep sampler|learner|evaluator …`), so that one built binary is all a run needs.
 
-mod children;
-mod experiment;
-mod launch;
-
 use clap::{Parser, Subcommand};
+use metastep::{attach, cli};
+use metastep_common::process;
 use std::process::ExitCode;
 
 #[derive(Parser)]
@@ -23,11 +21,11 @@ struct Cli {
 #[derive(Subcommand)]
 enum Command {
     /// Run a job: the learner, the evaluator and N samplers (the default command).
-    Run(launch::RunArgs),
+    Run(cli::RunArgs),
     /// Launch extra samplers into a running job.
-    Attach(launch::AttachArgs),
+    Attach(attach::AttachArgs),
     /// Rebuild the report of a run (or of an experiment, with its plots) from its CSVs.
-    Report(launch::ReportArgs),
+    Report(cli::ReportArgs),
     /// Be a sampler process of a run.
     Sampler(metastep_sampler::Args),
     /// Be the learner process of a run.
@@ -37,7 +35,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    metastep_common::init_logging();
+    process::init_logging();
     let cli = Cli::parse();
     // No subcommand: `metastep run` with its defaults (as `cargo run --release` does).
     let command = cli.command.unwrap_or_else(|| {
@@ -46,18 +44,12 @@ fn main() -> ExitCode {
             .expect("`run` parses")
     });
     let (name, result) = match command {
-        Command::Run(args) => ("metastep run", launch::run(args)),
-        Command::Attach(args) => ("metastep attach", launch::attach(args)),
-        Command::Report(args) => ("metastep report", launch::report(args)),
+        Command::Run(args) => ("metastep run", cli::run(args)),
+        Command::Attach(args) => ("metastep attach", attach::run(args)),
+        Command::Report(args) => ("metastep report", cli::report(args)),
         Command::Sampler(args) => ("metastep sampler", metastep_sampler::run(args)),
         Command::Learner(args) => ("metastep learner", metastep_learner::run(args)),
         Command::Evaluator(args) => ("metastep evaluator", metastep_evaluator::run(args)),
     };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("{name}: {e:#}");
-            ExitCode::from(metastep_common::exit_code(&e))
-        }
-    }
+    process::finish(name, result)
 }

@@ -3,7 +3,7 @@
 
 mod support;
 
-use metastep_common::experiment::ExperimentDir;
+use metastep::experiment::ExperimentDir;
 use metastep_common::run::RunDir;
 use std::collections::BTreeMap;
 use support::*;

@@ -1,23 +1,24 @@
 //! The run configuration: every setting of the method, with defaults per environment and a
 //! validation that names the offending field and its allowed range.
 //!
-//! Settings the seed leaves open (policy σ, batch size, meta discount γ̃, damping, the
+//! Settings the thesis leaves open (policy σ, batch size, meta discount γ̃, damping, the
 //! zero-gradient guard; see the project's method notes) are fields here, never constants in
 //! code, so that presets and ablations can set them and reports can state them.
 
 use crate::env::{EnvKind, EnvParams};
 use crate::policy::InitDist;
+use crate::task::Task;
 use crate::trees::{ExtraTreesParams, MinSamplesSplit};
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::fmt;
 use std::str::FromStr;
 
-/// Which quantities form the meta state x (seed §4.2).
+/// Which quantities form the meta state x (thesis §4.2).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum MetaStateKind {
-    /// x = ⟨θ, ∇J, c⟩ (the seed's default).
+    /// x = ⟨θ, ∇J, c⟩ (the thesis's default).
     ThetaGradContext,
     /// x = ⟨θ, ∇J⟩: the task is seen only through the gradient.
     ThetaGrad,
@@ -119,7 +120,7 @@ pub struct PolicyConfig {
     pub init: InitDist,
 }
 
-/// One natural policy gradient update (seed §5.1, eq. 5.4, normalized).
+/// One natural policy gradient update (thesis §5.1, eq. 5.4, normalized).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct NpgConfig {
@@ -146,7 +147,7 @@ pub struct MetaConfig {
     pub h_max: f64,
 }
 
-/// Phase 1 data generation (seed Algorithm 10).
+/// Phase 1 data generation (thesis Algorithm 10).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DataConfig {
@@ -156,7 +157,7 @@ pub struct DataConfig {
     pub meta_horizon: usize,
 }
 
-/// Fitted Q Iteration with double clipping (seed Algorithm 11, §4.4.2).
+/// Fitted Q Iteration with double clipping (thesis Algorithm 11, §4.4.2).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct FqiConfig {
@@ -177,7 +178,7 @@ pub struct FqiConfig {
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum MetaReward {
-    /// The seed's gain L = Ĵ(θ′) − Ĵ(θ) (eq. 4.2). Its discounted sum telescopes, so speed
+    /// The thesis's gain L = Ĵ(θ′) − Ĵ(θ) (eq. 4.2). Its discounted sum telescopes, so speed
     /// is rewarded only through γ̃; subtracting Ĵ(θ) removes the level of the state from
     /// the target, which keeps the trees' splits on h.
     #[default]
@@ -197,7 +198,7 @@ impl MetaReward {
     }
 }
 
-/// Phase 3: evaluation on held-out contexts (seed Algorithm 12).
+/// Phase 3: evaluation on held-out contexts (thesis Algorithm 12).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct EvalConfig {
@@ -251,7 +252,7 @@ mod defaults {
 /// How a sampler picks h while collecting tuples.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum Explore {
-    /// h ~ U(h_min, h_max), as the seed does.
+    /// h ~ U(h_min, h_max), as the thesis does.
     Uniform,
     /// The latest model's greedy h with probability 1 − ε, a uniform h otherwise.
     EpsilonGreedy(f64),
@@ -343,7 +344,7 @@ impl RunSettings {
 }
 
 /// The built-in presets: name and TOML text (partial configurations laid over the
-/// environment's defaults; each file says why it chose what the seed leaves open).
+/// environment's defaults; each file says why it chose what the thesis leaves open).
 pub const PRESETS: [(&str, &str); 3] = [
     ("thesis-nav2d", include_str!("../presets/thesis-nav2d.toml")),
     (
@@ -358,7 +359,7 @@ pub const PRESETS: [(&str, &str); 3] = [
 
 /// Lays `over` onto `base`, table by table: how a preset, then a config file, refine the
 /// environment's defaults.
-pub fn merge_tables(base: &mut toml::Table, over: toml::Table) {
+fn merge_tables(base: &mut toml::Table, over: toml::Table) {
     for (k, v) in over {
         match (base.get_mut(&k), v) {
             (Some(toml::Value::Table(b)), toml::Value::Table(o)) => merge_tables(b, o),
@@ -378,11 +379,7 @@ pub fn preset_config(name: &str) -> Result<Config> {
         .and_then(|v| v.as_str())
         .ok_or_else(|| Error::config(format!("preset {name}"), "names no env"))?
         .parse()?;
-    let mut table = toml::Table::try_from(Config::for_env(env)).expect("defaults serialize");
-    merge_tables(&mut table, over);
-    let config: Config = table.try_into().map_err(|e: toml::de::Error| {
-        Error::config(format!("preset {name}"), e.message().to_string())
-    })?;
+    let config = Config::for_env(env).layered(over, &format!("preset {name}"))?;
     config.validate()?;
     Ok(config)
 }
@@ -430,53 +427,270 @@ pub struct Config {
     pub run: RunSettings,
 }
 
-impl Config {
-    /// Defaults for `env`, following the seed where it states a value (h range, trees, min
-    /// split, initial θ) and the method notes or our measurements where it does not (σ ≈ 1, γ̃ = 0.9).
-    pub fn for_env(env: EnvKind) -> Self {
-        let (h_max, n_trees, min_split, init, fixed_alphas, decreasing_alpha, drop) = match env {
-            EnvKind::Nav2d => (
-                8.0,
-                50,
-                0.01,
-                InitDist::Normal {
-                    mean: 0.0,
-                    std: 0.1,
-                },
-                vec![1.0, 2.0, 5.0, 8.0],
-                8.0,
-                0.5,
-            ),
-            EnvKind::Minigolf => (
-                1.0,
-                50,
-                0.01,
-                InitDist::Uniform {
+/// What the environments' defaults differ in (the thesis's settings per environment, §5).
+struct EnvDefaults {
+    h_max: f64,
+    n_trees: usize,
+    min_split: f64,
+    init: InitDist,
+    fixed_alphas: Vec<f64>,
+    decreasing_alpha: f64,
+    drop: f64,
+}
+
+impl EnvDefaults {
+    fn of(env: EnvKind) -> Self {
+        let normal = InitDist::Normal {
+            mean: 0.0,
+            std: 0.1,
+        };
+        match env {
+            EnvKind::Nav2d => EnvDefaults {
+                h_max: 8.0,
+                n_trees: 50,
+                min_split: 0.01,
+                init: normal,
+                fixed_alphas: vec![1.0, 2.0, 5.0, 8.0],
+                decreasing_alpha: 8.0,
+                drop: 0.5,
+            },
+            EnvKind::Minigolf => EnvDefaults {
+                h_max: 1.0,
+                n_trees: 50,
+                min_split: 0.01,
+                init: InitDist::Uniform {
                     low: vec![-1.0, -2.0],
                     high: vec![2.0, 3.5],
                 },
-                vec![0.05, 0.1, 0.5, 1.0],
-                1.0,
-                5.0,
-            ),
-            EnvKind::Cartpole => (
-                10.0,
-                150,
-                0.025,
-                InitDist::Normal {
-                    mean: 0.0,
-                    std: 0.1,
-                },
-                vec![1.0, 2.5, 5.0, 7.5, 10.0],
-                10.0,
-                10.0,
-            ),
-        };
+                fixed_alphas: vec![0.05, 0.1, 0.5, 1.0],
+                decreasing_alpha: 1.0,
+                drop: 5.0,
+            },
+            EnvKind::Cartpole => EnvDefaults {
+                h_max: 10.0,
+                n_trees: 150,
+                min_split: 0.025,
+                init: normal,
+                fixed_alphas: vec![1.0, 2.5, 5.0, 7.5, 10.0],
+                decreasing_alpha: 10.0,
+                drop: 10.0,
+            },
+        }
+    }
+}
+
+/// The range checks every section's validation is made of; each error names the field.
+pub(crate) mod check {
+    use crate::{Error, Result};
+
+    /// `v` is finite and `> 0`.
+    pub fn positive(field: &str, v: f64) -> Result<()> {
+        finite_and(field, v, v > 0.0, "> 0")
+    }
+
+    /// `v` is finite and `>= 0`.
+    pub fn non_negative(field: &str, v: f64) -> Result<()> {
+        finite_and(field, v, v >= 0.0, ">= 0")
+    }
+
+    fn finite_and(field: &str, v: f64, ok: bool, what: &str) -> Result<()> {
+        if v.is_finite() && ok {
+            Ok(())
+        } else {
+            Err(Error::config(
+                field,
+                format!("must be finite and {what}, got {v}"),
+            ))
+        }
+    }
+
+    /// `v` is a count of at least `min`.
+    pub fn at_least(field: &str, v: usize, min: usize) -> Result<()> {
+        if v >= min {
+            Ok(())
+        } else {
+            Err(Error::config(field, format!("must be >= {min}, got {v}")))
+        }
+    }
+
+    /// `v` is in the interval `range` (its text, e.g. "(0.5, 1]", for the message).
+    pub fn within(field: &str, v: f64, ok: bool, range: &str) -> Result<()> {
+        if ok {
+            Ok(())
+        } else {
+            Err(Error::config(field, format!("must be in {range}, got {v}")))
+        }
+    }
+}
+
+/// Whether λ, the weight of min(Q₁, Q₂), is in (0.5, 1] (thesis §4.4.2: λ > 0.5; λ = 1 is
+/// clipped double Q-learning).
+pub fn lambda_in_range(lambda: f64) -> bool {
+    lambda > 0.5 && lambda <= 1.0
+}
+
+impl PolicyConfig {
+    /// Checks σ and the initial-θ distribution for `env`.
+    pub fn validate(&self, env: EnvKind) -> Result<()> {
+        check::positive("policy.sigma", self.sigma)?;
+        match &self.init {
+            InitDist::Normal { mean, std } => {
+                if !mean.is_finite() {
+                    return Err(Error::config(
+                        "policy.init.mean",
+                        format!("must be finite, got {mean}"),
+                    ));
+                }
+                check::non_negative("policy.init.std", *std)
+            }
+            InitDist::Uniform { low, high } => {
+                let n = crate::task::n_params(env);
+                if low.len() != n || high.len() != n {
+                    return Err(Error::config(
+                        "policy.init",
+                        format!(
+                            "uniform bounds must have {n} components for {env}, got {} and {}",
+                            low.len(),
+                            high.len()
+                        ),
+                    ));
+                }
+                match (0..n)
+                    .find(|&i| !(low[i].is_finite() && high[i].is_finite() && low[i] <= high[i]))
+                {
+                    Some(i) => Err(Error::config(
+                        "policy.init",
+                        format!(
+                            "need finite low[{i}] <= high[{i}], got {} and {}",
+                            low[i], high[i]
+                        ),
+                    )),
+                    None => Ok(()),
+                }
+            }
+        }
+    }
+}
+
+impl NpgConfig {
+    /// Checks every field's range.
+    pub fn validate(&self) -> Result<()> {
+        check::at_least("npg.batch_size", self.batch_size, 1)?;
+        check::non_negative("npg.damping", self.damping)?;
+        check::non_negative("npg.guard", self.guard)?;
+        check::at_least("npg.cg_iterations", self.cg_iterations, 1)
+    }
+}
+
+impl MetaConfig {
+    /// Checks the step-size range.
+    pub fn validate(&self) -> Result<()> {
+        check::non_negative("meta.h_min", self.h_min)?;
+        if !(self.h_max.is_finite() && self.h_max > self.h_min) {
+            return Err(Error::config(
+                "meta.h_max",
+                format!(
+                    "must be finite and > meta.h_min = {}, got {}",
+                    self.h_min, self.h_max
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl DataConfig {
+    /// Checks every field's range.
+    pub fn validate(&self) -> Result<()> {
+        check::at_least("data.meta_episodes", self.meta_episodes, 1)?;
+        check::at_least("data.meta_horizon", self.meta_horizon, 1)
+    }
+}
+
+impl FqiConfig {
+    /// Checks every field's range: the one check of FQI's settings, made by
+    /// [`Config::validate`] and again by `FqiModel::fit`.
+    pub fn validate(&self) -> Result<()> {
+        check::at_least("fqi.iterations", self.iterations, 1)?;
+        check::within(
+            "fqi.lambda",
+            self.lambda,
+            lambda_in_range(self.lambda),
+            "(0.5, 1]",
+        )?;
+        check::within(
+            "fqi.gamma",
+            self.gamma,
+            self.gamma >= 0.0 && self.gamma < 1.0,
+            "[0, 1)",
+        )?;
+        self.trees.validate("fqi.trees")
+    }
+}
+
+impl EvalConfig {
+    /// Checks every field's range.
+    pub fn validate(&self) -> Result<()> {
+        check::at_least("eval.contexts", self.contexts, 1)?;
+        check::at_least("eval.meta_horizon", self.meta_horizon, 1)?;
+        if let Some(a) = self
+            .fixed_alphas
+            .iter()
+            .find(|a| !(a.is_finite() && **a >= 0.0))
+        {
+            return Err(Error::config(
+                "eval.fixed_alphas",
+                format!("every α must be finite and >= 0, got {a}"),
+            ));
+        }
+        check::positive("eval.decreasing_alpha", self.decreasing_alpha)?;
+        check::at_least("eval.score_batch", self.score_batch, 1)?;
+        check::at_least("eval.candidates", self.candidates, 2)?;
+        check::positive("eval.hoof_kl", self.hoof_kl)?;
+        check::positive("eval.drop", self.drop)
+    }
+}
+
+impl RunSettings {
+    /// Checks every field's range.
+    pub fn validate(&self) -> Result<()> {
+        if !(1..=MAX_SAMPLERS as usize).contains(&self.samplers) {
+            return Err(Error::config(
+                "run.samplers",
+                format!("must be in [1, {MAX_SAMPLERS}], got {}", self.samplers),
+            ));
+        }
+        check::at_least("run.refit_every", self.refit_every, 1)?;
+        check::positive("run.ack_timeout_s", self.ack_timeout_s)?;
+        if let Explore::EpsilonGreedy(e) = self.explore {
+            check::within(
+                "run.explore",
+                e,
+                (0.0..=1.0).contains(&e),
+                "[0, 1] (epsilon)",
+            )?;
+        }
+        Ok(())
+    }
+}
+
+/// Samplers a run admits at most (the launcher's own and attached ones together); the IPC
+/// services are made with room for this many.
+pub const MAX_SAMPLERS: u32 = 64;
+
+impl Config {
+    /// Defaults for `env`, following the thesis where it states a value (h range, trees, min
+    /// split, initial θ) and the method notes or our measurements where it does not (σ ≈ 1, γ̃ = 0.9).
+    pub fn for_env(env: EnvKind) -> Self {
+        let d = EnvDefaults::of(env);
         Config {
             env,
             env_params: EnvParams::default(),
             seed: 0,
-            policy: PolicyConfig { sigma: 1.0, init },
+            policy: PolicyConfig {
+                sigma: 1.0,
+                init: d.init,
+            },
             npg: NpgConfig {
                 batch_size: 30,
                 damping: 1e-3,
@@ -486,7 +700,7 @@ impl Config {
             meta: MetaConfig {
                 meta_state: MetaStateKind::ThetaGradContext,
                 h_min: 0.0,
-                h_max,
+                h_max: d.h_max,
             },
             data: DataConfig {
                 meta_episodes: 1000,
@@ -498,178 +712,72 @@ impl Config {
                 gamma: 0.9,
                 reward: MetaReward::Gain,
                 trees: ExtraTreesParams {
-                    n_trees,
-                    min_samples_split: MinSamplesSplit::Fraction(min_split),
+                    n_trees: d.n_trees,
+                    min_samples_split: MinSamplesSplit::Fraction(d.min_split),
                     max_features: None,
                 },
             },
             eval: EvalConfig {
                 contexts: 20,
                 meta_horizon: 20,
-                fixed_alphas,
-                decreasing_alpha,
+                fixed_alphas: d.fixed_alphas,
+                decreasing_alpha: d.decreasing_alpha,
                 score_batch: defaults::score_batch(),
                 candidates: defaults::candidates(),
                 hoof_kl: defaults::hoof_kl(),
-                drop,
+                drop: d.drop,
                 context_seed: None,
             },
             run: RunSettings::default(),
         }
     }
 
+    /// The task of this configuration: its environment with the policy that fits it.
+    pub fn task(&self) -> Task {
+        Task::of_kind(self.env, &self.env_params, self.policy.sigma)
+    }
+
+    /// Names of the meta-state features of `kind` for this configuration's task.
+    pub fn meta_state_names(&self, kind: MetaStateKind) -> Vec<String> {
+        let task = self.task();
+        kind.feature_names(task.policy.n_params(), task.env.context_space().dim())
+    }
+
+    /// Dimension of the configured meta state x.
+    pub fn meta_state_dim(&self) -> usize {
+        self.meta_state_names(self.meta.meta_state).len()
+    }
+
     /// Names of the regression inputs: the meta-state features, then `h`.
     pub fn feature_names(&self) -> Vec<String> {
-        let task = crate::npg::Task::new(self);
-        let mut names = self
-            .meta
-            .meta_state
-            .feature_names(task.policy.n_params(), task.env.context_space().dim());
+        let mut names = self.meta_state_names(self.meta.meta_state);
         names.push("h".into());
         names
     }
 
-    /// Checks every field; the error names the first field out of range.
+    /// Lays `over` (a preset's or a config file's table) onto this configuration, field by
+    /// field; `source` names where `over` came from in the error of a field that does not
+    /// fit. The result is not validated yet.
+    pub fn layered(self, over: toml::Table, source: &str) -> Result<Config> {
+        let env = self.env;
+        let mut table = toml::Table::try_from(self).expect("a config serializes");
+        merge_tables(&mut table, over);
+        table.insert("env".into(), toml::Value::String(env.name().into()));
+        table
+            .try_into()
+            .map_err(|e: toml::de::Error| Error::config(source, e.message().to_string()))
+    }
+
+    /// Checks every section; the error names the first field out of range.
     pub fn validate(&self) -> Result<()> {
-        fn positive(field: &str, v: f64) -> Result<()> {
-            if v.is_finite() && v > 0.0 {
-                Ok(())
-            } else {
-                Err(Error::config(
-                    field,
-                    format!("must be finite and > 0, got {v}"),
-                ))
-            }
-        }
-        fn at_least(field: &str, v: usize, min: usize) -> Result<()> {
-            if v >= min {
-                Ok(())
-            } else {
-                Err(Error::config(field, format!("must be >= {min}, got {v}")))
-            }
-        }
         self.env_params.validate()?;
-        positive("policy.sigma", self.policy.sigma)?;
-        match &self.policy.init {
-            InitDist::Normal { mean, std } => {
-                if !mean.is_finite() {
-                    return Err(Error::config(
-                        "policy.init.mean",
-                        format!("must be finite, got {mean}"),
-                    ));
-                }
-                if !(std.is_finite() && *std >= 0.0) {
-                    return Err(Error::config(
-                        "policy.init.std",
-                        format!("must be finite and >= 0, got {std}"),
-                    ));
-                }
-            }
-            InitDist::Uniform { low, high } => {
-                let n = crate::npg::n_params(self.env);
-                if low.len() != n || high.len() != n {
-                    return Err(Error::config(
-                        "policy.init",
-                        format!(
-                            "uniform bounds must have {n} components for {}, got {} and {}",
-                            self.env,
-                            low.len(),
-                            high.len()
-                        ),
-                    ));
-                }
-                if let Some(i) = (0..n)
-                    .find(|&i| !(low[i].is_finite() && high[i].is_finite() && low[i] <= high[i]))
-                {
-                    return Err(Error::config(
-                        "policy.init",
-                        format!(
-                            "need finite low[{i}] <= high[{i}], got {} and {}",
-                            low[i], high[i]
-                        ),
-                    ));
-                }
-            }
-        }
-        at_least("npg.batch_size", self.npg.batch_size, 1)?;
-        if !(self.npg.damping.is_finite() && self.npg.damping >= 0.0) {
-            return Err(Error::config(
-                "npg.damping",
-                format!("must be finite and >= 0, got {}", self.npg.damping),
-            ));
-        }
-        if !(self.npg.guard.is_finite() && self.npg.guard >= 0.0) {
-            return Err(Error::config(
-                "npg.guard",
-                format!("must be finite and >= 0, got {}", self.npg.guard),
-            ));
-        }
-        at_least("npg.cg_iterations", self.npg.cg_iterations, 1)?;
-        if !(self.meta.h_min.is_finite() && self.meta.h_min >= 0.0) {
-            return Err(Error::config(
-                "meta.h_min",
-                format!("must be finite and >= 0, got {}", self.meta.h_min),
-            ));
-        }
-        if !(self.meta.h_max.is_finite() && self.meta.h_max > self.meta.h_min) {
-            return Err(Error::config(
-                "meta.h_max",
-                format!(
-                    "must be finite and > meta.h_min = {}, got {}",
-                    self.meta.h_min, self.meta.h_max
-                ),
-            ));
-        }
-        at_least("data.meta_episodes", self.data.meta_episodes, 1)?;
-        at_least("data.meta_horizon", self.data.meta_horizon, 1)?;
-        at_least("fqi.iterations", self.fqi.iterations, 1)?;
-        if !(self.fqi.lambda > 0.5 && self.fqi.lambda <= 1.0) {
-            return Err(Error::config(
-                "fqi.lambda",
-                format!("must be in (0.5, 1], got {}", self.fqi.lambda),
-            ));
-        }
-        if !(self.fqi.gamma >= 0.0 && self.fqi.gamma < 1.0) {
-            return Err(Error::config(
-                "fqi.gamma",
-                format!("must be in [0, 1), got {}", self.fqi.gamma),
-            ));
-        }
-        self.fqi.trees.validate("fqi.trees")?;
-        at_least("eval.contexts", self.eval.contexts, 1)?;
-        at_least("eval.meta_horizon", self.eval.meta_horizon, 1)?;
-        if let Some(a) = self
-            .eval
-            .fixed_alphas
-            .iter()
-            .find(|a| !(a.is_finite() && **a >= 0.0))
-        {
-            return Err(Error::config(
-                "eval.fixed_alphas",
-                format!("every α must be finite and >= 0, got {a}"),
-            ));
-        }
-        positive("eval.decreasing_alpha", self.eval.decreasing_alpha)?;
-        at_least("eval.score_batch", self.eval.score_batch, 1)?;
-        at_least("eval.candidates", self.eval.candidates, 2)?;
-        positive("eval.hoof_kl", self.eval.hoof_kl)?;
-        positive("eval.drop", self.eval.drop)?;
-        if !(1..=64).contains(&self.run.samplers) {
-            return Err(Error::config(
-                "run.samplers",
-                format!("must be in [1, 64], got {}", self.run.samplers),
-            ));
-        }
-        at_least("run.refit_every", self.run.refit_every, 1)?;
-        positive("run.ack_timeout_s", self.run.ack_timeout_s)?;
-        if let Explore::EpsilonGreedy(e) = self.run.explore {
-            if !(0.0..=1.0).contains(&e) {
-                return Err(Error::config(
-                    "run.explore",
-                    format!("epsilon must be in [0, 1], got {e}"),
-                ));
-            }
-        }
+        self.policy.validate(self.env)?;
+        self.npg.validate()?;
+        self.meta.validate()?;
+        self.data.validate()?;
+        self.fqi.validate()?;
+        self.eval.validate()?;
+        self.run.validate()?;
         if self.seed > i64::MAX as u64 {
             return Err(Error::config(
                 "seed",
@@ -699,7 +807,7 @@ mod tests {
     }
 
     #[test]
-    fn presets_carry_the_seeds_settings() {
+    fn presets_carry_the_thesis_settings() {
         let expect = [
             ("thesis-nav2d", EnvKind::Nav2d, 8.0, 50, 0.01),
             ("thesis-minigolf", EnvKind::Minigolf, 1.0, 50, 0.01),

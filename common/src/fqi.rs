@@ -1,4 +1,4 @@
-//! Fitted Q Iteration with double clipping (seed Algorithm 11, §4.4.2).
+//! Fitted Q Iteration with double clipping (thesis Algorithm 11, §4.4.2).
 //!
 //! Two ExtraTrees ensembles Q₁, Q₂ are fit, each on its own half of the meta-episodes (split
 //! by episode, so that the two halves are independent samples of the meta-MDP). Iteration 1
@@ -94,13 +94,7 @@ impl FqiModel {
     pub fn fit(data: &Dataset, config: &FqiConfig, h_range: (f64, f64), seed: u64) -> Result<Self> {
         let _span = tracing::info_span!("fqi", tuples = data.len(), iterations = config.iterations)
             .entered();
-        config.trees.validate("fqi.trees")?;
-        if !(config.lambda >= 0.0 && config.lambda <= 1.0) {
-            return Err(Error::config(
-                "fqi.lambda",
-                format!("must be in [0, 1], got {}", config.lambda),
-            ));
-        }
+        config.validate()?;
         // The level reward is the same tuples' Ĵ(θ′) in place of L.
         let level;
         let data = match config.reward {
@@ -155,8 +149,8 @@ impl FqiModel {
         if self.iterations.is_empty() {
             return Err("model without iterations".into());
         }
-        if !(self.lambda >= 0.0 && self.lambda <= 1.0) {
-            return Err(format!("lambda {} outside [0, 1]", self.lambda));
+        if !crate::config::lambda_in_range(self.lambda) {
+            return Err(format!("lambda {} outside (0.5, 1]", self.lambda));
         }
         if !(self.h_min.is_finite() && self.h_max.is_finite() && self.h_min < self.h_max) {
             return Err(format!("step-size range [{}, {}]", self.h_min, self.h_max));

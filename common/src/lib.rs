@@ -1,8 +1,10 @@
 //! # metastep-common
 //!
-//! The method of metastep: learning the step size of natural policy gradient by meta
-//! reinforcement learning ("Meta Learning the Step Size in Policy Gradient Methods", Chapters
-//! 4–5). The data path is one line:
+//! The method of metastep and the contract its processes share: learning the step size of
+//! natural policy gradient by meta reinforcement learning ("Meta Learning the Step Size in
+//! Policy Gradient Methods", Chapters 4–5), the byte formats ([`wire`]), every inter-process
+//! call ([`ipc`]) and the run folder ([`run`]). The processes themselves live in the crates
+//! `metastep-sampler`, `metastep-learner` and `metastep-evaluator`. The data path is one line:
 //!
 //! sampler ([`pipeline::generate`], [`npg::MetaEpisode`]) → [`tuple::MetaTuple`] →
 //! [`tuple::Dataset`] → [`fqi::FqiModel::fit`] → greedy rule ([`schedule::Greedy`]) →
@@ -37,41 +39,19 @@
 pub mod config;
 pub mod env;
 mod error;
-pub mod evaluator;
-pub mod experiment;
 pub mod fqi;
 pub mod ipc;
-pub mod learner;
 pub mod matrix;
 pub mod npg;
 pub mod pipeline;
 pub mod policy;
-pub mod report;
+pub mod process;
 pub mod rng;
 pub mod run;
-pub mod sampler;
 pub mod schedule;
+pub mod task;
 pub mod trees;
 pub mod tuple;
 pub mod wire;
 
-pub use error::{Error, Result};
-
-/// Logs to standard error, filtered by `RUST_LOG` (default `info`), for the processes.
-pub fn init_logging() {
-    let filter =
-        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .try_init();
-}
-
-/// The process exit code for an error: 2 for an invalid configuration (the message names the
-/// field), 1 for everything else.
-pub fn exit_code(error: &anyhow::Error) -> u8 {
-    match error.downcast_ref::<Error>() {
-        Some(Error::Config { .. }) => 2,
-        _ => 1,
-    }
-}
+pub use error::{Error, IpcError, Result, WireError};

@@ -73,21 +73,17 @@ impl Matrix {
     /// field must parse as a finite number and every row must have the header's width; the
     /// error names the file and line.
     pub fn read_csv(path: &Path) -> Result<(Vec<String>, Matrix)> {
-        let io = |source| Error::Io {
-            path: path.to_path_buf(),
-            source,
-        };
         let parse_err = |line: usize, message: String| Error::Parse {
             path: path.to_path_buf(),
             line,
             message,
         };
-        let file = std::fs::File::open(path).map_err(io)?;
+        let file = std::fs::File::open(path).map_err(Error::io(path))?;
         let mut lines = std::io::BufReader::new(file).lines();
         let header = lines
             .next()
             .ok_or_else(|| parse_err(1, "empty file".into()))?
-            .map_err(io)?;
+            .map_err(Error::io(path))?;
         let names: Vec<String> = header
             .trim()
             .split(',')
@@ -96,7 +92,7 @@ impl Matrix {
         let mut m = Matrix::with_cols(names.len());
         let mut row = Vec::with_capacity(names.len());
         for (k, line) in lines.enumerate() {
-            let line = line.map_err(io)?;
+            let line = line.map_err(Error::io(path))?;
             if line.trim().is_empty() {
                 continue;
             }

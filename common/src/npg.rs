@@ -1,47 +1,19 @@
-//! One natural policy gradient meta-step (seed §4.4, §5.1).
+//! One natural policy gradient meta-step (thesis §4.4, §5.1).
 //!
 //! A batch of N trajectories at θ gives, at no extra cost, the return estimate Ĵ(θ), the
 //! GPOMDP gradient ∇J with a per-step, per-component variance-minimizing baseline, and the
 //! Fisher matrix F. The natural gradient solves `(F + δI) x = ∇J` by conjugate gradient and is
-//! divided by its L2 norm (seed §5.1), so that the step size h alone sets the step length:
+//! divided by its L2 norm (thesis §5.1), so that the step size h alone sets the step length:
 //! `θ′ = θ + h · x/‖x‖`. The batch drawn at θ′ then gives Ĵ(θ′), hence the meta reward
-//! `L = Ĵ(θ′) − Ĵ(θ)` (seed eq. 4.2), and the next meta state — one batch per meta-step.
+//! `L = Ĵ(θ′) − Ĵ(θ)` (thesis eq. 4.2), and the next meta state — one batch per meta-step.
 
 use crate::config::Config;
-use crate::env::{Env, EnvKind, EnvParams};
-use crate::policy::{self, Policy};
+use crate::policy::Policy;
 use crate::rng::Rng;
+use crate::task::Task;
+use crate::tuple::{MetaTuple, Provenance};
 use crate::{Error, Result};
 use rand::{Rng as _, SeedableRng};
-
-/// An environment with the policy that acts in it.
-pub struct Task {
-    /// The environment.
-    pub env: Box<dyn Env>,
-    /// The policy acting in it.
-    pub policy: Box<dyn Policy>,
-}
-
-impl Task {
-    /// The task of `config.env`, with the policy that fits its action space.
-    pub fn new(config: &Config) -> Self {
-        Self::of_kind(config.env, &config.env_params, config.policy.sigma)
-    }
-
-    /// The task of `kind` with a policy of standard deviation `sigma`.
-    pub fn of_kind(kind: EnvKind, params: &EnvParams, sigma: f64) -> Self {
-        let env = kind.make(params);
-        let policy = policy::for_action_space(env.obs_dim(), env.action_space(), sigma);
-        Task { env, policy }
-    }
-}
-
-/// Number of policy parameters |θ| for `kind`.
-pub fn n_params(kind: EnvKind) -> usize {
-    Task::of_kind(kind, &EnvParams::default(), 1.0)
-        .policy
-        .n_params()
-}
 
 /// The trajectories of one batch, kept in the form the estimators need.
 ///
@@ -230,7 +202,7 @@ impl Batch {
     /// variance-minimizing baseline `b_t = Σ_i c_{i,t}² γᵗ r_{i,t} / Σ_i c_{i,t}²` where
     /// `c_{i,t}` is the cumulative score. Fisher: `F = (1/M) Σ ∇log π ∇log πᵀ` over the M
     /// visited (s, a) pairs.
-    pub fn estimate(&self) -> Result<Estimate> {
+    pub fn estimate(&self) -> Result<BatchEstimate> {
         let (n, h, p) = (self.n, self.horizon, self.n_params);
         let j = self.mean_return()?;
         let mut grad = vec![0.0; p];
@@ -266,13 +238,13 @@ impl Batch {
         if fisher.iter().any(|f| !f.is_finite()) {
             return Err(Error::NonFinite { what: "fisher" });
         }
-        Ok(Estimate { j, grad, fisher })
+        Ok(BatchEstimate { j, grad, fisher })
     }
 }
 
 /// What one batch estimates at θ.
 #[derive(Debug, Clone, PartialEq)]
-pub struct Estimate {
+pub struct BatchEstimate {
     /// Ĵ(θ): mean discounted return.
     pub j: f64,
     /// ∇J (GPOMDP with baseline).
@@ -340,7 +312,7 @@ pub enum Direction {
 
 /// The normalized natural gradient of `est`, or [`Direction::Guarded`] below `guard`.
 pub fn natural_direction(
-    est: &Estimate,
+    est: &BatchEstimate,
     damping: f64,
     guard: f64,
     cg_iterations: usize,
@@ -377,13 +349,28 @@ pub struct MetaStep {
     pub guarded: bool,
 }
 
+impl MetaStep {
+    /// The meta-tuple (x, h, x′, L) this step makes, with where it came from.
+    pub fn into_tuple(self, provenance: Provenance) -> MetaTuple {
+        MetaTuple {
+            x: self.x,
+            h: self.h,
+            x_next: self.x_next,
+            reward: self.reward,
+            j_next: self.j_next,
+            guarded: self.guarded,
+            provenance,
+        }
+    }
+}
+
 /// A meta-episode: NPG on one task, one meta-step per call of [`MetaEpisode::step`].
 pub struct MetaEpisode<'c> {
     config: &'c Config,
     task: Task,
     context: Vec<f64>,
     theta: Vec<f64>,
-    estimate: Estimate,
+    estimate: BatchEstimate,
     direction: Direction,
     batch: Batch,
     rng: Rng,
@@ -397,7 +384,7 @@ impl<'c> MetaEpisode<'c> {
     /// Starts on the task of `context`: draws θ₀ from the configured distribution and
     /// samples the first batch, all from `rng`.
     pub fn start(config: &'c Config, context: Vec<f64>, rng: Rng) -> Result<Self> {
-        Self::with_task(config, Task::new(config), context, rng)
+        Self::with_task(config, config.task(), context, rng)
     }
 
     /// As [`MetaEpisode::start`], on a task of the caller's (an environment of its own).
@@ -451,7 +438,7 @@ impl<'c> MetaEpisode<'c> {
     }
 
     /// What the last batch estimated at θ.
-    pub fn estimate(&self) -> &Estimate {
+    pub fn estimate(&self) -> &BatchEstimate {
         &self.estimate
     }
 
@@ -558,7 +545,7 @@ impl<'c> MetaEpisode<'c> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::env::{ActionSpace, ContextSpace, Transition};
+    use crate::env::{ActionSpace, ContextSpace, Env, EnvKind, Transition};
     use crate::rng::derive;
 
     #[test]
@@ -595,7 +582,7 @@ mod tests {
 
     #[test]
     fn natural_direction_has_unit_norm_and_guard_holds_round_off() {
-        let est = Estimate {
+        let est = BatchEstimate {
             j: 0.0,
             grad: vec![0.3, -2.0, 0.7],
             fisher: vec![2.0, 0.1, 0.0, 0.1, 1.0, 0.2, 0.0, 0.2, 0.5],
@@ -606,7 +593,7 @@ mod tests {
             }
             other => panic!("expected a step, got {other:?}"),
         }
-        let tiny = Estimate {
+        let tiny = BatchEstimate {
             grad: vec![1e-16, 0.0, -1e-16],
             ..est.clone()
         };
@@ -614,7 +601,7 @@ mod tests {
             natural_direction(&tiny, 1e-3, 1e-8, 50).unwrap(),
             Direction::Guarded { .. }
         ));
-        let nan = Estimate {
+        let nan = BatchEstimate {
             grad: vec![f64::NAN, 0.0, 0.0],
             ..est
         };
@@ -706,7 +693,7 @@ mod tests {
     /// J(θ) on Nav2D by Monte Carlo with common random numbers (the same stream for every θ),
     /// so that finite differences see the smooth sample-path J.
     fn nav2d_j(config: &Config, theta: &[f64], n: usize) -> f64 {
-        let mut task = Task::new(config);
+        let mut task = config.task();
         let mut batch = Batch::default();
         batch.sample(&mut task, GOAL, theta, n, &mut derive(21, &[]));
         batch.estimate().unwrap().j
@@ -718,7 +705,7 @@ mod tests {
         let mut config = Config::for_env(EnvKind::Nav2d);
         config.policy.sigma = 0.05;
         let theta = [0.1, 0.0, 0.04, 0.0, 0.1, -0.03];
-        let mut task = Task::new(&config);
+        let mut task = config.task();
         let mut batch = Batch::default();
         batch.sample(&mut task, GOAL, &theta, 100_000, &mut derive(22, &[]));
         let est = batch.estimate().unwrap();
@@ -751,7 +738,7 @@ mod tests {
     fn cartpole_gradient_is_not_zero() {
         // With the baseline over alive trajectories only, every CartPole gradient is exactly 0.
         let config = Config::for_env(EnvKind::Cartpole);
-        let mut task = Task::new(&config);
+        let mut task = config.task();
         let mut batch = Batch::default();
         batch.sample(&mut task, &[9.8, 1.0], &[0.0; 5], 100, &mut derive(1, &[]));
         let est = batch.estimate().unwrap();
@@ -792,7 +779,7 @@ mod tests {
         let mut config = Config::for_env(EnvKind::Minigolf);
         config.env_params.minigolf_noise_std = 0.0;
         config.policy.sigma = 1e-3;
-        let mut task = Task::new(&config);
+        let mut task = config.task();
         let mut batch = Batch::default();
         batch.sample(&mut task, &[0.8, 0.1], &[0.0, -5.0], 7, &mut derive(2, &[]));
         assert_eq!(batch.steps, 7 * 20);
@@ -804,12 +791,12 @@ mod tests {
         );
         // Nav2D with the goal out of reach: exactly H = 10 steps each.
         let config = Config::for_env(EnvKind::Nav2d);
-        let mut task = Task::new(&config);
+        let mut task = config.task();
         batch.sample(&mut task, GOAL, &[0.0; 6], 5, &mut derive(2, &[]));
         assert_eq!(batch.steps, 5 * 10);
         // CartPole: episodes end at the failing step (+1 included), never past H = 100.
         let config = Config::for_env(EnvKind::Cartpole);
-        let mut task = Task::new(&config);
+        let mut task = config.task();
         batch.sample(&mut task, &[9.8, 0.5], &[0.0; 5], 50, &mut derive(2, &[]));
         assert!(batch
             .returns()

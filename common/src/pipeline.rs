@@ -4,12 +4,13 @@
 //! Training and evaluation contexts come from different streams of the root seed
 //! ([`purpose::DATA`] and [`purpose::EVAL`]), so held-out contexts are never trained on. In an
 //! evaluation every rule faces the same contexts, the same initial θ and the same random
-//! numbers for its batches (common random numbers), as the seed's comparisons do (§5.2).
+//! numbers for its batches (common random numbers), as the thesis's comparisons do (§5.2).
 
 use crate::config::Config;
-use crate::npg::{MetaEpisode, Task};
+use crate::npg::MetaEpisode;
 use crate::rng::{self, purpose, Rng};
 use crate::schedule::{StepSizeRule, Uniform};
+use crate::task::Task;
 use crate::tuple::{MetaTuple, Provenance};
 use crate::Error;
 use rayon::prelude::*;
@@ -52,7 +53,7 @@ impl EpisodeStreams {
             config.seed,
             &[purpose::DATA, u64::from(sampler_id), episode],
         );
-        let context = Task::new(config).env.context_space().sample(&mut env_rng);
+        let context = config.task().env.context_space().sample(&mut env_rng);
         let rule_rng = rng::derive(
             config.seed,
             &[purpose::EXPLORE, u64::from(sampler_id), episode],
@@ -89,7 +90,7 @@ pub fn run_meta_episode(
     rule: &dyn StepSizeRule,
     meta_horizon: usize,
 ) -> Trace {
-    run_meta_episode_on(config, Task::new(config), streams, rule, meta_horizon)
+    run_meta_episode_on(config, config.task(), streams, rule, meta_horizon)
 }
 
 /// As [`run_meta_episode`], on a task of the caller's.
@@ -172,7 +173,7 @@ pub struct Generated {
     pub failed_episodes: usize,
 }
 
-/// Phase 1 (seed Algorithm 10) for sampler `sampler_id`: meta-episodes `episodes`, each on a
+/// Phase 1 (thesis Algorithm 10) for sampler `sampler_id`: meta-episodes `episodes`, each on a
 /// fresh context `c ~ U(c_min, c_max)` with h ~ U(h_min, h_max), in parallel. The result does
 /// not depend on the thread count.
 pub fn generate(config: &Config, sampler_id: u32, episodes: std::ops::Range<u64>) -> Generated {
@@ -205,21 +206,13 @@ pub fn generate(config: &Config, sampler_id: u32, episodes: std::ops::Range<u64>
         for (k, s) in trace.steps.into_iter().enumerate() {
             out.guarded += usize::from(s.guarded);
             let seq = out.tuples.len() as u64;
-            out.tuples.push(MetaTuple {
-                x: s.x,
-                h: s.h,
-                x_next: s.x_next,
-                reward: s.reward,
-                j_next: s.j_next,
-                guarded: s.guarded,
-                provenance: Provenance {
-                    sampler_id,
-                    meta_episode: e,
-                    step: k as u32,
-                    seq,
-                    model_version: None,
-                },
-            });
+            out.tuples.push(s.into_tuple(Provenance {
+                sampler_id,
+                meta_episode: e,
+                step: k as u32,
+                seq,
+                model_version: None,
+            }));
         }
     }
     out
@@ -279,12 +272,12 @@ pub struct Evaluation {
 
 /// The `k`-th held-out context of the run.
 pub fn held_out_context(config: &Config, k: usize) -> Vec<f64> {
-    let space = Task::new(config).env.context_space();
+    let space = config.task().env.context_space();
     let seed = config.eval.context_seed.unwrap_or(config.seed);
     space.sample(&mut rng::derive(seed, &[purpose::EVAL, k as u64]))
 }
 
-/// Phase 3 (seed Algorithm 12): every rule on `config.eval.contexts` held-out contexts for
+/// Phase 3 (thesis Algorithm 12): every rule on `config.eval.contexts` held-out contexts for
 /// `config.eval.meta_horizon` meta-steps, with common random numbers across rules. J(θ_t)
 /// is scored on an independent batch at every meta-step, not on the training batch whose
 /// gradient chose the step (that one is optimistic for the rule that picked h on it).

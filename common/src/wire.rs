@@ -5,13 +5,16 @@
 //! its input as untrusted: lengths are checked against limits before anything is allocated,
 //! and decoded values are validated (finite, consistent dimensions).
 //!
-//! Layouts (little-endian):
+//! Layouts (little-endian), four in all:
 //! - tuple: `b"MSTT"`, format `u16`, then the bincode payload (at most [`MAX_TUPLE_BYTES`]).
 //! - message (acknowledgements, control, scores): `b"MSTM"`, format `u16`, then the bincode
 //!   payload of a [`Message`] (at most [`MAX_MESSAGE_BYTES`]).
 //! - model: `b"MSTQ"`, format `u16`, model version `u64`, dataset size `u64`, payload length
 //!   `u64`, CRC-32 of the payload `u32`, then the payload.
+//! - tuple-log record (the learner's `tuples.log`): payload length `u32`, CRC-32 of the
+//!   payload `u32`, then an encoded tuple.
 
+use crate::error::WireError;
 use crate::fqi::FqiModel;
 use crate::tuple::MetaTuple;
 use serde::Deserialize;
@@ -22,58 +25,17 @@ const MESSAGE_MAGIC: &[u8; 4] = b"MSTM";
 /// Largest control-plane message accepted (acknowledgement tables, control, scores).
 pub const MAX_MESSAGE_BYTES: usize = 64 * 1024;
 const MODEL_MAGIC: &[u8; 4] = b"MSTQ";
-/// Format version of both layouts.
+/// Format version of the tuple, message and model layouts.
 pub const FORMAT_VERSION: u16 = 2;
 /// Largest encoded tuple accepted.
 pub const MAX_TUPLE_BYTES: usize = 64 * 1024;
 /// Largest model payload accepted.
 pub const MAX_MODEL_BYTES: usize = 512 * 1024 * 1024;
+/// Unacknowledged tuples a sampler keeps before it waits for the learner; the learner
+/// judges how far ahead of its acknowledgements a sampler can be from it.
+pub const MAX_OUTBOX: usize = 50_000;
 const TUPLE_HEADER: usize = 6;
 const MODEL_HEADER: usize = 4 + 2 + 8 + 8 + 8 + 4;
-
-/// Why bytes were rejected.
-#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-pub enum WireError {
-    /// Fewer bytes than the header or the stated length.
-    #[error("truncated: {got} bytes, need {need}")]
-    Truncated {
-        /// Bytes present.
-        got: usize,
-        /// Bytes needed.
-        need: usize,
-    },
-    /// The message is larger than its limit.
-    #[error("oversized: {len} bytes, limit {limit}")]
-    Oversized {
-        /// Stated or actual length.
-        len: u64,
-        /// The limit.
-        limit: usize,
-    },
-    /// Not one of our messages.
-    #[error("wrong magic {0:?}")]
-    BadMagic([u8; 4]),
-    /// A format this build does not read.
-    #[error("unsupported format version {0} (this build reads {FORMAT_VERSION})")]
-    Version(u16),
-    /// The payload does not match its checksum.
-    #[error("checksum mismatch: header {expected:#010x}, payload {actual:#010x}")]
-    Checksum {
-        /// CRC in the header.
-        expected: u32,
-        /// CRC of the payload.
-        actual: u32,
-    },
-    /// bincode could not decode the payload.
-    #[error("undecodable payload: {0}")]
-    Decode(String),
-    /// Bytes after the payload.
-    #[error("{0} trailing bytes")]
-    Trailing(usize),
-    /// Decoded, but the values are not acceptable (NaN, wrong dimensions).
-    #[error("invalid content: {0}")]
-    Invalid(String),
-}
 
 fn encode<T: Serialize>(value: &T) -> Vec<u8> {
     bincode::serde::encode_to_vec(value, bincode::config::standard())
@@ -103,7 +65,10 @@ fn check_magic(bytes: &[u8], magic: &[u8; 4], header: usize) -> Result<(), WireE
     }
     let version = u16::from_le_bytes([bytes[4], bytes[5]]);
     if version != FORMAT_VERSION {
-        return Err(WireError::Version(version));
+        return Err(WireError::Version {
+            got: version,
+            reads: FORMAT_VERSION,
+        });
     }
     Ok(())
 }
@@ -303,18 +268,71 @@ pub fn decode_message(bytes: &[u8]) -> Result<Message, WireError> {
     Ok(m)
 }
 
-impl WireError {
-    /// A short stable name of the kind of rejection, for counters.
-    pub fn kind(&self) -> &'static str {
-        match self {
-            WireError::Truncated { .. } => "truncated",
-            WireError::Oversized { .. } => "oversized",
-            WireError::BadMagic(_) => "bad_magic",
-            WireError::Version(_) => "bad_version",
-            WireError::Checksum { .. } => "checksum",
-            WireError::Decode(_) => "undecodable",
-            WireError::Trailing(_) => "trailing_bytes",
-            WireError::Invalid(_) => "invalid_content",
+/// Bytes before each tuple of a tuple log.
+pub const LOG_RECORD_HEADER: usize = 8;
+
+/// The header of the tuple-log record of `encoded_tuple`.
+pub fn log_record_header(encoded_tuple: &[u8]) -> [u8; LOG_RECORD_HEADER] {
+    let mut head = [0u8; LOG_RECORD_HEADER];
+    head[..4].copy_from_slice(&(encoded_tuple.len() as u32).to_le_bytes());
+    head[4..].copy_from_slice(&crc32fast::hash(encoded_tuple).to_le_bytes());
+    head
+}
+
+/// The tuples of a tuple log's bytes.
+#[derive(Debug, Default)]
+pub struct DecodedLog {
+    /// The tuples, in log order.
+    pub tuples: Vec<MetaTuple>,
+    /// A torn last record (a crash mid-write), dropped: its byte offset.
+    pub torn_tail_at: Option<u64>,
+}
+
+/// Damage inside a tuple log, before its last record.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LogDamage {
+    /// Byte offset of the damaged record.
+    pub offset: u64,
+    /// What was wrong.
+    pub message: String,
+}
+
+/// Decodes a tuple log. A last record cut short or failing its checksum is a torn write and
+/// is reported, not an error; damage before the last record is an error naming its offset.
+pub fn decode_log(bytes: &[u8]) -> Result<DecodedLog, LogDamage> {
+    let mut out = DecodedLog::default();
+    let mut at = 0usize;
+    while at < bytes.len() {
+        let bad = |message: String| LogDamage {
+            offset: at as u64,
+            message,
+        };
+        let head_ok = bytes.len() - at >= LOG_RECORD_HEADER;
+        let len = if head_ok {
+            u32::from_le_bytes(bytes[at..at + 4].try_into().expect("4")) as usize
+        } else {
+            0
+        };
+        let end = at + LOG_RECORD_HEADER + len;
+        if !head_ok || end > bytes.len() || len > MAX_TUPLE_BYTES {
+            if !head_ok || end > bytes.len() {
+                out.torn_tail_at = Some(at as u64);
+                break;
+            }
+            return Err(bad(format!("length {len} over the limit")));
         }
+        let crc = u32::from_le_bytes(bytes[at + 4..at + 8].try_into().expect("4"));
+        let payload = &bytes[at + LOG_RECORD_HEADER..end];
+        if crc32fast::hash(payload) != crc {
+            if end == bytes.len() {
+                out.torn_tail_at = Some(at as u64);
+                break;
+            }
+            return Err(bad("checksum mismatch".into()));
+        }
+        out.tuples
+            .push(decode_tuple(payload).map_err(|e| bad(e.to_string()))?);
+        at = end;
     }
+    Ok(out)
 }

@@ -112,14 +112,14 @@ fn stronger_clipping_gives_lower_values() {
     }
     let data = Dataset::from_tuples(&tuples).unwrap();
     let strict = FqiModel::fit(&data, &config(2, 1.0, 0.9), (0.0, 1.0), 3).unwrap();
-    let loose = FqiModel::fit(&data, &config(2, 0.5, 0.9), (0.0, 1.0), 3).unwrap();
+    let loose = FqiModel::fit(&data, &config(2, 0.6, 0.9), (0.0, 1.0), 3).unwrap();
     // Iteration 1 fits L alone: the same trees for both.
     assert_eq!(strict.iterations()[0], loose.iterations()[0]);
     // The targets of iteration 2 are lower for λ = 1 at every row, hence so is the mean of
     // the fitted values over the training rows (a leaf is the mean of its rows' targets).
     let mut s = PieceScratch::default();
     let q1 = &strict.iterations()[0];
-    let (max_strict, max_loose) = (q1.exact_max(1.0, 0.0, 1.0), q1.exact_max(0.5, 0.0, 1.0));
+    let (max_strict, max_loose) = (q1.exact_max(1.0, 0.0, 1.0), q1.exact_max(0.6, 0.0, 1.0));
     for i in 0..data.len() {
         let xn = data.x_next.row(i);
         let v_strict = max_strict.max(xn, &mut s).value;

@@ -3,11 +3,12 @@
 
 use metastep_common::config::Config;
 use metastep_common::env::{ActionSpace, ContextSpace, Env, EnvKind, Transition};
-use metastep_common::npg::{MetaEpisode, Task};
+use metastep_common::npg::MetaEpisode;
 use metastep_common::pipeline;
 use metastep_common::policy::LinearGaussian;
 use metastep_common::rng::{derive, Rng};
 use metastep_common::schedule::{Decreasing, Fixed, MetaStateRule, StepChoice};
+use metastep_common::task::Task;
 use metastep_common::Error;
 
 fn small(env: EnvKind) -> Config {

@@ -4,7 +4,8 @@ use metastep_common::config::{FqiConfig, MetaReward};
 use metastep_common::fqi::FqiModel;
 use metastep_common::trees::{ExtraTreesParams, MinSamplesSplit};
 use metastep_common::tuple::{Dataset, MetaTuple, Provenance};
-use metastep_common::wire::{self, ModelBlob, WireError};
+use metastep_common::wire::{self, ModelBlob};
+use metastep_common::WireError;
 use proptest::prelude::*;
 
 fn sample_tuple() -> MetaTuple {
@@ -94,7 +95,7 @@ fn tuple_rejections_say_why() {
     bad[4] = 99;
     assert!(matches!(
         wire::decode_tuple(&bad),
-        Err(WireError::Version(99))
+        Err(WireError::Version { got: 99, .. })
     ));
     let mut long = good.clone();
     long.push(0);

@@ -1,5 +1,9 @@
 //! `metastep-evaluator`: scores each new Q-model's greedy step sizes on held-out contexts,
 //! next to fixed-α and α/t baselines on the same seeds.
+//!
+//! The loop is [`evaluator::run`]; this file is the process's command line.
+
+pub mod evaluator;
 
 use clap::Parser;
 use metastep_common::run::RunDir;
@@ -20,6 +24,6 @@ pub struct Args {
 
 /// Runs the evaluator.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    metastep_common::evaluator::run_evaluator(&RunDir::open(&args.run)?)?;
+    evaluator::run(&RunDir::open(&args.run)?)?;
     Ok(())
 }

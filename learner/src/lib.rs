@@ -1,5 +1,11 @@
 //! `metastep-learner`: keeps the run's dataset, refits double-clipped FQI as it grows, and
 //! publishes each new Q-model.
+//!
+//! The loop is [`learner::run`], the per-sampler dedup [`seq::SeqState`]; this file is the
+//! process's command line.
+
+pub mod learner;
+mod seq;
 
 use clap::Parser;
 use metastep_common::run::RunDir;
@@ -20,6 +26,6 @@ pub struct Args {
 
 /// Runs the learner.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    metastep_common::learner::run_learner(&RunDir::open(&args.run)?)?;
+    learner::run(&RunDir::open(&args.run)?)?;
     Ok(())
 }

@@ -1,10 +1,15 @@
 //! `metastep-sampler`: runs meta-episodes on tasks of the CMDP and publishes each meta-tuple
-//! to the run's learner as soon as it is made.
+//! to the run's learner as soon as it is made, keeping it in an outbox until acknowledged.
+//!
+//! The loop is [`sampler::run`]; this file is the process's command line.
+
+pub mod sampler;
+
+pub use sampler::SamplerOptions;
 
 use clap::Parser;
 use metastep_common::config::Explore;
 use metastep_common::run::RunDir;
-use metastep_common::sampler::{run_sampler, SamplerOptions};
 use std::path::PathBuf;
 
 /// Runs one sampler of a run.
@@ -43,7 +48,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             id
         }
     };
-    run_sampler(
+    sampler::run(
         &run,
         &SamplerOptions {
             id,

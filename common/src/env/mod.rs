@@ -1,7 +1,7 @@
-//! Contextual MDPs (seed §4.1, §5.3–5.5): one [`Env`] trait and the three tasks.
+//! Contextual MDPs (thesis §4.1, §5.3–5.5): one [`Env`] trait and the three tasks.
 //!
 //! A context `c` is a small vector of task parameters drawn uniformly in a box
-//! ([`ContextSpace`], seed eq. 5.1). [`Env::reset`] takes the context and a generator, so a
+//! ([`ContextSpace`], thesis eq. 5.1). [`Env::reset`] takes the context and a generator, so a
 //! task instance is fully determined by `(c, rng)`: that is what lets every method in an
 //! evaluation face the same tasks and the same trajectories (common random numbers).
 
@@ -44,7 +44,7 @@ pub enum ActionSpace {
     },
 }
 
-/// A box of contexts, sampled uniformly (seed eq. 5.1: `c ~ U(c_min, c_max)`).
+/// A box of contexts, sampled uniformly (thesis eq. 5.1: `c ~ U(c_min, c_max)`).
 #[derive(Debug, Clone, PartialEq)]
 pub struct ContextSpace {
     /// Lower corner.
@@ -96,11 +96,11 @@ pub trait Env: Send {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum EnvKind {
-    /// Navigation2D (seed §5.3).
+    /// Navigation2D (thesis §5.3).
     Nav2d,
-    /// Minigolf (seed §5.4).
+    /// Minigolf (thesis §5.4).
     Minigolf,
-    /// CartPole (seed §5.5).
+    /// CartPole (thesis §5.5).
     Cartpole,
 }
 
@@ -185,7 +185,7 @@ pub fn random_steps(env: &mut dyn Env, steps: u64, rng: &mut Rng) -> (u64, u64) 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EnvParams {
-    /// Standard deviation of Minigolf's multiplicative swing noise ε (seed §5.4: 0.25).
+    /// Standard deviation of Minigolf's multiplicative swing noise ε (thesis §5.4: 0.25).
     pub minigolf_noise_std: f64,
 }
 
@@ -200,12 +200,6 @@ impl Default for EnvParams {
 impl EnvParams {
     /// Checks every field's range.
     pub fn validate(&self) -> Result<()> {
-        if !(self.minigolf_noise_std.is_finite() && self.minigolf_noise_std >= 0.0) {
-            return Err(Error::config(
-                "env_params.minigolf_noise_std",
-                format!("must be finite and >= 0, got {}", self.minigolf_noise_std),
-            ));
-        }
-        Ok(())
+        crate::config::check::non_negative("env_params.minigolf_noise_std", self.minigolf_noise_std)
     }
 }

@@ -2,15 +2,22 @@
 //!
 //! Each seed is two jobs of the process system (samplers → learner → evaluator): one with
 //! the configuration's exploration, one with the other (uniform ↔ ε-greedy), at the same
-//! tuple budget. The seed's tuples and final models are then scored in this process, every
+//! tuple budget. The thesis's tuples and final models are then scored in this process, every
 //! method and ablation on the same held-out contexts, and appended to the experiment's raw
 //! CSVs before the next seed starts. The report is derived from those CSVs at the end (and
 //! by `metastep report --run DIR` at any time, from the seeds scored so far).
+//!
+//! [`dir`] is the experiment folder's layout, [`score`] the scoring of one seed.
 
-use crate::launch::{self, RunArgs};
+mod dir;
+mod score;
+
+pub use dir::{ExperimentDir, ExperimentInfo, SeedRuns, EVALUATIONS_HEADER, IMPORTANCES_HEADER};
+pub use score::{fqi_iteration, load_run, score_seed, SeedInputs, SeedScores, FQI, HOOF, ORACLE};
+
+use crate::job;
 use anyhow::Context;
 use metastep_common::config::{Config, Explore};
-use metastep_common::experiment::{self, ExperimentDir, ExperimentInfo, SeedInputs, SeedRuns};
 use metastep_common::run::{read_json, RunDir, Summary};
 use std::path::Path;
 use std::time::Instant;
@@ -34,25 +41,29 @@ fn relative(root: &Path, run: &RunDir) -> String {
         .to_string()
 }
 
-/// Runs the experiment and writes its report.
-pub fn run(args: &RunArgs, config: Config, seeds: usize) -> anyhow::Result<()> {
+/// Runs an experiment of `seeds` seeds in a new folder under `out` named after `name`, and
+/// returns the folder once every seed is scored (the report is the caller's).
+pub fn create(
+    out: &Path,
+    name: &str,
+    preset: Option<String>,
+    config: Config,
+    seeds: usize,
+) -> anyhow::Result<ExperimentDir> {
     let started = Instant::now();
     let stamp = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .unwrap_or_default()
         .as_secs();
-    let name = args.preset.as_deref().unwrap_or(&args.exp);
-    let mut root = args.out.join(format!("{}__{name}__{stamp}", config.env));
+    let mut root = out.join(format!("{}__{name}__{stamp}", config.env));
     for k in 2.. {
         if !root.exists() {
             break;
         }
-        root = args
-            .out
-            .join(format!("{}__{name}__{stamp}_{k}", config.env));
+        root = out.join(format!("{}__{name}__{stamp}_{k}", config.env));
     }
     let info = ExperimentInfo {
-        preset: args.preset.clone(),
+        preset,
         seeds,
         base_seed: config.seed,
         runs: Vec::new(),
@@ -63,14 +74,15 @@ pub fn run(args: &RunArgs, config: Config, seeds: usize) -> anyhow::Result<()> {
         "metastep: experiment folder {} ({seeds} seeds)",
         root.display()
     );
-    run_seeds(&dir, &config, info, started)
+    run_seeds(&dir, &config, info, started)?;
+    Ok(dir)
 }
 
 /// Continues the experiment in `root` (`metastep run --resume`): the seeds scored stay,
 /// a seed's complete runs are reused, an interrupted run is resumed, the rest is run.
-pub fn resume(root: &Path) -> anyhow::Result<()> {
+pub fn resume(root: &Path) -> anyhow::Result<ExperimentDir> {
     let started = Instant::now();
-    launch::ensure_not_running(root)?;
+    job::ensure_not_running(root)?;
     let dir = ExperimentDir::open(root)?;
     let config = dir.config()?;
     let info = dir.info()?;
@@ -81,17 +93,18 @@ pub fn resume(root: &Path) -> anyhow::Result<()> {
         info.scored.len(),
         info.seeds
     );
-    run_seeds(&dir, &config, info, started)
+    run_seeds(&dir, &config, info, started)?;
+    Ok(dir)
 }
 
-/// Runs and scores every seed of `info` not scored yet, then writes the report.
+/// Runs and scores every seed of `info` not scored yet.
 fn run_seeds(
     dir: &ExperimentDir,
     config: &Config,
     mut info: ExperimentInfo,
     started: Instant,
 ) -> anyhow::Result<()> {
-    launch::record_launcher(dir.root())?;
+    job::record_launcher(dir.root())?;
     let seeds = info.seeds;
     let other = other_exploration(config.run.explore);
     let todo: Vec<usize> = (0..seeds).filter(|s| !info.scored.contains(s)).collect();
@@ -118,11 +131,11 @@ fn run_seeds(
             "metastep: seed {}/{seeds}: fitting the ablations and scoring every method",
             s + 1
         );
-        let (data, model) = experiment::load_run(&main)
-            .with_context(|| format!("loading {}", main.root().display()))?;
-        let (_, alt_model) = experiment::load_run(&alt_run)
-            .with_context(|| format!("loading {}", alt_run.root().display()))?;
-        let scored = experiment::score_seed(SeedInputs {
+        let (data, model) =
+            load_run(&main).with_context(|| format!("loading {}", main.root().display()))?;
+        let (_, alt_model) =
+            load_run(&alt_run).with_context(|| format!("loading {}", alt_run.root().display()))?;
+        let scored = score_seed(SeedInputs {
             seed: s,
             config: cfg,
             data,
@@ -138,12 +151,9 @@ fn run_seeds(
             started.elapsed().as_secs_f64()
         );
     }
-    metastep_common::report::write_experiment_report(dir.root())?;
-    println!(
-        "experiment {} done in {:.0} s\n  report: {}",
-        dir.root().display(),
-        started.elapsed().as_secs_f64(),
-        dir.root().join("report.md").display()
+    eprintln!(
+        "metastep: every seed scored in {:.0} s",
+        started.elapsed().as_secs_f64()
     );
     Ok(())
 }
@@ -180,8 +190,8 @@ fn complete_run(
             eprintln!("metastep: {} is complete: kept", run.root().display());
         } else {
             eprintln!("metastep: resuming {}", run.root().display());
-            let config = launch::prepare_resume(&run)?;
-            launch::run_job(&run, &config, true)?;
+            let config = job::prepare_resume(&run)?;
+            job::run_job(&run, &config, true)?;
         }
         return Ok(run);
     }
@@ -201,6 +211,6 @@ fn complete_run(
         (Arm::Explore, None) => unreachable!("a seed's main run is recorded first"),
     }
     dir.write_info(info)?;
-    launch::run_job(&run, cfg, false)?;
+    job::run_job(&run, cfg, false)?;
     Ok(run)
 }

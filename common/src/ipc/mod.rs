@@ -1,7 +1,8 @@
 //! Every inter-process call of metastep, over iceoryx2 shared memory.
 //!
 //! No other module names iceoryx2: moving a run across hosts (iceoryx2's own zenoh tunnel) or
-//! to another transport touches this file only. What travels is bytes made by [`crate::wire`].
+//! to another transport touches this file only. What travels is bytes made by [`crate::wire`]; what a reader refuses is counted in
+//! [`Rejects`].
 //!
 //! A run is one iceoryx2 *prefix* (`ms<run id>_`), so runs and parallel tests never see each
 //! other's services. The launcher creates every service first, with headroom (64 samplers),
@@ -26,7 +27,14 @@
 //! connected to it, and a full subscriber buffer discards (never blocks) here, so that no
 //! sampler can hang on a dead learner.
 
-use iceoryx2::port::listener::Listener;
+mod rejects;
+
+pub use rejects::Rejects;
+
+use crate::error::IpcError;
+use crate::wire::{self, Message, ModelBlob};
+use crate::{Error, Result};
+use iceoryx2::port::listener::Listener as IoxListener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
@@ -36,14 +44,6 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 type Svc = ipc::Service;
-
-/// An IPC failure, with what was being done.
-#[derive(Debug, thiserror::Error)]
-#[error("ipc: {action}: {detail}")]
-pub struct IpcError {
-    action: String,
-    detail: String,
-}
 
 fn err(action: impl Into<String>) -> impl FnOnce(&dyn std::fmt::Debug) -> IpcError {
     let action = action.into();
@@ -68,7 +68,9 @@ pub struct Limits {
 
 impl Default for Limits {
     fn default() -> Self {
-        Limits { max_samplers: 64 }
+        Limits {
+            max_samplers: crate::config::MAX_SAMPLERS as usize,
+        }
     }
 }
 
@@ -529,17 +531,28 @@ impl Bus {
         ))
     }
 
-    /// The wake-up listener of `role`, for [`Waker::wait`].
-    pub fn waker(&self, role: Role) -> Result<Waker, IpcError> {
-        Ok(Waker(ipc_try!(
+    /// The wake-up listener of `role`, for [`Bus::wait`].
+    pub fn listener(&self, role: Role) -> Result<Listener, IpcError> {
+        Ok(Listener(ipc_try!(
             self.event_service(role)?.listener_builder().create(),
             "create listener"
         )))
     }
 
-    /// A notifier that wakes the processes of `role` (for control flows outside a sender).
-    pub fn wake(&self, role: Role) -> Result<Wake, IpcError> {
-        Ok(Wake(self.notifier(role)?))
+    /// A waker of the processes of `role` (for control flows outside a sender).
+    pub fn waker(&self, role: Role) -> Result<Waker, IpcError> {
+        Ok(Waker(self.notifier(role)?))
+    }
+
+    /// Sleeps until `listener` is woken or `timeout` passes, then fails with
+    /// [`Error::Stopped`] if SIGINT or SIGTERM arrived meanwhile: the one call each process
+    /// loop makes between rounds, as iceoryx2's `node.wait` is. Returns whether it was woken.
+    pub fn wait(&self, listener: &Listener, timeout: Duration) -> Result<bool> {
+        let woken = listener.wait(timeout);
+        if self.termination_requested() {
+            return Err(Error::Stopped);
+        }
+        Ok(woken)
     }
 }
 
@@ -600,6 +613,15 @@ impl std::fmt::Display for Source {
     }
 }
 
+/// What [`Receiver::newest_model`] found.
+#[derive(Debug, Default)]
+pub struct NewestModel {
+    /// The newest model above the version asked about, if any arrived.
+    pub model: Option<ModelBlob>,
+    /// Newer models than that version which it overtook.
+    pub skipped: u64,
+}
+
 /// Reads byte messages.
 pub struct Receiver(Subscriber<Svc, [u8], ()>);
 
@@ -624,10 +646,10 @@ impl Receiver {
     pub fn drain_messages(
         &self,
         service: &str,
-        rejects: &mut crate::run::Rejects,
-        mut take: impl FnMut(crate::wire::Message) -> bool,
+        rejects: &mut Rejects,
+        mut take: impl FnMut(Message) -> bool,
     ) -> Result<usize, IpcError> {
-        self.drain(|bytes, source| match crate::wire::decode_message(bytes) {
+        self.drain(|bytes, source| match wire::decode_message(bytes) {
             Ok(m) => {
                 if !take(m) {
                     rejects.record(
@@ -642,26 +664,50 @@ impl Receiver {
         })
     }
 
+    /// Takes every waiting model message and keeps the newest version above `after`; the
+    /// older ones it overtook are counted as skipped, undecodable ones in `rejects`. A reader
+    /// acts only on the newest model, so a slow one never works through a backlog.
+    pub fn newest_model(
+        &self,
+        after: Option<u64>,
+        rejects: &mut Rejects,
+    ) -> Result<NewestModel, IpcError> {
+        let mut out = NewestModel::default();
+        self.drain(|bytes, source| match wire::decode_model(bytes) {
+            Ok(blob) if Some(blob.version) > after => {
+                let newer = out.model.as_ref().is_none_or(|m| blob.version > m.version);
+                out.skipped += 1;
+                if newer {
+                    out.model = Some(blob);
+                }
+            }
+            Ok(_) => {}
+            Err(e) => rejects.record("models", e.kind(), &source, &e),
+        })?;
+        out.skipped = out.skipped.saturating_sub(1);
+        Ok(out)
+    }
+
     /// Connects to publishers that appeared since the last receive.
     pub fn update_connections(&self) {
         let _ = self.0.update_connections();
     }
 }
 
-/// Wakes the processes of one role.
-pub struct Wake(Notifier<Svc>);
+/// Wakes the processes of one role (the notifying side, as [`std::task::Waker`] is).
+pub struct Waker(Notifier<Svc>);
 
-impl Wake {
+impl Waker {
     /// Sends the wake-up.
-    pub fn notify(&self) {
+    pub fn wake(&self) {
         let _ = self.0.notify();
     }
 }
 
 /// Waits for a wake-up of its role.
-pub struct Waker(Listener<Svc>);
+pub struct Listener(IoxListener<Svc>);
 
-impl Waker {
+impl Listener {
     /// Blocks until woken or `timeout` passes; returns whether it was woken. Every pending
     /// wake-up is consumed.
     pub fn wait(&self, timeout: Duration) -> bool {

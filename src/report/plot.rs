@@ -3,7 +3,7 @@
 //! The font is embedded (DejaVu Sans, see `assets/DejaVuSans-LICENSE.txt`), so that
 //! plots render on a machine without any font library installed.
 
-use crate::{Error, Result};
+use super::{Error, Result};
 use plotters::prelude::*;
 use std::path::Path;
 use std::sync::Once;

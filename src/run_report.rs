@@ -1,75 +1,12 @@
-//! Reports, rebuilt from a folder's CSVs alone (so that `metastep report --run DIR` gives
-//! the same files long after the run): `report.md` of a single run from its `scores.csv` and
-//! `summary.json`, and the report of an experiment ([`write_experiment_report`]).
+//! `report.md` of a single run, rebuilt from its `scores.csv` and `summary.json` alone, so
+//! that `metastep report --run DIR` gives the same file long after the run.
 
-mod experiment;
-pub mod plot;
-
-pub use experiment::{write_experiment_report, Estimate};
-
-use crate::run::{read_json, write_atomic, RunDir, Summary};
-use crate::{Error, Result};
+use metastep_common::run::{read_json, read_scores, write_atomic, RunDir, Summary};
+use metastep_common::Result;
 use std::fmt::Write as _;
 
-/// One row of `scores.csv`: a method (or a model version) and its mean Ĵ per meta-step.
-#[derive(Debug, Clone, PartialEq)]
-pub struct ScoreRow {
-    /// `fixed(α)`, `α/t` or `fqi`.
-    pub method: String,
-    /// The model version, for `fqi` rows.
-    pub version: Option<u64>,
-    /// Tuples the model was fit on, for `fqi` rows.
-    pub dataset_size: Option<u64>,
-    /// Mean Ĵ over meta-steps 1..T.
-    pub mean_j: f64,
-    /// Mean Ĵ at meta-step t = 0..T.
-    pub curve: Vec<f64>,
-}
-
-/// Reads `scores.csv`.
-pub fn read_scores(run: &RunDir) -> Result<Vec<ScoreRow>> {
-    let path = run.scores_csv();
-    let text = std::fs::read_to_string(&path).map_err(|source| Error::Io {
-        path: path.clone(),
-        source,
-    })?;
-    let mut rows = Vec::new();
-    for (k, line) in text
-        .lines()
-        .enumerate()
-        .skip(1)
-        .filter(|(_, l)| !l.trim().is_empty())
-    {
-        let bad = |m: &str| Error::Parse {
-            path: path.clone(),
-            line: k + 1,
-            message: m.to_string(),
-        };
-        let f: Vec<&str> = line.split(',').collect();
-        if f.len() < 6 {
-            return Err(bad("too few fields"));
-        }
-        let num = |s: &str| s.parse::<f64>().map_err(|_| bad("not a number"));
-        let opt = |s: &str| {
-            if s.is_empty() {
-                Ok(None)
-            } else {
-                s.parse::<u64>().map(Some).map_err(|_| bad("not a count"))
-            }
-        };
-        rows.push(ScoreRow {
-            method: f[0].to_string(),
-            version: opt(f[1])?,
-            dataset_size: opt(f[2])?,
-            mean_j: num(f[3])?,
-            curve: f[5..].iter().map(|s| num(s)).collect::<Result<_>>()?,
-        });
-    }
-    Ok(rows)
-}
-
 /// The meta-steps a report's tables show: 1, 5, 10, 20 (those up to `t_max`) and `t_max`.
-fn checkpoints(t_max: usize) -> Vec<usize> {
+pub fn checkpoints(t_max: usize) -> Vec<usize> {
     [1, 5, 10, 20]
         .into_iter()
         .filter(|&t| t <= t_max)
@@ -81,7 +18,7 @@ fn checkpoints(t_max: usize) -> Vec<usize> {
 
 /// Writes `report.md` of `run`.
 pub fn write_report(run: &RunDir) -> Result<()> {
-    let rows = read_scores(run)?;
+    let rows = read_scores(&run.scores_csv())?;
     let summary: Summary = read_json(&run.summary_path())?;
     let config = run.config()?;
     let t_max = rows.iter().map(|r| r.curve.len()).max().unwrap_or(1) - 1;

@@ -5,17 +5,18 @@
 //! survives a crash of the learner. Refits run on a worker thread while the loop keeps
 //! receiving and acknowledging.
 
-use crate::config::Config;
-use crate::fqi::FqiModel;
-use crate::ipc::{Bus, Receiver, Role, Sender, Waker};
-use crate::rng::{self, purpose};
-use crate::run::{
+use crate::seq::SeqState;
+use metastep_common::config::Config;
+use metastep_common::fqi::FqiModel;
+use metastep_common::ipc::{Bus, Listener, Receiver, Role, Sender};
+use metastep_common::rng::{self, purpose};
+use metastep_common::run::{
     read_json, read_tuple_log, write_atomic, write_json, LearnerStats, RunDir, TupleLog, Who,
 };
-use crate::tuple::Dataset;
-use crate::wire::{self, AckTable, Control, Message, ModelBlob, SamplerAck};
-use crate::{Error, Result};
-use std::collections::{BTreeMap, BTreeSet};
+use metastep_common::tuple::Dataset;
+use metastep_common::wire::{self, AckTable, Control, DecodedLog, Message, ModelBlob, MAX_OUTBOX};
+use metastep_common::{Error, Result};
+use std::collections::BTreeMap;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -23,66 +24,26 @@ use std::time::{Duration, Instant};
 const ACK_EVERY: Duration = Duration::from_millis(250);
 /// How far past a sampler's acknowledged prefix a sequence number may be (twice the
 /// outbox a sampler keeps).
-const SEQ_WINDOW: u64 = 2 * crate::sampler::MAX_OUTBOX as u64;
+const SEQ_WINDOW: u64 = 2 * MAX_OUTBOX as u64;
 /// Dead nodes of the run are cleaned this often.
 const CLEANUP_EVERY: Duration = Duration::from_secs(2);
 /// Stats are written at least this often.
 const STATS_EVERY: Duration = Duration::from_secs(1);
 
-/// What the learner knows of one sampler's sequence.
-#[derive(Debug, Default)]
-struct SeqState {
-    /// Every sequence number below this is accepted or given up.
-    contiguous: u64,
-    /// Accepted sequence numbers above `contiguous` (arrived after a gap).
-    above: BTreeSet<u64>,
-    /// Tuples accepted.
-    accepted: u64,
-    /// The highest sequence number accepted, with its meta-episode.
-    last: Option<(u64, u64)>,
-}
-
-impl SeqState {
-    /// Records tuple `seq` of meta-episode `episode`; false when it is not new.
-    fn accept(&mut self, seq: u64, episode: u64) -> bool {
-        if seq < self.contiguous || !self.above.insert(seq) {
-            return false;
-        }
-        while self.above.remove(&self.contiguous) {
-            self.contiguous += 1;
-        }
-        self.accepted += 1;
-        if self.last.is_none_or(|(s, _)| seq > s) {
-            self.last = Some((seq, episode));
-        }
-        true
-    }
-
-    /// A restarted sampler continues at `from_seq`: gaps below it are given up.
-    fn resume_at(&mut self, from_seq: u64) {
-        if from_seq > self.contiguous {
-            self.contiguous = from_seq;
-            self.above.retain(|&s| s >= from_seq);
-            while self.above.remove(&self.contiguous) {
-                self.contiguous += 1;
-            }
-        }
-    }
-
-    fn ack(&self, sampler_id: u32) -> SamplerAck {
-        SamplerAck {
-            sampler_id,
-            contiguous: self.contiguous,
-            accepted: self.accepted,
-            next_seq: self.last.map_or(0, |(s, _)| s + 1).max(self.contiguous),
-            next_episode: self.last.map_or(0, |(_, e)| e + 1),
-        }
-    }
-}
-
+/// A refit running on its worker thread, while the loop keeps receiving and acknowledging.
 struct Fit {
     handle: JoinHandle<Result<FqiModel>>,
     dataset_size: usize,
+}
+
+impl Fit {
+    /// Waits for the worker: the fit's own outcome (a fit can fail for want of data), or an
+    /// error if the worker panicked (a bug, reported as such).
+    fn join(self) -> Result<Result<FqiModel>> {
+        self.handle
+            .join()
+            .map_err(|_| Error::Panicked("the refit worker"))
+    }
 }
 
 struct Learner<'a> {
@@ -93,7 +54,7 @@ struct Learner<'a> {
     acks: Sender,
     models: Sender,
     control: Receiver,
-    waker: Waker,
+    listener: Listener,
     log: TupleLog,
     dataset: Dataset,
     meta_state_dim: usize,
@@ -107,18 +68,14 @@ struct Learner<'a> {
 
 /// Runs the learner of `run` until the launcher asks it to finish (then it refits once more
 /// if the dataset grew, publishes, and returns) or a signal arrives.
-pub fn run_learner(run: &RunDir) -> Result<LearnerStats> {
+pub fn run(run: &RunDir) -> Result<LearnerStats> {
     let config = run.config()?;
     let _span = tracing::info_span!("learner").entered();
     // The log is judged before anything is allocated: a damaged one is an error naming it.
     let contents = read_tuple_log(&run.tuple_log())?;
     let bus = Bus::join(run.run_id(), "learner")?;
     bus.cleanup_dead_nodes();
-    let task = crate::npg::Task::new(&config);
-    let meta_state_dim = config
-        .meta
-        .meta_state
-        .dim(task.policy.n_params(), task.env.context_space().dim());
+    let meta_state_dim = config.meta_state_dim();
     let mut l = Learner {
         run,
         config: &config,
@@ -126,7 +83,7 @@ pub fn run_learner(run: &RunDir) -> Result<LearnerStats> {
         acks: bus.ack_sender()?,
         models: bus.model_sender()?,
         control: bus.control_receiver()?,
-        waker: bus.waker(Role::Learner)?,
+        listener: bus.listener(Role::Learner)?,
         bus,
         log: TupleLog::open(&run.tuple_log())?,
         dataset: Dataset::new(meta_state_dim),
@@ -153,21 +110,15 @@ impl Learner<'_> {
     /// Picks up where a previous learner of the run stopped: the dataset from the tuple log
     /// (a torn last record is cut off and counted), the counters from its stats, the model
     /// versions from `models/`.
-    fn resume(&mut self, contents: crate::run::LogContents) -> Result<()> {
+    fn resume(&mut self, contents: DecodedLog) -> Result<()> {
         let path = self.run.tuple_log();
         if let Some(at) = contents.torn_tail_at {
             tracing::warn!(offset = at, "torn last record of the tuple log dropped");
             let f = std::fs::OpenOptions::new()
                 .write(true)
                 .open(&path)
-                .map_err(|source| Error::Io {
-                    path: path.clone(),
-                    source,
-                })?;
-            f.set_len(at).map_err(|source| Error::Io {
-                path: path.clone(),
-                source,
-            })?;
+                .map_err(Error::io(&path))?;
+            f.set_len(at).map_err(Error::io(&path))?;
         }
         let previous: Option<LearnerStats> = read_json(&self.run.stats_path(Who::Learner)).ok();
         if previous.is_none() && contents.tuples.is_empty() {
@@ -188,14 +139,14 @@ impl Learner<'_> {
                     .or_default()
                     .accept(p.seq, p.meta_episode)
             {
-                return Err(Error::Parse {
-                    path: path.clone(),
-                    line: 0,
-                    message: format!(
+                return Err(Error::corrupt(
+                    &path,
+                    None,
+                    format!(
                         "tuple of sampler {} seq {} cannot be in this run's log",
                         p.sampler_id, p.seq
                     ),
-                });
+                ));
             }
             *stats.accepted_by_sampler.entry(p.sampler_id).or_default() += 1;
             stats.tuples_accepted += 1;
@@ -219,10 +170,7 @@ impl Learner<'_> {
         let (mut last_ack, mut last_cleanup, mut last_stats) =
             (Instant::now(), Instant::now(), Instant::now());
         loop {
-            self.waker.wait(Duration::from_millis(100));
-            if self.bus.termination_requested() {
-                return Err(Error::Stopped);
-            }
+            self.bus.wait(&self.listener, Duration::from_millis(100))?;
             if self.receive()? > 0 || last_ack.elapsed() >= ACK_EVERY {
                 self.publish_acks()?;
                 last_ack = Instant::now();
@@ -237,11 +185,8 @@ impl Learner<'_> {
                 if self.dataset.len() > self.last_fit_size {
                     self.start_fit();
                     let fit = self.fit.take().expect("just started");
-                    let model = fit
-                        .handle
-                        .join()
-                        .map_err(|_| Error::Shape("refit panicked".into()))?;
-                    self.publish_model(model, fit.dataset_size)?;
+                    let size = fit.dataset_size;
+                    self.publish_model(fit.join()?, size)?;
                 }
                 self.receive()?;
                 self.publish_acks()?;
@@ -381,11 +326,8 @@ impl Learner<'_> {
             return Ok(());
         }
         let fit = self.fit.take().expect("checked");
-        let model = fit
-            .handle
-            .join()
-            .map_err(|_| Error::Shape("refit panicked".into()))?;
-        self.publish_model(model, fit.dataset_size)
+        let size = fit.dataset_size;
+        self.publish_model(fit.join()?, size)
     }
 
     fn publish_model(&mut self, model: Result<FqiModel>, dataset_size: usize) -> Result<()> {
@@ -434,43 +376,5 @@ fn peak_rss_bytes() -> u64 {
         usage.ru_maxrss.max(0) as u64 * 1024
     } else {
         0
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::SeqState;
-
-    #[test]
-    fn sequence_state_dedups_and_tracks_the_contiguous_prefix() {
-        let mut s = SeqState::default();
-        assert!(s.accept(0, 0));
-        assert!(s.accept(2, 0));
-        assert_eq!(s.contiguous, 1);
-        assert!(!s.accept(2, 0), "duplicate above the prefix");
-        assert!(!s.accept(0, 0), "duplicate below the prefix");
-        assert!(s.accept(1, 0));
-        assert_eq!(s.contiguous, 3);
-        assert!(s.above.is_empty());
-        assert_eq!(s.accepted, 3);
-    }
-
-    #[test]
-    fn a_resumed_sampler_gives_up_its_gaps() {
-        let mut s = SeqState::default();
-        for (seq, ep) in [(0, 0), (1, 0), (4, 1), (5, 1)] {
-            assert!(s.accept(seq, ep));
-        }
-        let a = s.ack(7);
-        assert_eq!(
-            (a.contiguous, a.accepted, a.next_seq, a.next_episode),
-            (2, 4, 6, 2)
-        );
-        s.resume_at(6);
-        assert_eq!(s.contiguous, 6);
-        assert!(s.accept(6, 2));
-        assert_eq!(s.ack(7).contiguous, 7);
-        assert_eq!(s.ack(7).accepted, 5);
-        assert!(!s.accept(3, 0), "a given-up gap stays closed");
     }
 }

@@ -7,22 +7,18 @@
 //! new publisher's first samples until the learner has connected to it, and discards when the
 //! learner's buffer is full: both are repaired by the resend, and neither ever blocks.
 
-use crate::config::{Config, Explore};
-use crate::fqi::FqiModel;
-use crate::ipc::{Bus, Receiver, Role, Sender, Waker};
-use crate::npg::MetaEpisode;
-use crate::pipeline::EpisodeStreams;
-use crate::run::{read_json, write_json, RunDir, SamplerStats, Who};
-use crate::schedule::{EpsilonGreedy, Greedy, MetaStateRule, Uniform};
-use crate::tuple::{MetaTuple, Provenance};
-use crate::wire::{self, Message};
-use crate::{Error, Result};
+use metastep_common::config::{Config, Explore};
+use metastep_common::ipc::{Bus, Listener, Receiver, Role, Sender};
+use metastep_common::npg::MetaEpisode;
+use metastep_common::pipeline::EpisodeStreams;
+use metastep_common::run::{read_json, write_json, RunDir, SamplerStats, Who};
+use metastep_common::schedule::{EpsilonGreedy, Greedy, MetaStateRule, Uniform};
+use metastep_common::tuple::Provenance;
+use metastep_common::wire::{self, Message, SamplerAck, MAX_OUTBOX};
+use metastep_common::{Error, Result};
 use std::collections::VecDeque;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-
-/// Unacknowledged tuples a sampler keeps before it waits for the learner.
-pub const MAX_OUTBOX: usize = 50_000;
 /// A tuple unacknowledged this long is sent again.
 const RESEND_AFTER: Duration = Duration::from_millis(400);
 /// The learner is woken at most this often while tuples flow.
@@ -42,6 +38,26 @@ pub struct SamplerOptions {
     /// Continue where a previous sampler of this id stopped (after a crash): the learner
     /// says which sequence number and meta-episode come next.
     pub resume: bool,
+}
+
+/// What the learner's acknowledgement tables have said of this sampler so far.
+#[derive(Debug, Clone, Copy)]
+enum Heard {
+    /// No table has arrived yet.
+    Nothing,
+    /// Tables arrive, but without this sampler: the learner holds none of its tuples.
+    Unknown,
+    /// The learner's count for this sampler.
+    Acked(SamplerAck),
+}
+
+impl Heard {
+    fn entry(self) -> Option<SamplerAck> {
+        match self {
+            Heard::Acked(a) => Some(a),
+            Heard::Nothing | Heard::Unknown => None,
+        }
+    }
 }
 
 struct Pending {
@@ -71,7 +87,7 @@ struct Sampler<'a> {
     tuples: Sender,
     acks: Receiver,
     models: Receiver,
-    waker: Waker,
+    listener: Listener,
     outbox: VecDeque<Pending>,
     stats: SamplerStats,
     rule: Rule,
@@ -83,15 +99,15 @@ struct Sampler<'a> {
     next_seq: u64,
     /// Every sequence number below this may leave the outbox.
     contiguous: u64,
-    /// What the last acknowledgement table said of this sampler, once one arrived.
-    ack: Option<Option<wire::SamplerAck>>,
+    /// What the last acknowledgement table said of this sampler.
+    heard: Heard,
     /// A resume announcement not yet taken into account by the learner.
     resume_pending: Option<(u64, Instant)>,
 }
 
 /// Runs a sampler of the run in `run` until its meta-episodes are done and acknowledged,
 /// a signal arrives, or the learner stays silent for `run.ack_timeout_s`.
-pub fn run_sampler(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStats> {
+pub fn run(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStats> {
     let config = run.config()?;
     let _span = tracing::info_span!("sampler", id = options.id).entered();
     let bus = Bus::join(run.run_id(), &format!("sampler-{}", options.id))?;
@@ -114,7 +130,7 @@ pub fn run_sampler(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStat
         tuples: bus.tuple_sender()?,
         acks: bus.ack_receiver()?,
         models: bus.model_receiver()?,
-        waker: bus.waker(Role::Samplers)?,
+        listener: bus.listener(Role::Samplers)?,
         bus,
         outbox: VecDeque::new(),
         stats: SamplerStats {
@@ -128,7 +144,7 @@ pub fn run_sampler(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStat
         last_progress: now,
         next_seq: 0,
         contiguous: 0,
-        ack: None,
+        heard: Heard::Nothing,
         resume_pending: None,
     };
     let episodes = options
@@ -163,10 +179,10 @@ impl Sampler<'_> {
                 ..p
             };
         }
-        while self.ack.is_none() {
+        while matches!(self.heard, Heard::Nothing) {
             self.wait_for_acks()?;
         }
-        let entry = self.ack.flatten();
+        let entry = self.heard.entry();
         let (next_seq, next_episode) = entry.map_or((0, 0), |a| (a.next_seq, a.next_episode));
         tracing::info!(next_seq, next_episode, "resuming");
         self.next_seq = next_seq;
@@ -214,21 +230,13 @@ impl Sampler<'_> {
                     }
                 };
                 self.stats.guarded += u64::from(step.guarded);
-                let tuple = MetaTuple {
-                    x: step.x,
-                    h: step.h,
-                    x_next: step.x_next,
-                    reward: step.reward,
-                    j_next: step.j_next,
-                    guarded: step.guarded,
-                    provenance: Provenance {
-                        sampler_id: id,
-                        meta_episode: e,
-                        step: (t - 1) as u32,
-                        seq: self.next_seq,
-                        model_version: choice.model_version,
-                    },
-                };
+                let tuple = step.into_tuple(Provenance {
+                    sampler_id: id,
+                    meta_episode: e,
+                    step: (t - 1) as u32,
+                    seq: self.next_seq,
+                    model_version: choice.model_version,
+                });
                 self.publish(wire::encode_tuple(&tuple))?;
                 self.service()?;
                 while self.outbox.len() >= MAX_OUTBOX {
@@ -250,11 +258,12 @@ impl Sampler<'_> {
     }
 
     fn wait_for_acks(&mut self) -> Result<()> {
-        self.waker.wait(Duration::from_millis(100));
+        self.bus.wait(&self.listener, Duration::from_millis(100))?;
         self.service()?;
         let silent = self.last_progress.elapsed().as_secs_f64();
-        let waiting =
-            !self.outbox.is_empty() || self.ack.is_none() || self.resume_pending.is_some();
+        let waiting = !self.outbox.is_empty()
+            || matches!(self.heard, Heard::Nothing)
+            || self.resume_pending.is_some();
         if waiting && silent > self.config.run.ack_timeout_s {
             return Err(Error::Unresponsive(format!(
                 "no acknowledgement from the learner for {silent:.0} s ({} tuples unacknowledged)",
@@ -324,18 +333,21 @@ impl Sampler<'_> {
 
     fn read_acks(&mut self) -> Result<()> {
         let id = self.stats.id;
-        let mut latest: Option<Option<wire::SamplerAck>> = None;
+        let mut latest: Option<Heard> = None;
         self.acks
             .drain_messages("acks", &mut self.stats.rejected, |m| match m {
                 Message::Acks(table) => {
-                    latest = Some(table.entries.iter().find(|a| a.sampler_id == id).copied());
+                    let entry = table.entries.iter().find(|a| a.sampler_id == id);
+                    latest = Some(entry.map_or(Heard::Unknown, |&a| Heard::Acked(a)));
                     true
                 }
                 _ => false,
             })?;
-        let Some(entry) = latest else { return Ok(()) };
-        self.ack = Some(entry);
-        let Some(a) = entry else { return Ok(()) };
+        let Some(heard) = latest else { return Ok(()) };
+        self.heard = heard;
+        let Some(a) = heard.entry() else {
+            return Ok(());
+        };
         let first = self.stats.tuples_acked == 0 && a.accepted > 0;
         if a.accepted > self.stats.tuples_acked || a.contiguous > self.contiguous {
             self.last_progress = Instant::now();
@@ -352,25 +364,14 @@ impl Sampler<'_> {
     }
 
     fn read_models(&mut self) -> Result<()> {
-        let mut newest: Option<wire::ModelBlob> = None;
-        let current = self.stats.latest_model_version;
-        let rejected = &mut self.stats.rejected;
-        self.models
-            .drain(|bytes, source| match wire::decode_model(bytes) {
-                Ok(blob)
-                    if Some(blob.version) > current.max(newest.as_ref().map(|b| b.version)) =>
-                {
-                    newest = Some(blob)
-                }
-                Ok(_) => {}
-                Err(e) => rejected.record("models", e.kind(), &source, &e),
-            })?;
-        if let Some(blob) = newest {
+        let newest = self
+            .models
+            .newest_model(self.stats.latest_model_version, &mut self.stats.rejected)?;
+        if let Some(blob) = newest.model {
             tracing::info!(version = blob.version, "model received");
             self.stats.latest_model_version = Some(blob.version);
             if let Rule::EpsilonGreedy(eg) = &mut self.rule {
-                let model: Arc<FqiModel> = Arc::new(blob.model);
-                let mut g = Greedy::last(model);
+                let mut g = Greedy::last(Arc::new(blob.model));
                 g.version = Some(blob.version);
                 eg.greedy = Some(g);
             }

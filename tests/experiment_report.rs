@@ -1,10 +1,10 @@
 //! The experiment report is derived from the raw CSVs alone, and says what they say.
 
+use metastep::experiment::{ExperimentDir, ExperimentInfo, SeedScores};
+use metastep::report::{write_experiment_report, Estimate};
 use metastep_common::config::Config;
 use metastep_common::env::EnvKind;
-use metastep_common::experiment::{ExperimentDir, ExperimentInfo, SeedScores};
 use metastep_common::pipeline::Curve;
-use metastep_common::report::{write_experiment_report, Estimate};
 use std::path::PathBuf;
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -197,10 +197,7 @@ fn a_resume_keeps_the_complete_rows_of_the_scored_seeds_only() {
     dir.keep_seeds(&[1]).unwrap();
     let kept = std::fs::read_to_string(dir.evaluations_csv()).unwrap();
     let mut lines = kept.lines();
-    assert_eq!(
-        lines.next(),
-        Some(metastep_common::experiment::EVALUATIONS_HEADER)
-    );
+    assert_eq!(lines.next(), Some(metastep::experiment::EVALUATIONS_HEADER));
     let rows: Vec<&str> = lines.collect();
     assert_eq!(
         rows.len(),

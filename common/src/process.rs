@@ -1,0 +1,34 @@
+//! What every metastep process binary shares at its edge: logging and the exit code.
+
+use crate::Error;
+use std::process::ExitCode;
+
+/// Logs to standard error, filtered by `RUST_LOG` (default `info`), for the processes.
+pub fn init_logging() {
+    let filter =
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .try_init();
+}
+
+/// The process exit code for an error: 2 for an invalid configuration (the message names the
+/// field), 1 for everything else.
+pub fn exit_code(error: &anyhow::Error) -> u8 {
+    match error.downcast_ref::<Error>() {
+        Some(Error::Config { .. }) => 2,
+        _ => 1,
+    }
+}
+
+/// Ends the process `name`: success, or the error's chain on standard error and its exit code.
+pub fn finish(name: &str, result: anyhow::Result<()>) -> ExitCode {
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("{name}: {e:#}");
+            ExitCode::from(exit_code(&e))
+        }
+    }
+}

@@ -1,0 +1,305 @@
+//! A run folder, after the conventions of cleanrl and d3rlpy:
+//! `runs/{env}__{exp}__{seed}__{timestamp}/` with
+//!
+//! - `config.toml` — the fully resolved configuration,
+//! - `run.json` — the run id (which names its iceoryx2 prefix),
+//! - `tuples.log` — every accepted meta-tuple, append-only, each record checksummed,
+//! - `models/v{N}.bin` — each model version as the `wire` blob,
+//! - `scores.csv` — the evaluator's scores per version and the baselines,
+//! - `samplers/{id}.claim`, `samplers/{id}.json`, `learner.json`, `evaluator.json` — who took
+//!   part and what each process counted,
+//! - `summary.json` — the run's accounting, `logs/` — each process's log.
+
+mod scores;
+mod stats;
+mod tuple_log;
+
+pub use scores::{read_scores, ScoreRow, ScoresCsv};
+pub use stats::{EvaluatorStats, LearnerStats, SamplerStats, Summary};
+pub use tuple_log::{read_tuple_log, TupleLog};
+
+use crate::config::Config;
+use crate::wire::{self, ModelBlob};
+use crate::{Error, Result};
+use serde::{de::DeserializeOwned, Deserialize, Serialize};
+use std::fs::OpenOptions;
+use std::path::{Path, PathBuf};
+
+/// A run's folder.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RunDir {
+    root: PathBuf,
+    run_id: String,
+}
+
+#[derive(Serialize, Deserialize)]
+struct RunInfo {
+    run_id: String,
+    created_unix: u64,
+}
+
+impl RunDir {
+    /// Creates `{base}/{env}__{exp}__{seed}__{timestamp}` with its subfolders and
+    /// `config.toml`, and a fresh run id.
+    pub fn create(base: &Path, exp: &str, config: &Config) -> Result<RunDir> {
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .unwrap_or_default();
+        let stamp = now.as_secs();
+        let mut name = format!("{}__{}__{}__{}", config.env, exp, config.seed, stamp);
+        let mut k = 1;
+        while base.join(&name).exists() {
+            k += 1;
+            name = format!("{}__{}__{}__{}_{k}", config.env, exp, config.seed, stamp);
+        }
+        let root = base.join(name);
+        for d in [
+            root.clone(),
+            root.join("models"),
+            root.join("samplers"),
+            root.join("logs"),
+        ] {
+            std::fs::create_dir_all(&d).map_err(Error::io(&d))?;
+        }
+        // Short, unique on this machine, and a valid file-name prefix: seconds, process id
+        // and sub-second nanoseconds in hex.
+        let run_id = format!(
+            "{:x}{:x}{:x}",
+            stamp & 0xffff_ffff,
+            std::process::id(),
+            now.subsec_nanos() >> 12
+        );
+        let dir = RunDir { root, run_id };
+        write_json(
+            &dir.root.join("run.json"),
+            &RunInfo {
+                run_id: dir.run_id.clone(),
+                created_unix: stamp,
+            },
+        )?;
+        dir.write_config(config)?;
+        Ok(dir)
+    }
+
+    /// Opens an existing run folder.
+    pub fn open(root: &Path) -> Result<RunDir> {
+        let info: RunInfo = read_json(&root.join("run.json"))?;
+        Ok(RunDir {
+            root: root.to_path_buf(),
+            run_id: info.run_id,
+        })
+    }
+
+    /// The folder.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// The run id (it names the run's iceoryx2 prefix).
+    pub fn run_id(&self) -> &str {
+        &self.run_id
+    }
+
+    /// `config.toml`.
+    pub fn config_path(&self) -> PathBuf {
+        self.root.join("config.toml")
+    }
+
+    /// The resolved configuration of the run.
+    pub fn config(&self) -> Result<Config> {
+        read_config(&self.config_path())
+    }
+
+    fn write_config(&self, config: &Config) -> Result<()> {
+        let text =
+            toml::to_string_pretty(config).map_err(|e| Error::config("config", e.to_string()))?;
+        write_atomic(&self.config_path(), text.as_bytes())
+    }
+
+    /// The append-only tuple log.
+    pub fn tuple_log(&self) -> PathBuf {
+        self.root.join("tuples.log")
+    }
+
+    /// The file of model version `version`.
+    pub fn model_path(&self, version: u64) -> PathBuf {
+        self.root.join("models").join(format!("v{version}.bin"))
+    }
+
+    /// `scores.csv`.
+    pub fn scores_csv(&self) -> PathBuf {
+        self.root.join("scores.csv")
+    }
+
+    /// `summary.json`.
+    pub fn summary_path(&self) -> PathBuf {
+        self.root.join("summary.json")
+    }
+
+    /// The log file of process `name`.
+    pub fn log_path(&self, name: &str) -> PathBuf {
+        self.root.join("logs").join(format!("{name}.log"))
+    }
+
+    /// The stats file of a process: `learner.json`, `evaluator.json`, `samplers/{id}.json`.
+    pub fn stats_path(&self, who: Who) -> PathBuf {
+        match who {
+            Who::Learner => self.root.join("learner.json"),
+            Who::Evaluator => self.root.join("evaluator.json"),
+            Who::Sampler(id) => self.root.join("samplers").join(format!("{id}.json")),
+        }
+    }
+
+    /// Takes the smallest free sampler id (an exclusive `samplers/{id}.claim`), so that the
+    /// launcher and `metastep attach` never hand out the same id.
+    pub fn claim_sampler_id(&self) -> Result<u32> {
+        for id in 0..u32::MAX {
+            let path = self.root.join("samplers").join(format!("{id}.claim"));
+            match OpenOptions::new().write(true).create_new(true).open(&path) {
+                Ok(_) => return Ok(id),
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+                Err(e) => return Err(Error::io(&path)(e)),
+            }
+        }
+        Err(Error::NoFreeSamplerId {
+            run: self.root.clone(),
+            max: u32::MAX,
+        })
+    }
+
+    /// Records the process id of a claimed sampler, so that others can tell whether it lives.
+    pub fn record_sampler_pid(&self, id: u32, pid: u32) -> Result<()> {
+        write_atomic(
+            &self.root.join("samplers").join(format!("{id}.claim")),
+            pid.to_string().as_bytes(),
+        )
+    }
+
+    /// Records the process id of the run's learner or evaluator (`role`), so that a resumed
+    /// run can wait for an interrupted one's processes to end.
+    pub fn record_pid(&self, role: &str, pid: u32) -> Result<()> {
+        write_atomic(
+            &self.root.join(format!("{role}.pid")),
+            pid.to_string().as_bytes(),
+        )
+    }
+
+    /// Every process the run has recorded, `(role, pid)`: the learner, the evaluator and
+    /// each claimed sampler (`sampler`), alive or not.
+    pub fn recorded_pids(&self) -> Result<Vec<(String, u32)>> {
+        let mut out: Vec<(String, u32)> = ["learner", "evaluator"]
+            .into_iter()
+            .filter_map(|role| {
+                let text = std::fs::read_to_string(self.root.join(format!("{role}.pid"))).ok()?;
+                Some((role.to_string(), text.trim().parse().ok()?))
+            })
+            .collect();
+        for (_, pid) in self.claimed_samplers()? {
+            out.extend(pid.map(|p| ("sampler".to_string(), p)));
+        }
+        Ok(out)
+    }
+
+    /// Every claimed sampler id with its process id (if recorded yet).
+    pub fn claimed_samplers(&self) -> Result<Vec<(u32, Option<u32>)>> {
+        let dir = self.root.join("samplers");
+        let mut out = Vec::new();
+        for e in std::fs::read_dir(&dir).map_err(Error::io(&dir))?.flatten() {
+            let name = e.file_name().to_string_lossy().to_string();
+            if let Some(id) = name
+                .strip_suffix(".claim")
+                .and_then(|s| s.parse::<u32>().ok())
+            {
+                let pid = std::fs::read_to_string(e.path())
+                    .ok()
+                    .and_then(|s| s.trim().parse().ok());
+                out.push((id, pid));
+            }
+        }
+        out.sort_unstable();
+        Ok(out)
+    }
+}
+
+/// Whose stats file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Who {
+    /// The learner.
+    Learner,
+    /// The evaluator.
+    Evaluator,
+    /// A sampler by id.
+    Sampler(u32),
+}
+
+/// Reads and validates a configuration file written by a run or an experiment.
+pub fn read_config(path: &Path) -> Result<Config> {
+    let text = std::fs::read_to_string(path).map_err(Error::io(path))?;
+    let config: Config = toml::from_str(&text).map_err(|e| Error::Parse {
+        path: path.to_path_buf(),
+        line: toml_line(&text, &e),
+        message: e.message().to_string(),
+    })?;
+    config.validate()?;
+    Ok(config)
+}
+
+/// Writes `bytes` to `path` atomically (a temporary file renamed over it).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = path.with_extension(format!("tmp{}", std::process::id()));
+    std::fs::write(&tmp, bytes).map_err(Error::io(&tmp))?;
+    std::fs::rename(&tmp, path).map_err(Error::io(path))
+}
+
+/// Writes `value` as pretty JSON, atomically.
+pub fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<()> {
+    let text = serde_json::to_string_pretty(value).expect("stats serialize");
+    write_atomic(path, text.as_bytes())
+}
+
+/// Reads a JSON file; the error names the file.
+pub fn read_json<T: DeserializeOwned>(path: &Path) -> Result<T> {
+    let text = std::fs::read_to_string(path).map_err(Error::io(path))?;
+    serde_json::from_str(&text).map_err(|e| Error::Parse {
+        path: path.to_path_buf(),
+        line: e.line(),
+        message: e.to_string(),
+    })
+}
+
+/// The 1-based line of a TOML error in `text` (0 when the error has no position).
+pub fn toml_line(text: &str, error: &toml::de::Error) -> usize {
+    error.span().map_or(0, |s| {
+        text[..s.start.min(text.len())].lines().count().max(1)
+    })
+}
+
+/// Reads a model file (`models/v{N}.bin`): the error names the file, and what is wrong with
+/// its bytes.
+pub fn read_model(path: &Path) -> Result<ModelBlob> {
+    let bytes = std::fs::read(path).map_err(Error::io(path))?;
+    wire::decode_model(&bytes).map_err(|e| Error::corrupt(path, None, e))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sampler_ids_are_claimed_once() {
+        let base = std::env::temp_dir().join(format!("metastep-claim-{}", std::process::id()));
+        let config = Config::for_env(crate::env::EnvKind::Nav2d);
+        let run = RunDir::create(&base, "t", &config).unwrap();
+        assert_eq!(run.claim_sampler_id().unwrap(), 0);
+        assert_eq!(run.claim_sampler_id().unwrap(), 1);
+        run.record_sampler_pid(1, 4242).unwrap();
+        assert_eq!(
+            run.claimed_samplers().unwrap(),
+            vec![(0, None), (1, Some(4242))]
+        );
+        let again = RunDir::open(run.root()).unwrap();
+        assert_eq!(again, run);
+        assert_eq!(again.config().unwrap(), config);
+        std::fs::remove_dir_all(&base).unwrap();
+    }
+}

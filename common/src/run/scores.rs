@@ -1,0 +1,177 @@
+//! `scores.csv`: the evaluator's mean Ĵ per meta-step for each baseline and model version.
+//! This module is the one owner of its layout; the evaluator appends, the reports read.
+//!
+//! Columns: `method,version,dataset_size,mean_j,final_j,j0,…,jT`; `version` and
+//! `dataset_size` are empty for baselines.
+
+use crate::{Error, Result};
+use std::fs::{File, OpenOptions};
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+/// One row of `scores.csv`: a method (or a model version) and its mean Ĵ per meta-step.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ScoreRow {
+    /// `fixed(α)`, `α/t` or `fqi`.
+    pub method: String,
+    /// The model version, for `fqi` rows.
+    pub version: Option<u64>,
+    /// Tuples the model was fit on, for `fqi` rows.
+    pub dataset_size: Option<u64>,
+    /// Mean Ĵ over meta-steps 1..T.
+    pub mean_j: f64,
+    /// Mean Ĵ at the last meta-step.
+    pub final_j: f64,
+    /// Mean Ĵ at meta-step t = 0..T.
+    pub curve: Vec<f64>,
+}
+
+impl ScoreRow {
+    fn line(&self) -> String {
+        let opt = |v: Option<u64>| v.map(|v| v.to_string()).unwrap_or_default();
+        let mut row = format!(
+            "{},{},{},{},{}",
+            self.method,
+            opt(self.version),
+            opt(self.dataset_size),
+            self.mean_j,
+            self.final_j
+        );
+        for j in &self.curve {
+            row += &format!(",{j}");
+        }
+        row
+    }
+
+    fn parse(line: &str, bad: impl Fn(&str) -> Error) -> Result<ScoreRow> {
+        let f: Vec<&str> = line.split(',').collect();
+        if f.len() < 6 {
+            return Err(bad("too few fields"));
+        }
+        let num = |s: &str| s.parse::<f64>().map_err(|_| bad("not a number"));
+        let opt = |s: &str| {
+            if s.is_empty() {
+                Ok(None)
+            } else {
+                s.parse::<u64>().map(Some).map_err(|_| bad("not a count"))
+            }
+        };
+        Ok(ScoreRow {
+            method: f[0].to_string(),
+            version: opt(f[1])?,
+            dataset_size: opt(f[2])?,
+            mean_j: num(f[3])?,
+            final_j: num(f[4])?,
+            curve: f[5..].iter().map(|s| num(s)).collect::<Result<_>>()?,
+        })
+    }
+}
+
+/// The header line of a `scores.csv` whose curves run over meta-steps 0..=`meta_horizon`.
+fn header(meta_horizon: usize) -> String {
+    let steps: String = (0..=meta_horizon).map(|k| format!(",j{k}")).collect();
+    format!("method,version,dataset_size,mean_j,final_j{steps}")
+}
+
+/// `scores.csv` open for appending rows, each flushed as it is written.
+pub struct ScoresCsv {
+    file: BufWriter<File>,
+    path: PathBuf,
+}
+
+impl ScoresCsv {
+    /// Opens `path` to continue it when it already holds the header and `keep_rows` rows
+    /// (what a previous evaluator of the run wrote first); otherwise starts it anew with the
+    /// header. Returns whether it started anew.
+    pub fn open(path: &Path, meta_horizon: usize, keep_rows: usize) -> Result<(Self, bool)> {
+        let lines = std::fs::read_to_string(path)
+            .map(|t| t.lines().count())
+            .unwrap_or(0);
+        let fresh = lines < 1 + keep_rows;
+        let file = OpenOptions::new()
+            .create(true)
+            .write(true)
+            .append(!fresh)
+            .truncate(fresh)
+            .open(path)
+            .map_err(Error::io(path))?;
+        let mut csv = ScoresCsv {
+            file: BufWriter::new(file),
+            path: path.to_path_buf(),
+        };
+        if fresh {
+            csv.write_line(&header(meta_horizon))?;
+        }
+        Ok((csv, fresh))
+    }
+
+    /// Whether a `scores.csv` exists with anything in it (a previous evaluator ran).
+    pub fn started(path: &Path) -> bool {
+        std::fs::metadata(path).is_ok_and(|m| m.len() > 0)
+    }
+
+    /// Appends `row` and flushes it.
+    pub fn append(&mut self, row: &ScoreRow) -> Result<()> {
+        self.write_line(&row.line())
+    }
+
+    fn write_line(&mut self, line: &str) -> Result<()> {
+        writeln!(self.file, "{line}").map_err(Error::io(&self.path))?;
+        self.file.flush().map_err(Error::io(&self.path))
+    }
+}
+
+/// Reads `scores.csv`; an error names the file and the line.
+pub fn read_scores(path: &Path) -> Result<Vec<ScoreRow>> {
+    let text = std::fs::read_to_string(path).map_err(Error::io(path))?;
+    text.lines()
+        .enumerate()
+        .skip(1)
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(k, line)| {
+            ScoreRow::parse(line, |m| Error::Parse {
+                path: path.to_path_buf(),
+                line: k + 1,
+                message: m.to_string(),
+            })
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rows_round_trip_and_a_restart_continues_the_file() {
+        let dir = std::env::temp_dir().join(format!("metastep-scores-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("scores.csv");
+        let row = |method: &str, version| ScoreRow {
+            method: method.into(),
+            version,
+            dataset_size: version.map(|v| 100 * v),
+            mean_j: -1.5,
+            final_j: -1.25,
+            curve: vec![-2.0, -1.5, -1.25],
+        };
+        let (mut csv, fresh) = ScoresCsv::open(&path, 2, 1).unwrap();
+        assert!(fresh);
+        csv.append(&row("fixed(1)", None)).unwrap();
+        drop(csv);
+        let (mut csv, fresh) = ScoresCsv::open(&path, 2, 1).unwrap();
+        assert!(!fresh, "header and one baseline row are kept");
+        csv.append(&row("fqi", Some(3))).unwrap();
+        drop(csv);
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(text.starts_with("method,version,dataset_size,mean_j,final_j,j0,j1,j2\n"));
+        assert_eq!(
+            read_scores(&path).unwrap(),
+            vec![row("fixed(1)", None), row("fqi", Some(3))]
+        );
+        std::fs::write(&path, format!("{text}fqi,x,1,2,3,4\n")).unwrap();
+        let e = read_scores(&path).unwrap_err().to_string();
+        assert!(e.contains("line 4") && e.contains("not a count"), "{e}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

@@ -1,0 +1,115 @@
+//! The learner's tuple log file (`tuples.log`); its record layout is [`crate::wire`]'s.
+
+use crate::wire;
+use crate::{Error, Result};
+use std::fs::{File, OpenOptions};
+use std::io::{BufWriter, Read, Write};
+use std::path::{Path, PathBuf};
+
+/// The learner's append-only log of accepted tuples, in the record layout of [`crate::wire`]. A record is
+/// written and flushed before its tuple is acknowledged.
+pub struct TupleLog {
+    file: BufWriter<File>,
+    path: PathBuf,
+}
+
+impl TupleLog {
+    /// Opens `path` for appending (creating it).
+    pub fn open(path: &Path) -> Result<TupleLog> {
+        let file = OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(path)
+            .map_err(Error::io(path))?;
+        Ok(TupleLog {
+            file: BufWriter::with_capacity(1 << 16, file),
+            path: path.to_path_buf(),
+        })
+    }
+
+    /// Appends one encoded tuple.
+    pub fn append(&mut self, encoded_tuple: &[u8]) -> Result<()> {
+        let head = wire::log_record_header(encoded_tuple);
+        self.file.write_all(&head).map_err(Error::io(&self.path))?;
+        self.file
+            .write_all(encoded_tuple)
+            .map_err(Error::io(&self.path))
+    }
+
+    /// Hands everything appended to the operating system (it survives the process).
+    pub fn flush(&mut self) -> Result<()> {
+        self.file.flush().map_err(Error::io(&self.path))
+    }
+}
+
+/// Reads a tuple log (a missing one is empty). A torn last record is reported in
+/// [`wire::DecodedLog::torn_tail_at`]; damage before it is an error naming the byte offset.
+pub fn read_tuple_log(path: &Path) -> Result<wire::DecodedLog> {
+    let mut bytes = Vec::new();
+    match File::open(path) {
+        Ok(mut f) => {
+            f.read_to_end(&mut bytes).map_err(Error::io(path))?;
+        }
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Default::default()),
+        Err(e) => return Err(Error::io(path)(e)),
+    }
+    wire::decode_log(&bytes).map_err(|d| Error::corrupt(path, Some(d.offset), d.message))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tuple::MetaTuple;
+    use crate::tuple::Provenance;
+
+    fn tuple(seq: u64) -> MetaTuple {
+        MetaTuple {
+            x: vec![seq as f64, 1.0],
+            h: 0.5,
+            x_next: vec![2.0, 3.0],
+            reward: -1.0,
+            j_next: -2.0,
+            guarded: false,
+            provenance: Provenance {
+                sampler_id: 1,
+                meta_episode: 0,
+                step: seq as u32,
+                seq,
+                model_version: None,
+            },
+        }
+    }
+
+    #[test]
+    fn log_round_trip_and_torn_tail() {
+        let dir = std::env::temp_dir().join(format!("metastep-log-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("tuples.log");
+        let _ = std::fs::remove_file(&path);
+        let mut log = TupleLog::open(&path).unwrap();
+        for s in 0..5 {
+            log.append(&wire::encode_tuple(&tuple(s))).unwrap();
+        }
+        log.flush().unwrap();
+        drop(log);
+        let read = read_tuple_log(&path).unwrap();
+        assert_eq!(read.tuples, (0..5).map(tuple).collect::<Vec<_>>());
+        assert_eq!(read.torn_tail_at, None);
+        // A crash mid-record: the last record is cut short.
+        let full = std::fs::read(&path).unwrap();
+        std::fs::write(&path, &full[..full.len() - 3]).unwrap();
+        let read = read_tuple_log(&path).unwrap();
+        assert_eq!(read.tuples.len(), 4);
+        assert!(read.torn_tail_at.is_some());
+        // Damage inside an earlier record is an error naming the offset.
+        let mut damaged = full.clone();
+        damaged[12] ^= 0xff;
+        std::fs::write(&path, &damaged).unwrap();
+        let e = read_tuple_log(&path).unwrap_err().to_string();
+        assert!(
+            e.contains("record at byte 0") && e.contains("checksum"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

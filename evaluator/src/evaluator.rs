@@ -1,0 +1,197 @@
+//! The evaluator process: scores each new model version's greedy rule on the held-out
+//! contexts, and the fixed-α and α/t baselines once, all with the same seeds (common random
+//! numbers), into `scores.csv`.
+
+use metastep_common::config::Config;
+use metastep_common::ipc::{Bus, Listener, Receiver, Role, Sender};
+use metastep_common::pipeline::{self, Curve};
+use metastep_common::run::{
+    read_json, read_model, write_json, EvaluatorStats, RunDir, ScoreRow, ScoresCsv, Who,
+};
+use metastep_common::schedule::{Decreasing, Fixed, Greedy, StepSizeRule};
+use metastep_common::wire::{self, Control, Message, ModelBlob, ScoreReport};
+use metastep_common::Result;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+/// What the launcher's finish request said, once it came.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Finish {
+    /// Not asked to finish yet.
+    NotAsked,
+    /// Asked to finish once it has scored this final version (none: no model was made).
+    After(Option<u64>),
+}
+
+struct Evaluator<'a> {
+    run: &'a RunDir,
+    config: &'a Config,
+    bus: Bus,
+    models: Receiver,
+    control: Receiver,
+    scores: Sender,
+    listener: Listener,
+    csv: ScoresCsv,
+    stats: EvaluatorStats,
+    last_version: Option<u64>,
+    started: Instant,
+}
+
+/// The `scores.csv` row of `curve`: mean Ĵ over contexts at each meta-step, its mean over
+/// steps 1..T, and its last value.
+fn score_row(
+    method: &str,
+    version: Option<u64>,
+    dataset_size: Option<u64>,
+    curve: &Curve,
+) -> ScoreRow {
+    let m = curve.mean_returns();
+    ScoreRow {
+        method: method.to_string(),
+        version,
+        dataset_size,
+        mean_j: pipeline::mean_after_start(&m),
+        final_j: m.last().copied().unwrap_or(f64::NAN),
+        curve: m,
+    }
+}
+
+/// Runs the evaluator of `run` until it has scored the final version the launcher names,
+/// or a signal arrives.
+pub fn run(run: &RunDir) -> Result<EvaluatorStats> {
+    let config = run.config()?;
+    let _span = tracing::info_span!("evaluator").entered();
+    let bus = Bus::join(run.run_id(), "evaluator")?;
+    // A restarted evaluator continues the CSV and the counters of the one before it. The
+    // header and one row per baseline come first: a CSV shorter than that is redone.
+    let path = run.scores_csv();
+    let restarted = ScoresCsv::started(&path);
+    let baseline_rows = config.eval.fixed_alphas.len() + 1;
+    let (csv, fresh) = ScoresCsv::open(&path, config.eval.meta_horizon, baseline_rows)?;
+    let mut stats: EvaluatorStats = read_json(&run.stats_path(Who::Evaluator)).unwrap_or_default();
+    if restarted {
+        stats.restarts += 1;
+        stats.finished = false;
+    }
+    let last_version = stats.latest.as_ref().map(|l| l.version);
+    let mut e = Evaluator {
+        run,
+        config: &config,
+        models: bus.model_receiver()?,
+        control: bus.control_receiver()?,
+        scores: bus.score_sender()?,
+        listener: bus.listener(Role::Evaluator)?,
+        bus,
+        csv,
+        stats,
+        last_version,
+        started: Instant::now(),
+    };
+    let outcome = if fresh { e.baselines() } else { Ok(()) }.and_then(|()| e.serve());
+    if let Err(err) = &outcome {
+        tracing::error!(%err, "evaluator stopped");
+    }
+    e.stats.finished = outcome.is_ok();
+    e.stats.seconds = e.started.elapsed().as_secs_f64();
+    write_json(&run.stats_path(Who::Evaluator), &e.stats)?;
+    outcome.map(|()| e.stats)
+}
+
+impl Evaluator<'_> {
+    fn baselines(&mut self) -> Result<()> {
+        let fixed: Vec<Fixed> = self
+            .config
+            .eval
+            .fixed_alphas
+            .iter()
+            .map(|&a| Fixed(a))
+            .collect();
+        let decreasing = Decreasing(self.config.eval.decreasing_alpha);
+        let mut rules: Vec<&dyn StepSizeRule> =
+            fixed.iter().map(|f| f as &dyn StepSizeRule).collect();
+        rules.push(&decreasing);
+        let eval = pipeline::evaluate(self.config, &rules);
+        for c in &eval.curves {
+            self.csv.append(&score_row(&c.method, None, None, c))?;
+        }
+        tracing::info!(rules = rules.len(), "baselines scored");
+        Ok(())
+    }
+
+    fn serve(&mut self) -> Result<()> {
+        let mut finish = Finish::NotAsked;
+        loop {
+            self.bus.wait(&self.listener, Duration::from_millis(200))?;
+            self.control
+                .drain_messages("control", &mut self.stats.rejected, |m| match m {
+                    Message::Control(Control::EvaluatorFinish { final_version }) => {
+                        finish = Finish::After(final_version);
+                        true
+                    }
+                    Message::Control(_) => true,
+                    _ => false,
+                })?;
+            let newest = self
+                .models
+                .newest_model(self.last_version, &mut self.stats.rejected)?;
+            self.stats.versions_skipped += newest.skipped;
+            if let Some(blob) = newest.model {
+                self.score(blob)?;
+            }
+            if let Finish::After(final_version) = finish {
+                if let Some(version) = final_version.filter(|&v| Some(v) > self.last_version) {
+                    // The learner has exited, and iceoryx2 loses a sample whose publisher
+                    // reallocated its segment and ended before we mapped it: the final
+                    // model is read from the run folder instead (written before it was sent).
+                    tracing::info!(version, "final model read from the run folder");
+                    self.score(read_model(&self.run.model_path(version))?)?;
+                }
+                return Ok(());
+            }
+        }
+    }
+
+    fn score(&mut self, blob: ModelBlob) -> Result<()> {
+        let greedy = Greedy {
+            model: Arc::new(blob.model),
+            iteration: self.config.fqi.iterations - 1,
+            version: Some(blob.version),
+        };
+        let eval = pipeline::evaluate(self.config, &[&greedy]);
+        let row = score_row(
+            "fqi",
+            Some(blob.version),
+            Some(blob.dataset_size),
+            &eval.curves[0],
+        );
+        self.csv.append(&row)?;
+        let report = ScoreReport {
+            version: blob.version,
+            dataset_size: blob.dataset_size,
+            mean_j: row.mean_j,
+            final_j: row.final_j,
+        };
+        tracing::info!(
+            version = blob.version,
+            row.mean_j,
+            row.final_j,
+            "model scored"
+        );
+        self.scores
+            .send(&wire::encode_message(&Message::Score(report.clone())))?;
+        self.scores.wake();
+        self.stats.versions_scored += 1;
+        if self
+            .stats
+            .best
+            .as_ref()
+            .is_none_or(|b| report.mean_j > b.mean_j)
+        {
+            self.stats.best = Some(report.clone());
+        }
+        self.stats.latest = Some(report);
+        self.last_version = Some(blob.version);
+        self.stats.seconds = self.started.elapsed().as_secs_f64();
+        write_json(&self.run.stats_path(Who::Evaluator), &self.stats)
+    }
+}

@@ -1,0 +1,71 @@
+//! `metastep attach`: more samplers for a running job, supervised as the launcher
+//! supervises its own.
+
+use crate::children::{self, OwnSampler};
+use crate::job::live_launcher;
+use anyhow::bail;
+use clap::Args;
+use metastep_common::run::RunDir;
+use std::path::PathBuf;
+use std::time::Duration;
+
+/// `metastep attach`.
+#[derive(Debug, Clone, Args)]
+pub struct AttachArgs {
+    /// The running job's folder.
+    #[arg(long)]
+    pub run: PathBuf,
+    /// How many samplers to add.
+    #[arg(long, default_value_t = 1)]
+    pub samplers: usize,
+    /// Meta-episodes each added sampler runs (default: the run's per-sampler share).
+    #[arg(long)]
+    pub meta_episodes: Option<u64>,
+}
+
+/// Claims ids for the samplers, starts them and restarts any a signal kills, until all
+/// have ended.
+pub fn run(args: AttachArgs) -> anyhow::Result<()> {
+    let run = RunDir::open(&args.run)?;
+    if run.summary_path().exists()
+        || run.root().join("finishing").exists()
+        || live_launcher(run.root()).is_none()
+    {
+        bail!(
+            "{} is not a running job (its launcher has ended or is finishing)",
+            run.root().display()
+        );
+    }
+    let config = run.config()?;
+    let mut samplers = Vec::new();
+    for _ in 0..args.samplers {
+        let id = run.claim_sampler_id()?;
+        eprintln!("metastep attach: sampler {id}");
+        samplers.push(OwnSampler::start(&run, id, args.meta_episodes)?);
+    }
+    // Supervised as the launcher supervises its own: restarted when killed, never cut off
+    // (each sampler bounds its own waits). A signal to attach reaches them too: they are
+    // told when their parent dies.
+    loop {
+        for p in &mut samplers {
+            p.restart_if_crashed(&run, config.run.sampler_restarts)?;
+        }
+        if samplers.iter_mut().all(|p| p.proc.poll().is_some()) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let failed: Vec<String> = samplers
+        .iter_mut()
+        .filter_map(|p| {
+            p.proc
+                .poll()
+                .filter(|s| !s.success())
+                .map(|s| format!("sampler {} {}", p.id, children::describe(s)))
+        })
+        .collect();
+    if !failed.is_empty() {
+        bail!("{}", failed.join("; "));
+    }
+    Ok(())
+}

@@ -1,0 +1,184 @@
+//! The command line of `metastep`: `run` (a single run, an experiment, or the resume of
+//! either), `attach` and `report`; the process subcommands are the process crates' own.
+
+use crate::experiment::{self, ExperimentDir};
+use crate::{job, report, run_report};
+use anyhow::Context;
+use clap::Args;
+use metastep_common::config::{self, Config, Explore};
+use metastep_common::env::EnvKind;
+use metastep_common::run::RunDir;
+use metastep_common::Error;
+use std::path::PathBuf;
+use std::time::Instant;
+
+/// `metastep run`.
+#[derive(Debug, Clone, Args)]
+pub struct RunArgs {
+    /// Environment: nav2d, minigolf or cartpole (default nav2d, or the config file's).
+    #[arg(long)]
+    pub env: Option<EnvKind>,
+    /// Number of samplers (default 2).
+    #[arg(long)]
+    pub samplers: Option<usize>,
+    /// Root seed of every random stream (default 0).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// A TOML file setting any fields of the configuration; flags win over it.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Where run folders are made.
+    #[arg(long, default_value = "runs")]
+    pub out: PathBuf,
+    /// Experiment name, part of the run folder's name.
+    #[arg(long, default_value = "default")]
+    pub exp: String,
+    /// How samplers pick h: `uniform` or `epsilon-greedy:EPS`.
+    #[arg(long)]
+    pub explore: Option<Explore>,
+    /// Meta-episodes in all, split among the samplers.
+    #[arg(long)]
+    pub meta_episodes: Option<usize>,
+    /// Refit whenever the dataset has grown by this many tuples.
+    #[arg(long)]
+    pub refit_every: Option<usize>,
+    /// Continue the run in this folder (its launcher died): the learner reloads the tuple
+    /// log, unfinished samplers continue their sequences. Other settings come from the run.
+    /// An experiment's folder continues the experiment: scored seeds are kept, complete
+    /// runs reused, the interrupted one resumed.
+    #[arg(long, conflicts_with_all = ["env", "samplers", "seed", "config", "explore", "meta_episodes", "refit_every", "preset", "seeds"])]
+    pub resume: Option<PathBuf>,
+    /// Run an experiment from a built-in preset: thesis-nav2d, thesis-minigolf or
+    /// thesis-cartpole (the config file and flags are laid over it).
+    #[arg(long, conflicts_with = "env")]
+    pub preset: Option<String>,
+    /// Run an experiment of this many independent runs (root seeds seed, seed+1, …) and
+    /// report means with 95% confidence intervals; 5 with a preset, else a single run.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=100))]
+    pub seeds: Option<u32>,
+}
+
+/// The defaults of the environment (or a preset, itself laid over them), then the config
+/// file, then the flags.
+pub fn resolve_config(args: &RunArgs) -> anyhow::Result<Config> {
+    let file: Option<(toml::Table, String)> = match &args.config {
+        Some(path) => {
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            let source = format!("{} (config file)", path.display());
+            let table = toml::from_str(&text).map_err(|e| Error::config(&source, e.to_string()))?;
+            Some((table, source))
+        }
+        None => None,
+    };
+    let file_env = match file.as_ref().and_then(|(f, _)| f.get("env")) {
+        Some(v) => Some(
+            v.as_str()
+                .ok_or_else(|| Error::config("env", "must be a string"))?
+                .parse::<EnvKind>()?,
+        ),
+        None => None,
+    };
+    let base = match &args.preset {
+        Some(name) => {
+            let preset = config::preset_config(name)?;
+            if let Some(env) = args.env.or(file_env).filter(|e| *e != preset.env) {
+                return Err(Error::config(
+                    "env",
+                    format!("preset {name} is for {}, not {env}", preset.env),
+                )
+                .into());
+            }
+            preset
+        }
+        None => Config::for_env(args.env.or(file_env).unwrap_or(EnvKind::Nav2d)),
+    };
+    let mut config = match file {
+        Some((table, source)) => base.layered(table, &source)?,
+        None => base,
+    };
+    if let Some(s) = args.seed {
+        config.seed = s;
+    }
+    if let Some(n) = args.samplers {
+        config.run.samplers = n;
+    }
+    if let Some(e) = args.explore {
+        config.run.explore = e;
+    }
+    if let Some(n) = args.meta_episodes {
+        config.data.meta_episodes = n;
+    }
+    if let Some(n) = args.refit_every {
+        config.run.refit_every = n;
+    }
+    config.validate()?;
+    Ok(config)
+}
+
+/// `metastep run`: a single run, an experiment, or the resume of either.
+pub fn run(args: RunArgs) -> anyhow::Result<()> {
+    let started = Instant::now();
+    if args.preset.is_some() || args.seeds.is_some() {
+        let config = resolve_config(&args)?;
+        let seeds = args.seeds.unwrap_or(5) as usize;
+        let name = args.preset.as_deref().unwrap_or(&args.exp);
+        let dir = experiment::create(&args.out, name, args.preset.clone(), config, seeds)?;
+        return finish_experiment(&dir, started);
+    }
+    let (run, config, resume) = match &args.resume {
+        Some(dir) if ExperimentDir::is_experiment(dir) => {
+            let dir = experiment::resume(dir)?;
+            return finish_experiment(&dir, started);
+        }
+        Some(dir) => {
+            let run = RunDir::open(dir)?;
+            let config = job::prepare_resume(&run)?;
+            (run, config, true)
+        }
+        None => {
+            let config = resolve_config(&args)?;
+            std::fs::create_dir_all(&args.out)
+                .with_context(|| format!("creating {}", args.out.display()))?;
+            (
+                RunDir::create(&args.out, &args.exp, &config)?,
+                config,
+                false,
+            )
+        }
+    };
+    job::run_job(&run, &config, resume).map(|_| ())
+}
+
+/// Writes the report of an experiment whose seeds are all scored, and says where it is.
+fn finish_experiment(dir: &ExperimentDir, started: Instant) -> anyhow::Result<()> {
+    report::write_experiment_report(dir.root())?;
+    println!(
+        "experiment {} done in {:.0} s\n  report: {}",
+        dir.root().display(),
+        started.elapsed().as_secs_f64(),
+        dir.root().join("report.md").display()
+    );
+    Ok(())
+}
+
+/// `metastep report`.
+#[derive(Debug, Clone, Args)]
+pub struct ReportArgs {
+    /// The run folder.
+    #[arg(long)]
+    pub run: PathBuf,
+}
+
+/// `metastep report`: rebuilds `report.md` from the run's CSV and summary, or an
+/// experiment's report, metric CSVs and plots from its raw CSVs.
+pub fn report(args: ReportArgs) -> anyhow::Result<()> {
+    if ExperimentDir::is_experiment(&args.run) {
+        report::write_experiment_report(&args.run)?;
+    } else {
+        let run = RunDir::open(&args.run)?;
+        run_report::write_report(&run)?;
+    }
+    println!("{}", args.run.join("report.md").display());
+    Ok(())
+}

@@ -1,0 +1,177 @@
+//! An experiment folder: `config.toml` (the base configuration), `experiment.json`, one run
+//! folder per seed and exploration, the raw CSVs (`evaluations.csv`, `importances.csv`), and
+//! what the report derives from them.
+
+use super::score::SeedScores;
+use metastep_common::config::Config;
+use metastep_common::run::{read_config, read_json, write_atomic, write_json};
+use metastep_common::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// What an experiment folder records about itself (`experiment.json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExperimentInfo {
+    /// The preset it was made from, if any.
+    pub preset: Option<String>,
+    /// Independent runs asked for.
+    pub seeds: usize,
+    /// Root seed of run `s` is `base_seed + s`.
+    pub base_seed: u64,
+    /// The run folders of each seed, relative to the experiment folder: the main run and
+    /// the exploration ablation's run, each recorded as it is made.
+    pub runs: Vec<SeedRuns>,
+    /// The seeds whose rows are in the raw CSVs, recorded once their rows are on disk;
+    /// rows of any other seed are what a crash left behind and go on resume.
+    #[serde(default)]
+    pub scored: Vec<usize>,
+}
+
+/// The two runs of one seed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SeedRuns {
+    /// The thesis index.
+    pub seed: usize,
+    /// The main run (the preset's exploration).
+    pub main: String,
+    /// The run with the other exploration (none until it is made).
+    pub explore: Option<String>,
+}
+
+/// An experiment folder: `config.toml` (the base configuration), `experiment.json`, one run
+/// folder per seed and exploration, the raw CSVs, and what the report derives from them.
+pub struct ExperimentDir {
+    root: PathBuf,
+}
+
+/// Header of `evaluations.csv`: one row per seed, method, held-out context and meta-step.
+pub const EVALUATIONS_HEADER: &str = "seed,method,context,t,j,h,extra_trajectories";
+/// Header of `importances.csv`.
+pub const IMPORTANCES_HEADER: &str = "seed,model,feature,importance";
+
+impl ExperimentDir {
+    /// Makes `root` with its base configuration and a fresh `experiment.json`.
+    pub fn create(root: &Path, config: &Config, info: &ExperimentInfo) -> Result<Self> {
+        std::fs::create_dir_all(root).map_err(Error::io(root))?;
+        let dir = ExperimentDir {
+            root: root.to_path_buf(),
+        };
+        let text =
+            toml::to_string_pretty(config).map_err(|e| Error::config("config", e.to_string()))?;
+        write_atomic(&dir.config_path(), text.as_bytes())?;
+        dir.write_info(info)?;
+        for (path, header) in [
+            (dir.evaluations_csv(), EVALUATIONS_HEADER),
+            (dir.importances_csv(), IMPORTANCES_HEADER),
+        ] {
+            write_atomic(&path, format!("{header}\n").as_bytes())?;
+        }
+        Ok(dir)
+    }
+
+    /// Opens an existing experiment folder.
+    pub fn open(root: &Path) -> Result<Self> {
+        let dir = ExperimentDir {
+            root: root.to_path_buf(),
+        };
+        dir.info()?;
+        Ok(dir)
+    }
+
+    /// Whether `root` is an experiment folder (and not a single run's).
+    pub fn is_experiment(root: &Path) -> bool {
+        root.join("experiment.json").is_file()
+    }
+
+    /// The folder.
+    pub fn root(&self) -> &Path {
+        &self.root
+    }
+
+    /// `config.toml`: the base configuration (run `s` has root seed `base_seed + s`).
+    pub fn config_path(&self) -> PathBuf {
+        self.root.join("config.toml")
+    }
+
+    /// The base configuration.
+    pub fn config(&self) -> Result<Config> {
+        read_config(&self.config_path())
+    }
+
+    /// `experiment.json`.
+    pub fn info(&self) -> Result<ExperimentInfo> {
+        read_json(&self.root.join("experiment.json"))
+    }
+
+    /// Rewrites `experiment.json`.
+    pub fn write_info(&self, info: &ExperimentInfo) -> Result<()> {
+        write_json(&self.root.join("experiment.json"), info)
+    }
+
+    /// `evaluations.csv`.
+    pub fn evaluations_csv(&self) -> PathBuf {
+        self.root.join("evaluations.csv")
+    }
+
+    /// `importances.csv`.
+    pub fn importances_csv(&self) -> PathBuf {
+        self.root.join("importances.csv")
+    }
+
+    /// Appends one seed's rows to both raw CSVs (flushed before it returns).
+    pub fn append(&self, scored: &SeedScores) -> Result<()> {
+        let mut rows = String::new();
+        for c in &scored.curves {
+            for (k, returns) in c.returns.iter().enumerate() {
+                for (t, j) in returns.iter().enumerate() {
+                    let (h, extra) = match t {
+                        0 => (String::new(), 0),
+                        t => (
+                            c.step_sizes[k][t - 1].to_string(),
+                            c.extra_trajectories[k][t - 1],
+                        ),
+                    };
+                    rows += &format!("{},{},{k},{t},{j},{h},{extra}\n", scored.seed, c.method);
+                }
+            }
+        }
+        append(&self.evaluations_csv(), &rows)?;
+        let mut rows = String::new();
+        for (model, features) in &scored.importances {
+            for (name, v) in features {
+                rows += &format!("{},{model},{name},{v}\n", scored.seed);
+            }
+        }
+        append(&self.importances_csv(), &rows)
+    }
+}
+
+impl ExperimentDir {
+    /// Rewrites both raw CSVs with the complete rows of `seeds` only, the header kept: the
+    /// rows of a seed whose append a crash interrupted go, a torn last line with them.
+    pub fn keep_seeds(&self, seeds: &[usize]) -> Result<()> {
+        for path in [self.evaluations_csv(), self.importances_csv()] {
+            let text = std::fs::read_to_string(&path).map_err(Error::io(&path))?;
+            let mut lines = text.split_inclusive('\n').filter(|l| l.ends_with('\n'));
+            let mut kept: String = lines.next().unwrap_or_default().to_string();
+            for line in lines {
+                let seed = line.split(',').next().and_then(|f| f.parse::<usize>().ok());
+                if seed.is_some_and(|s| seeds.contains(&s)) {
+                    kept += line;
+                }
+            }
+            write_atomic(&path, kept.as_bytes())?;
+        }
+        Ok(())
+    }
+}
+
+fn append(path: &Path, text: &str) -> Result<()> {
+    let mut f = std::fs::OpenOptions::new()
+        .append(true)
+        .open(path)
+        .map_err(Error::io(path))?;
+    f.write_all(text.as_bytes()).map_err(Error::io(path))?;
+    f.sync_data().map_err(Error::io(path))
+}

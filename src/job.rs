@@ -1,0 +1,306 @@
+//! A job of the process system: the launcher creates the run's IPC services (with headroom
+//! for every sampler a run admits), starts the learner, the evaluator and the samplers,
+//! shows progress, and ends the run in order: when every sampler (attached ones included) has
+//! ended, the learner is asked to finish (a last refit), then the evaluator to score the final
+//! model. It then writes `summary.json` and removes every shared-memory file of the run.
+
+use crate::children::{self, OwnSampler, Proc, Supervised, MAX_RESTARTS};
+use crate::progress::Progress;
+use crate::summary::{print_summary, summarize};
+use anyhow::{bail, Context};
+use metastep_common::config::Config;
+use metastep_common::ipc::{self, Bus, Listener, Receiver, Role, Sender};
+use metastep_common::run::{
+    read_json, write_json, LearnerStats, RunDir, SamplerStats, Summary, Who,
+};
+use metastep_common::wire::{self, Control, Message};
+use metastep_common::Error;
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+/// Longest wait for the learner's last refit and the evaluator's last score.
+const FINISH_TIMEOUT: Duration = Duration::from_secs(900);
+
+/// Records this process as the launcher of the run or experiment folder `root`.
+pub fn record_launcher(root: &Path) -> anyhow::Result<()> {
+    Ok(write_json(
+        &root.join("launcher.json"),
+        &std::process::id(),
+    )?)
+}
+
+/// The launcher recorded in the folder at `root`, if it still runs.
+pub fn live_launcher(root: &Path) -> Option<u32> {
+    read_json::<u32>(&root.join("launcher.json"))
+        .ok()
+        .filter(|&p| children::alive(p))
+}
+
+/// Bails if the launcher of the folder at `root` still runs.
+pub fn ensure_not_running(root: &Path) -> anyhow::Result<()> {
+    if let Some(pid) = live_launcher(root) {
+        bail!("{} is still running (launcher {pid})", root.display());
+    }
+    Ok(())
+}
+
+/// Makes an interrupted run ready for [`run_job`] with `resume`: its launcher gone, its
+/// processes ended, what they left in shared memory removed. Returns the run's config.
+pub fn prepare_resume(run: &RunDir) -> anyhow::Result<Config> {
+    ensure_not_running(run.root())?;
+    let config = run.config()?;
+    // Its children are told when it dies, but a sampler may be inside a meta-step:
+    // removing the run's shared memory under it would let its exit remove the
+    // services this launcher is about to create.
+    // Children end within a meta-step; an attached sampler gives up once the learner
+    // has been silent for `run.ack_timeout_s`.
+    let patience = Duration::from_secs_f64(config.run.ack_timeout_s + 30.0);
+    children::wait_for_run_processes(run, patience)?;
+    // Nothing of the run is alive: what its processes left in shared memory goes.
+    ipc::remove_run_files(run.run_id());
+    let _ = std::fs::remove_file(run.root().join("finishing"));
+    let _ = std::fs::remove_file(run.summary_path());
+    Ok(config)
+}
+
+/// Runs the job of `run` to its end: every process started, supervised and reaped, the
+/// run's shared memory removed, `summary.json` and `report.md` written.
+pub fn run_job(run: &RunDir, config: &Config, resume: bool) -> anyhow::Result<Summary> {
+    record_launcher(run.root())?;
+    for stale in ipc::reap_dead_runs() {
+        tracing::info!(run_id = %stale, "removed what a killed run left in shared memory");
+    }
+    ipc::register_run(run.run_id()).context("registering the run")?;
+    eprintln!("metastep: run folder {}", run.root().display());
+    let started = Instant::now();
+    let per_sampler = config.run.episodes_per_sampler(config.data.meta_episodes);
+    let mut progress =
+        Progress::new(per_sampler * config.data.meta_horizon as u64 * config.run.samplers as u64);
+    let result = supervise(run, config, resume, &mut progress);
+    // Every child has been reaped by now (Proc's drop): nothing of the run is alive.
+    let removed = ipc::remove_run_files(run.run_id());
+    ipc::unregister_run(run.run_id());
+    tracing::debug!(removed, "shared-memory files of the run removed");
+    let summary = summarize(
+        run,
+        config,
+        started.elapsed().as_secs_f64(),
+        progress.rejected,
+    );
+    write_json(&run.summary_path(), &summary)?;
+    result?;
+    crate::run_report::write_report(run)?;
+    print_summary(run, &summary);
+    // A sampler that ended early (killed, say) costs only its unsent tuples: the run
+    // completes and says so. The learner and the evaluator must finish.
+    for p in &summary.problems {
+        eprintln!("metastep: warning: {p}");
+    }
+    if !(summary.learner.finished && summary.evaluator.finished) {
+        bail!("the run did not complete: {}", summary.problems.join("; "));
+    }
+    Ok(summary)
+}
+
+/// The launcher's side of a running job: its ports and its children.
+struct Job<'a> {
+    run: &'a RunDir,
+    config: &'a Config,
+    bus: &'a Bus,
+    control: Sender,
+    acks: Receiver,
+    scores: Receiver,
+    listener: Listener,
+    learner: Supervised,
+    evaluator: Supervised,
+    samplers: Vec<OwnSampler>,
+}
+
+fn supervise(
+    run: &RunDir,
+    config: &Config,
+    resume: bool,
+    progress: &mut Progress,
+) -> anyhow::Result<()> {
+    ipc::check_shm_space(config.run.samplers)?;
+    let bus = Bus::join(run.run_id(), "launcher")?;
+    bus.cleanup_dead_nodes();
+    let _services = bus.create_services()?;
+    let mut job = Job::start(run, config, &bus, resume)?;
+    match job.sample(progress) {
+        Err(e) if matches!(e.downcast_ref::<Error>(), Some(Error::Stopped)) => {
+            progress.bar.abandon_with_message("stopping");
+            job.stop()
+        }
+        r => {
+            r?;
+            job.finish(progress)
+        }
+    }
+}
+
+impl<'a> Job<'a> {
+    /// Starts the learner, the evaluator and the samplers: on a resume, every sampler of the
+    /// run that had not finished continues where it stopped, and those an interrupted
+    /// launcher had not started yet start.
+    fn start(
+        run: &'a RunDir,
+        config: &'a Config,
+        bus: &'a Bus,
+        resume: bool,
+    ) -> anyhow::Result<Self> {
+        let mut job = Job {
+            run,
+            config,
+            bus,
+            control: bus.control_sender()?,
+            acks: bus.ack_receiver()?,
+            scores: bus.score_receiver()?,
+            listener: bus.listener(Role::Launcher)?,
+            learner: Supervised::start(run, "learner")?,
+            evaluator: Supervised::start(run, "evaluator")?,
+            samplers: Vec::new(),
+        };
+        let mut claimed = 0;
+        if resume {
+            for (id, _) in run.claimed_samplers()? {
+                claimed += 1;
+                let done = read_json::<SamplerStats>(&run.stats_path(Who::Sampler(id)))
+                    .is_ok_and(|s| s.finished);
+                if !done {
+                    job.samplers.push(OwnSampler::resume(run, id)?);
+                }
+            }
+        }
+        for _ in claimed..config.run.samplers {
+            let id = run.claim_sampler_id()?;
+            job.samplers.push(OwnSampler::start(run, id, None)?);
+        }
+        Ok(job)
+    }
+
+    /// Phase 1: keeps every process alive until every sampler of the run, attached ones
+    /// too, has ended. Fails with [`Error::Stopped`] on SIGINT or SIGTERM.
+    fn sample(&mut self, progress: &mut Progress) -> anyhow::Result<()> {
+        loop {
+            let woken = self.bus.wait(&self.listener, Duration::from_millis(200));
+            progress.read(&self.acks, &self.scores)?;
+            woken?;
+            self.learner.keep_alive(self.run)?;
+            self.evaluator.keep_alive(self.run)?;
+            for p in &mut self.samplers {
+                p.restart_if_crashed(self.run, self.config.run.sampler_restarts)?;
+            }
+            let own_done = self.samplers.iter_mut().all(|p| p.proc.poll().is_some());
+            if own_done && attached_done(self.run)? {
+                break;
+            }
+        }
+        for p in &mut self.samplers {
+            if let Some(status) = p.proc.poll().filter(|s| !s.success()) {
+                tracing::warn!(sampler = p.id, status = %children::describe(status), "sampler did not finish");
+            }
+        }
+        Ok(())
+    }
+
+    /// Phase 2: the learner's last refit, then the evaluator's last score.
+    fn finish(mut self, progress: &mut Progress) -> anyhow::Result<()> {
+        let run = self.run;
+        std::fs::write(run.root().join("finishing"), b"")
+            .context("marking the run as finishing")?;
+        progress.bar.set_message("final refit");
+        self.send(Control::LearnerFinish)?;
+        let status = self.wait_for(Role::Learner, progress)?;
+        if !status.success() {
+            bail!(
+                "the learner {}; see {}",
+                children::describe(status),
+                run.log_path("learner").display()
+            );
+        }
+        let learner_stats: LearnerStats = read_json(&run.stats_path(Who::Learner))?;
+        let final_version =
+            (learner_stats.model_versions > 0).then_some(learner_stats.model_versions);
+        progress.bar.set_message("final score");
+        self.send(Control::EvaluatorFinish { final_version })?;
+        let status = self.wait_for(Role::Evaluator, progress)?;
+        progress.bar.finish_and_clear();
+        if !status.success() {
+            bail!(
+                "the evaluator {}; see {}",
+                children::describe(status),
+                run.log_path("evaluator").display()
+            );
+        }
+        Ok(())
+    }
+
+    fn send(&self, control: Control) -> anyhow::Result<()> {
+        self.control
+            .send(&wire::encode_message(&Message::Control(control)))?;
+        self.control.wake();
+        Ok(())
+    }
+
+    /// Waits for the learner or the evaluator to exit, bounded, showing progress; one that
+    /// dies finishing is started again (it reads the finish request from the history); a
+    /// signal to the launcher stops it.
+    fn wait_for(
+        &mut self,
+        role: Role,
+        progress: &mut Progress,
+    ) -> anyhow::Result<std::process::ExitStatus> {
+        let p = match role {
+            Role::Learner => &mut self.learner,
+            _ => &mut self.evaluator,
+        };
+        let deadline = Instant::now() + FINISH_TIMEOUT;
+        loop {
+            match p.proc.poll() {
+                Some(s) if s.success() || p.restarts >= MAX_RESTARTS => return Ok(s),
+                Some(_) => p.keep_alive(self.run)?,
+                None => {}
+            }
+            if Instant::now() > deadline {
+                p.proc.terminate();
+                p.proc.wait_or_kill(Duration::from_secs(4));
+                bail!("{} did not finish within {:?}", p.role, FINISH_TIMEOUT);
+            }
+            if let Err(Error::Stopped) = self.bus.wait(&self.listener, Duration::from_millis(100)) {
+                p.proc.terminate();
+                return Ok(p.proc.wait_or_kill(Duration::from_secs(4)));
+            }
+            progress.read(&self.acks, &self.scores)?;
+        }
+    }
+
+    /// SIGINT/SIGTERM: every child flushes and exits within a few seconds.
+    fn stop(self) -> anyhow::Result<()> {
+        let mut procs: Vec<Proc> = self.samplers.into_iter().map(|s| s.proc).collect();
+        procs.extend([self.learner.proc, self.evaluator.proc]);
+        for p in &mut procs {
+            p.terminate();
+        }
+        for p in &mut procs {
+            p.wait_or_kill(Duration::from_secs(4));
+        }
+        bail!("stopped by a signal")
+    }
+}
+
+/// Whether every sampler claimed by another process (`metastep attach`) has ended.
+fn attached_done(run: &RunDir) -> anyhow::Result<bool> {
+    for (id, pid) in run.claimed_samplers()? {
+        let stats: Option<SamplerStats> = read_json(&run.stats_path(Who::Sampler(id))).ok();
+        if stats.as_ref().is_some_and(|s| s.finished) {
+            continue;
+        }
+        match pid {
+            Some(pid) if children::alive(pid) => return Ok(false),
+            Some(_) => continue,
+            None => return Ok(false), // claimed a moment ago, not started yet
+        }
+    }
+    Ok(true)
+}

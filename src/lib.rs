@@ -1,0 +1,24 @@
+//! # metastep
+//!
+//! The command line and the job supervisor of metastep, with the experiments and their
+//! reports. The method and the contract the processes share are `metastep-common`; each
+//! process is its own crate (`metastep-sampler`, `metastep-learner`, `metastep-evaluator`).
+//! This crate starts them as children of one binary and talks to them only through
+//! `metastep_common::ipc` and the run folder.
+//!
+//! - [`cli`]: `metastep run|attach|report` and the resolved configuration;
+//! - [`job`]: one run of the process system: start, supervise, finish, resume;
+//! - [`attach`]: more samplers for a running job; [`children`]: the child processes;
+//! - [`progress`], [`summary`]: what the launcher shows and the run's accounting;
+//! - [`experiment`]: K runs of a preset, every method scored on the same contexts;
+//! - [`run_report`], [`report`]: the reports of a run and of an experiment, with its plots.
+
+pub mod attach;
+pub mod children;
+pub mod cli;
+pub mod experiment;
+pub mod job;
+pub mod progress;
+pub mod report;
+pub mod run_report;
+pub mod summary;

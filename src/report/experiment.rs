@@ -1,0 +1,943 @@
+//! The report of an experiment, derived from its raw CSVs alone (`evaluations.csv`,
+//! `importances.csv`) with its `config.toml` and `experiment.json`: the metric CSVs, the
+//! PNG plots and `report.md`. `metastep report --run DIR` reruns exactly this.
+//!
+//! Definitions (also written into the report):
+//! - J(θ_t) is scored on an independent batch at every meta-step, with common random
+//!   numbers across methods; a seed's curve is the mean over its held-out contexts.
+//! - Confidence intervals are 95% Student-t intervals over seeds (independent runs).
+//! - Regret at t on a context: the best J seen on that context (any method, any step, same
+//!   seed) minus J(θ_t); it separates methods better than the spread across contexts, which
+//!   mostly measures how hard each context is.
+//! - A drop: J falling by more than `eval.drop` in one meta-step.
+//! - Steps to 90% of the oracle: the first t whose mean J reaches J₀ + 0.9·(J_oracle(T) − J₀).
+//! - Oracle gain fraction: (mean J@1..T − J₀) / (oracle's mean J@1..T − J₀).
+
+use super::plot::{self, Series};
+use super::stats::Estimate;
+use super::Result;
+use crate::experiment::{
+    fqi_iteration, ExperimentDir, ExperimentInfo, EVALUATIONS_HEADER, FQI, HOOF, ORACLE,
+};
+use metastep_common::config::Config;
+use metastep_common::pipeline::mean_after_start;
+use metastep_common::run::write_atomic;
+use metastep_common::Error;
+use std::collections::BTreeMap;
+use std::fmt::Write as _;
+use std::path::Path;
+
+/// One meta-episode of one method: J(θ_t), h_t and extra trajectories by t.
+#[derive(Debug, Clone, Default)]
+struct Episode {
+    j: Vec<f64>,
+    h: Vec<f64>,
+    extra: u64,
+}
+
+/// `evaluations.csv` in memory.
+struct Evaluations {
+    /// Methods in the order of first appearance.
+    methods: Vec<String>,
+    seeds: Vec<usize>,
+    /// (method index, seed) → episodes by context.
+    episodes: BTreeMap<(usize, usize), BTreeMap<usize, Episode>>,
+}
+
+fn read_evaluations(path: &Path) -> Result<Evaluations> {
+    let text = std::fs::read_to_string(path).map_err(Error::io(path))?;
+    let mut lines = text.lines().enumerate();
+    match lines.next() {
+        Some((_, h)) if h == EVALUATIONS_HEADER => {}
+        _ => {
+            return Err(Error::Parse {
+                path: path.to_path_buf(),
+                line: 1,
+                message: format!("header must be `{}`", EVALUATIONS_HEADER),
+            }
+            .into())
+        }
+    }
+    let mut ev = Evaluations {
+        methods: Vec::new(),
+        seeds: Vec::new(),
+        episodes: BTreeMap::new(),
+    };
+    for (k, line) in lines.filter(|(_, l)| !l.trim().is_empty()) {
+        let bad = |m: &str| Error::Parse {
+            path: path.to_path_buf(),
+            line: k + 1,
+            message: m.to_string(),
+        };
+        let f: Vec<&str> = line.split(',').collect();
+        if f.len() != 7 {
+            return Err(bad("expected 7 fields").into());
+        }
+        let int = |s: &str| s.parse::<usize>().map_err(|_| bad("not a count"));
+        let (seed, context, t) = (int(f[0])?, int(f[2])?, int(f[3])?);
+        let j: f64 = f[4].parse().map_err(|_| bad("J is not a number"))?;
+        let m = match ev.methods.iter().position(|m| m == f[1]) {
+            Some(m) => m,
+            None => {
+                ev.methods.push(f[1].to_string());
+                ev.methods.len() - 1
+            }
+        };
+        if !ev.seeds.contains(&seed) {
+            ev.seeds.push(seed);
+        }
+        let e = ev
+            .episodes
+            .entry((m, seed))
+            .or_default()
+            .entry(context)
+            .or_default();
+        if t != e.j.len() {
+            return Err(bad("meta-steps of a context must follow each other from 0").into());
+        }
+        e.j.push(j);
+        if t > 0 {
+            e.h.push(f[5].parse().map_err(|_| bad("h is not a number"))?);
+            e.extra = f[6].parse().map_err(|_| bad("not a count"))?;
+        }
+    }
+    ev.seeds.sort_unstable();
+    Ok(ev)
+}
+
+/// Mean over the contexts that reached each t.
+fn mean_by_t(rows: impl Iterator<Item = Vec<f64>>) -> Vec<f64> {
+    let rows: Vec<Vec<f64>> = rows.collect();
+    let len = rows.iter().map(Vec::len).max().unwrap_or(0);
+    (0..len)
+        .map(|t| {
+            let v: Vec<f64> = rows.iter().filter_map(|r| r.get(t).copied()).collect();
+            v.iter().sum::<f64>() / v.len() as f64
+        })
+        .collect()
+}
+
+/// Everything the report shows of one method.
+#[derive(Debug, Clone)]
+struct MethodStats {
+    name: String,
+    /// J by t over seeds.
+    curve: Vec<Estimate>,
+    /// Regret by t over seeds.
+    regret: Vec<Estimate>,
+    /// Mean h by meta-step t = 1..T.
+    step_size: Vec<Estimate>,
+    /// Mean J over t = 1..T.
+    mean_j: Estimate,
+    /// Mean regret over t = 1..T.
+    mean_regret: Estimate,
+    /// Drops per meta-episode.
+    drops: Estimate,
+    /// Extra trajectories per meta-episode.
+    extra: Estimate,
+    /// Each seed's curve (mean J over contexts by t).
+    seed_curves: BTreeMap<usize, Vec<f64>>,
+}
+
+impl MethodStats {
+    /// The difference `self − other` of a per-seed statistic, paired by seed: both
+    /// methods faced the same contexts and random numbers within a seed, so the paired
+    /// interval is the sharper test.
+    fn paired(&self, other: &MethodStats, stat: impl Fn(&[f64]) -> f64) -> Estimate {
+        let d: Vec<f64> = self
+            .seed_curves
+            .iter()
+            .filter_map(|(s, c)| other.seed_curves.get(s).map(|o| stat(c) - stat(o)))
+            .collect();
+        Estimate::of(&d)
+    }
+}
+
+fn at(v: &[Estimate], t: usize) -> Estimate {
+    v.get(t).copied().unwrap_or(Estimate {
+        mean: f64::NAN,
+        half: f64::NAN,
+    })
+}
+
+fn method_stats(ev: &Evaluations, drop: f64) -> Vec<MethodStats> {
+    // The best J seen on each (seed, context), over every method and step.
+    let mut best: BTreeMap<(usize, usize), f64> = BTreeMap::new();
+    for (&(_, seed), contexts) in &ev.episodes {
+        for (&k, e) in contexts {
+            let b = best.entry((seed, k)).or_insert(f64::NEG_INFINITY);
+            *b = e.j.iter().copied().fold(*b, f64::max);
+        }
+    }
+    let by_t = |per_seed: &[Vec<f64>]| -> Vec<Estimate> {
+        let len = per_seed.iter().map(Vec::len).max().unwrap_or(0);
+        (0..len)
+            .map(|t| {
+                let v: Vec<f64> = per_seed.iter().filter_map(|c| c.get(t).copied()).collect();
+                Estimate::of(&v)
+            })
+            .collect()
+    };
+    ev.methods
+        .iter()
+        .enumerate()
+        .map(|(m, name)| {
+            let (mut curves, mut regrets, mut hs) = (Vec::new(), Vec::new(), Vec::new());
+            let (mut drops, mut extra) = (Vec::new(), Vec::new());
+            let mut seed_curves = BTreeMap::new();
+            for &seed in &ev.seeds {
+                let Some(contexts) = ev.episodes.get(&(m, seed)) else {
+                    continue;
+                };
+                let curve = mean_by_t(contexts.values().map(|e| e.j.clone()));
+                seed_curves.insert(seed, curve.clone());
+                curves.push(curve);
+                regrets.push(mean_by_t(contexts.iter().map(|(k, e)| {
+                    let b = best[&(seed, *k)];
+                    e.j.iter().map(|j| b - j).collect()
+                })));
+                hs.push(mean_by_t(contexts.values().map(|e| e.h.clone())));
+                let n = contexts.len() as f64;
+                drops.push(
+                    contexts
+                        .values()
+                        .map(|e| e.j.windows(2).filter(|w| w[0] - w[1] > drop).count() as f64)
+                        .sum::<f64>()
+                        / n,
+                );
+                extra.push(contexts.values().map(|e| e.extra as f64).sum::<f64>() / n);
+            }
+            MethodStats {
+                name: name.clone(),
+                curve: by_t(&curves),
+                regret: by_t(&regrets),
+                step_size: by_t(&hs),
+                mean_j: Estimate::of(
+                    &curves
+                        .iter()
+                        .map(|c| mean_after_start(c))
+                        .collect::<Vec<_>>(),
+                ),
+                mean_regret: Estimate::of(
+                    &regrets
+                        .iter()
+                        .map(|c| mean_after_start(c))
+                        .collect::<Vec<_>>(),
+                ),
+                drops: Estimate::of(&drops),
+                extra: Estimate::of(&extra),
+                seed_curves,
+            }
+        })
+        .collect()
+}
+
+/// Mean importance of each (model, feature) over seeds, in first-appearance order.
+fn read_importances(path: &Path) -> Result<Vec<(String, String, Estimate)>> {
+    let text = std::fs::read_to_string(path).map_err(Error::io(path))?;
+    let mut order: Vec<(String, String)> = Vec::new();
+    let mut values: BTreeMap<(String, String), Vec<f64>> = BTreeMap::new();
+    for (k, line) in text.lines().enumerate().skip(1) {
+        if line.trim().is_empty() {
+            continue;
+        }
+        let f: Vec<&str> = line.split(',').collect();
+        let v = match (f.len(), f.last().map(|v| v.parse::<f64>())) {
+            (4, Some(Ok(v))) => v,
+            _ => {
+                return Err(Error::Parse {
+                    path: path.to_path_buf(),
+                    line: k + 1,
+                    message: "expected seed,model,feature,importance".into(),
+                }
+                .into())
+            }
+        };
+        let key = (f[1].to_string(), f[2].to_string());
+        if !values.contains_key(&key) {
+            order.push(key.clone());
+        }
+        values.entry(key).or_default().push(v);
+    }
+    Ok(order
+        .into_iter()
+        .map(|key| {
+            let e = Estimate::of(&values[&key]);
+            (key.0, key.1, e)
+        })
+        .collect())
+}
+
+fn write_curve_csv(
+    path: &Path,
+    stats: &[MethodStats],
+    pick: fn(&MethodStats) -> &[Estimate],
+    first_t: usize,
+) -> Result<()> {
+    let mut out = String::from("method,t,mean,ci_low,ci_high\n");
+    for s in stats {
+        for (i, e) in pick(s).iter().enumerate() {
+            let _ = writeln!(
+                out,
+                "{},{},{},{},{}",
+                s.name,
+                i + first_t,
+                e.mean,
+                e.low(),
+                e.high()
+            );
+        }
+    }
+    Ok(write_atomic(path, out.as_bytes())?)
+}
+
+/// The line of `values` at t = `first_t`, `first_t` + 1, …, with its 95% band when `band`
+/// and every value has one.
+fn estimate_series(
+    label: &str,
+    values: &[Estimate],
+    first_t: usize,
+    colour: usize,
+    band: bool,
+) -> Series {
+    let t = |i: usize| (i + first_t) as f64;
+    let mut series = Series::line(
+        label,
+        values
+            .iter()
+            .enumerate()
+            .map(|(i, e)| (t(i), e.mean))
+            .collect(),
+        colour,
+    );
+    if band && values.iter().all(|e| e.half.is_finite()) {
+        series.band = values
+            .iter()
+            .enumerate()
+            .map(|(i, e)| (t(i), e.low(), e.high()))
+            .collect();
+    }
+    series
+}
+
+/// What the report compares FQI with.
+struct Reference<'a> {
+    j0: f64,
+    oracle: Option<&'a MethodStats>,
+}
+
+impl Reference<'_> {
+    /// First t ≥ 1 whose mean J reaches 90% of the oracle's final gain over J₀.
+    fn steps_to_90(&self, s: &MethodStats) -> Option<usize> {
+        let o = self.oracle?;
+        let target = self.j0 + 0.9 * (o.curve.last()?.mean - self.j0);
+        (1..s.curve.len()).find(|&t| s.curve[t].mean >= target)
+    }
+    /// (mean J@1..T − J₀) / (oracle's − J₀).
+    fn gain_fraction(&self, s: &MethodStats) -> Option<f64> {
+        let o = self.oracle?;
+        Some((s.mean_j.mean - self.j0) / (o.mean_j.mean - self.j0))
+    }
+}
+
+fn opt<T: std::fmt::Display>(v: Option<T>) -> String {
+    v.map(|v| v.to_string()).unwrap_or_default()
+}
+
+/// The report's answer to "does `a` beat `b`" on two estimates.
+fn verdict(a: &Estimate, b: &Estimate) -> &'static str {
+    if !(a.half.is_finite() && b.half.is_finite()) {
+        "no interval (one seed)"
+    } else if a.above(b) {
+        "yes (the intervals do not overlap)"
+    } else if b.above(a) {
+        "no: it is lower (the intervals do not overlap)"
+    } else {
+        "not shown: the intervals overlap"
+    }
+}
+
+/// Rebuilds the metric CSVs, the plots and `report.md` of the experiment in `root`.
+pub fn write_experiment_report(root: &Path) -> Result<()> {
+    let dir = ExperimentDir::open(root)?;
+    let config = dir.config()?;
+    let info = dir.info()?;
+    let ev = read_evaluations(&dir.evaluations_csv())?;
+    if ev.methods.is_empty() {
+        return Err(Error::Parse {
+            path: dir.evaluations_csv(),
+            line: 1,
+            message: "no scored seed yet".into(),
+        }
+        .into());
+    }
+    let stats = method_stats(&ev, config.eval.drop);
+    let importances = read_importances(&dir.importances_csv())?;
+    let report = Report::new(root, &config, &info, &ev, &stats, &importances);
+    report.write_csvs()?;
+    let plots = report.write_plots()?;
+    Ok(write_atomic(
+        &root.join("report.md"),
+        report.markdown(&plots).as_bytes(),
+    )?)
+}
+
+/// A plot written, with its caption.
+type Plot = (&'static str, String);
+
+/// Everything the report of an experiment is derived from, and what it compares.
+struct Report<'a> {
+    root: &'a Path,
+    config: &'a Config,
+    info: &'a ExperimentInfo,
+    ev: &'a Evaluations,
+    stats: &'a [MethodStats],
+    importances: &'a [(String, String, Estimate)],
+    best_fixed: Option<&'a MethodStats>,
+    reference: Reference<'a>,
+    checkpoints: Vec<usize>,
+    t_max: usize,
+}
+
+impl<'a> Report<'a> {
+    fn new(
+        root: &'a Path,
+        config: &'a Config,
+        info: &'a ExperimentInfo,
+        ev: &'a Evaluations,
+        stats: &'a [MethodStats],
+        importances: &'a [(String, String, Estimate)],
+    ) -> Self {
+        let best_fixed = stats
+            .iter()
+            .filter(|s| s.name.starts_with("fixed("))
+            .max_by(|a, b| a.mean_j.mean.total_cmp(&b.mean_j.mean));
+        let j0 = stats
+            .first()
+            .map(|s| at(&s.curve, 0).mean)
+            .unwrap_or(f64::NAN);
+        let reference = Reference {
+            j0,
+            oracle: stats.iter().find(|s| s.name == ORACLE),
+        };
+        let t_max = stats.iter().map(|s| s.curve.len()).max().unwrap_or(1) - 1;
+        Report {
+            root,
+            config,
+            info,
+            ev,
+            stats,
+            importances,
+            best_fixed,
+            reference,
+            checkpoints: crate::run_report::checkpoints(t_max),
+            t_max,
+        }
+    }
+
+    fn find(&self, name: &str) -> Option<&'a MethodStats> {
+        self.stats.iter().find(|s| s.name == name)
+    }
+
+    /// The metric CSVs: curves, regret, step sizes, the summary and the importances.
+    fn write_csvs(&self) -> Result<()> {
+        let (root, stats) = (self.root, self.stats);
+        write_curve_csv(&root.join("curves.csv"), stats, |s| &s.curve, 0)?;
+        write_curve_csv(&root.join("regret.csv"), stats, |s| &s.regret, 0)?;
+        write_curve_csv(&root.join("step_sizes.csv"), stats, |s| &s.step_size, 1)?;
+        write_atomic(&root.join("summary.csv"), self.summary_csv().as_bytes())?;
+        let mut csv = String::from("model,feature,mean,ci_low,ci_high\n");
+        for (model, feature, e) in self.importances {
+            let _ = writeln!(csv, "{model},{feature},{},{},{}", e.mean, e.low(), e.high());
+        }
+        Ok(write_atomic(
+            &root.join("importances_summary.csv"),
+            csv.as_bytes(),
+        )?)
+    }
+
+    /// `summary.csv`: per method the mean J with its interval, J at the checkpoints, regret,
+    /// drops, steps to 90% of the oracle, the oracle gain fraction and extra trajectories.
+    fn summary_csv(&self) -> String {
+        let (best_fixed, reference) = (self.best_fixed, &self.reference);
+        let mut csv = String::from("method,best_fixed,mean_j,mean_j_ci");
+        for t in &self.checkpoints {
+            let _ = write!(csv, ",j{t},j{t}_ci");
+        }
+        csv += ",regret,regret_ci,drops,drops_ci,steps_to_90_oracle,oracle_gain_fraction,extra_trajectories\n";
+        for s in self.stats {
+            let is_best = best_fixed.is_some_and(|b| b.name == s.name);
+            let _ = write!(
+                csv,
+                "{},{is_best},{},{}",
+                s.name, s.mean_j.mean, s.mean_j.half
+            );
+            for &t in &self.checkpoints {
+                let e = at(&s.curve, t);
+                let _ = write!(csv, ",{},{}", e.mean, e.half);
+            }
+            let _ = writeln!(
+                csv,
+                ",{},{},{},{},{},{},{}",
+                s.mean_regret.mean,
+                s.mean_regret.half,
+                s.drops.mean,
+                s.drops.half,
+                opt(reference.steps_to_90(s)),
+                opt(reference.gain_fraction(s)),
+                s.extra.mean
+            );
+        }
+        csv
+    }
+
+    /// The curves of the methods named, with 95% bands, coloured in the order given.
+    fn group(&self, names: &[&str]) -> Vec<Series> {
+        self.series(names, |s| &s.curve, 0, true)
+    }
+
+    /// One of the methods' per-step estimates (`pick`) for each method named, from meta-step
+    /// `first_t`, coloured in the order given, with or without its band.
+    fn series(
+        &self,
+        names: &[&str],
+        pick: fn(&MethodStats) -> &[Estimate],
+        first_t: usize,
+        band: bool,
+    ) -> Vec<Series> {
+        names
+            .iter()
+            .filter_map(|n| self.find(n))
+            .enumerate()
+            .map(|(c, s)| estimate_series(&s.name, pick(s), first_t, c, band))
+            .collect()
+    }
+
+    /// The first seed scored (the per-context panels show it).
+    fn first_seed(&self) -> usize {
+        self.ev.seeds[0]
+    }
+
+    /// The episodes by context of method `name` on the first seed.
+    fn first_seed_episodes(&self, name: &str) -> Option<&'a BTreeMap<usize, Episode>> {
+        let m = self.ev.methods.iter().position(|n| n == name)?;
+        Some(&self.ev.episodes[&(m, self.first_seed())])
+    }
+
+    /// Every plot, into `plots/`; returns what was written, with captions.
+    fn write_plots(&self) -> Result<Vec<Plot>> {
+        let plots = self.root.join("plots");
+        std::fs::create_dir_all(&plots).map_err(Error::io(&plots))?;
+        let mut written = vec![
+            self.returns_per_context(&plots)?,
+            self.step_sizes(&plots)?,
+            self.fqi_iterations(&plots)?,
+            self.baselines(&plots)?,
+        ];
+        written.extend(self.against_fqi(&plots)?);
+        written.extend(self.importances_plot(&plots)?);
+        Ok(written)
+    }
+
+    /// Per-context curves of the first seed, the thesis's Figs 5.2/5.3.
+    fn returns_per_context(&self, plots: &Path) -> Result<Plot> {
+        let first_seed = self.first_seed();
+        let per_context = |name: &str| -> Vec<Series> {
+            let Some(contexts) = self.first_seed_episodes(name) else {
+                return Vec::new();
+            };
+            let mut series: Vec<Series> = contexts
+                .values()
+                .map(|e| Series::thin(points(&e.j, 0), None))
+                .collect();
+            let mean = mean_by_t(contexts.values().map(|e| e.j.clone()));
+            series.push(Series {
+                width: 3,
+                ..Series::line("mean", points(&mean, 0), 0)
+            });
+            series
+        };
+        let mut panels = Vec::new();
+        if let Some(b) = self.best_fixed {
+            panels.push((
+                format!("{} (best fixed), seed {first_seed}", b.name),
+                per_context(&b.name),
+            ));
+        }
+        panels.push((format!("FQI, seed {first_seed}"), per_context(FQI)));
+        plot::line_panels(
+            &plots.join("returns_per_context.png"),
+            &panels,
+            "meta-step",
+            Y,
+        )?;
+        Ok((
+            "returns_per_context.png",
+            "J per held-out context (grey) and their mean, best fixed α and FQI".into(),
+        ))
+    }
+
+    /// Step sizes: FQI per context, and mean h of the adaptive rules.
+    fn step_sizes(&self, plots: &Path) -> Result<Plot> {
+        let fqi_h: Vec<Series> = self
+            .first_seed_episodes(FQI)
+            .map(|contexts| {
+                contexts
+                    .values()
+                    .map(|e| Series::thin(points(&e.h, 1), Some(0)))
+                    .collect()
+            })
+            .unwrap_or_default();
+        let mean_h = self.series(&[FQI, ORACLE, HOOF], |s| &s.step_size, 1, true);
+        plot::line_panels(
+            &plots.join("step_sizes.png"),
+            &[
+                (
+                    format!("h chosen by FQI per context, seed {}", self.first_seed()),
+                    fqi_h,
+                ),
+                ("mean h chosen".into(), mean_h),
+            ],
+            "meta-step",
+            "step size h",
+        )?;
+        Ok(("step_sizes.png", "step sizes chosen".into()))
+    }
+
+    /// FQI's iterations against each other.
+    fn fqi_iterations(&self, plots: &Path) -> Result<Plot> {
+        let k = (1..)
+            .take_while(|k| self.find(&fqi_iteration(*k)).is_some())
+            .count();
+        let iterations: Vec<String> = (1..=k)
+            .map(fqi_iteration)
+            .chain([FQI.to_string()])
+            .collect();
+        let names: Vec<&str> = iterations.iter().map(String::as_str).collect();
+        plot::line_panels(
+            &plots.join("fqi_iterations.png"),
+            &[(
+                format!("FQI iterations 1..{} (fqi = the last)", k + 1),
+                self.group(&names),
+            )],
+            "meta-step",
+            Y,
+        )?;
+        Ok(("fqi_iterations.png", "FQI iterations compared".into()))
+    }
+
+    /// FQI against the baselines, and their regret.
+    fn baselines(&self, plots: &Path) -> Result<Plot> {
+        let alpha_t = format!("{}/t", self.config.eval.decreasing_alpha);
+        let mut main: Vec<&str> = vec![FQI];
+        if let Some(b) = self.best_fixed {
+            main.push(&b.name);
+        }
+        main.extend([alpha_t.as_str(), HOOF, ORACLE]);
+        let regret = self.series(&main, |s| &s.regret, 0, false);
+        plot::line_panels(
+            &plots.join("baselines.png"),
+            &[
+                (
+                    "FQI against the baselines (95% CI over seeds)".into(),
+                    self.group(&main),
+                ),
+                ("regret to the best J seen per context".into(), regret),
+            ],
+            "meta-step",
+            Y,
+        )?;
+        Ok((
+            "baselines.png",
+            "FQI against every baseline, with 95% CI bands, and regret".into(),
+        ))
+    }
+
+    /// FQI against the methods whose names pass a filter, one plot each.
+    fn against_fqi(&self, plots: &Path) -> Result<Vec<Plot>> {
+        // (file, title, caption, which methods beside FQI)
+        type AgainstFqi = (&'static str, &'static str, &'static str, fn(&str) -> bool);
+        let against_fqi: [AgainstFqi; 3] = [
+            (
+                "fixed_alphas.png",
+                "every fixed α",
+                "every fixed α against FQI",
+                |n| n.starts_with("fixed("),
+            ),
+            (
+                "meta_states.png",
+                "meta states compared",
+                "meta states compared (same tuples, features dropped)",
+                |n| n.starts_with("fqi[theta"),
+            ),
+            (
+                "ablations.png",
+                "γ̃, meta reward and exploration",
+                "γ̃, meta reward and exploration ablations",
+                |n| n.starts_with("fqi[") && !n.starts_with("fqi[theta"),
+            ),
+        ];
+        let mut written = Vec::new();
+        for (file, title, caption, keep) in against_fqi {
+            let names: Vec<&str> = std::iter::once(FQI)
+                .chain(
+                    self.stats
+                        .iter()
+                        .map(|s| s.name.as_str())
+                        .filter(|n| keep(n)),
+                )
+                .collect();
+            plot::line_panels(
+                &plots.join(file),
+                &[(title.into(), self.group(&names))],
+                "meta-step",
+                Y,
+            )?;
+            written.push((file, caption.into()));
+        }
+        Ok(written)
+    }
+
+    /// The feature importances of FQI's last iteration, if the experiment recorded them.
+    fn importances_plot(&self, plots: &Path) -> Result<Option<Plot>> {
+        let main_imp = self.main_importances();
+        if main_imp.is_empty() {
+            return Ok(None);
+        }
+        let labels: Vec<String> = main_imp.iter().map(|i| i.1.clone()).collect();
+        let values: Vec<f64> = main_imp.iter().map(|i| i.2.mean).collect();
+        plot::bars(
+            &plots.join("importances.png"),
+            "feature importances of FQI's last iteration (mean over seeds)",
+            &labels,
+            &values,
+            "importance",
+        )?;
+        Ok(Some(("importances.png", "feature importances".into())))
+    }
+
+    fn main_importances(&self) -> Vec<&'a (String, String, Estimate)> {
+        self.importances.iter().filter(|i| i.0 == FQI).collect()
+    }
+
+    /// `report.md`: the setting, the methods table, the answers, the ablations, the
+    /// importances and the plots.
+    fn markdown(&self, plots: &[Plot]) -> String {
+        let mut md = self.introduction();
+        self.methods_table(&mut md);
+        let _ = writeln!(md, "\n## Answers\n");
+        if let Some(fqi) = self.find(FQI) {
+            self.answers(&mut md, fqi);
+            self.ablations_table(&mut md, fqi);
+        }
+        let mut ranked = self.main_importances();
+        if !ranked.is_empty() {
+            ranked.sort_by(|a, b| b.2.mean.total_cmp(&a.2.mean));
+            let _ = writeln!(
+                md,
+                "\nFeature importances of FQI's last iteration, highest first: {}.",
+                ranked
+                    .iter()
+                    .take(8)
+                    .map(|i| format!("{} {:.3}", i.1, i.2.mean))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
+        let _ = writeln!(md, "\n## Plots\n");
+        for (file, caption) in plots {
+            let _ = writeln!(md, "{caption}:\n\n![{caption}](plots/{file})\n");
+        }
+        let _ = writeln!(
+            md,
+            "Every number here comes from `summary.csv`, `curves.csv`, `regret.csv`, `step_sizes.csv` \
+             and `importances_summary.csv`, which `metastep report --run DIR` rebuilds from \
+             `evaluations.csv` and `importances.csv`."
+        );
+        md
+    }
+
+    /// The title and the paragraph that defines every column.
+    fn introduction(&self) -> String {
+        let (config, info, t_max) = (self.config, self.info, self.t_max);
+        let mut md = String::new();
+        let _ = writeln!(
+            md,
+            "# metastep experiment: {}{}\n",
+            config.env,
+            info.preset
+                .as_ref()
+                .map(|p| format!(" (preset `{p}`)"))
+                .unwrap_or_default()
+        );
+        let _ = writeln!(
+            md,
+            "{} of {} seeds scored (root seeds {}..{}); {} held-out contexts per seed, the same for \
+             every method; {} meta-steps. J(θ_t) is scored at every meta-step on an independent \
+             batch of {} trajectories with the same random numbers for every method. ± is the half-width \
+             of a 95% Student-t interval over seeds. Regret: the best J seen on a context (any \
+             method, any step) minus J(θ_t), averaged over contexts and steps 1..{t_max}. Drops: meta-steps \
+             per meta-episode where J fell by more than {}. Steps to 90%: the first meta-step whose \
+             mean J reaches J₀ + 0.9·(oracle's final J − J₀); oracle gain fraction: (mean J − J₀) / \
+             (oracle's mean J − J₀), with J₀ = {:.3} the common start.\n",
+            self.ev.seeds.len(),
+            info.seeds,
+            info.base_seed,
+            info.base_seed + info.seeds.saturating_sub(1) as u64,
+            config.eval.contexts,
+            t_max,
+            config.eval.score_batch,
+            config.eval.drop,
+            self.reference.j0
+        );
+        md
+    }
+
+    /// One row per method.
+    fn methods_table(&self, md: &mut String) {
+        let t_max = self.t_max;
+        let _ = writeln!(md, "## Methods\n");
+        let mut header = format!("| method | mean J@1..{t_max} |");
+        let mut rule = "| --- | ---: |".to_string();
+        for t in &self.checkpoints {
+            let _ = write!(header, " J@{t} |");
+            rule += " ---: |";
+        }
+        let _ = writeln!(
+            md,
+            "{header} regret | drops | steps to 90% oracle | oracle gain fraction | extra trajectories |\n{rule} ---: | ---: | ---: | ---: | ---: |"
+        );
+        for s in self.stats {
+            let mark = if self.best_fixed.is_some_and(|b| b.name == s.name) {
+                " **(best fixed)**"
+            } else {
+                ""
+            };
+            let mut line = format!("| {}{mark} | {} |", s.name, s.mean_j.show());
+            for &t in &self.checkpoints {
+                let _ = write!(line, " {} |", at(&s.curve, t).show());
+            }
+            let _ = writeln!(
+                md,
+                "{line} {} | {} | {} | {} | {:.0} |",
+                s.mean_regret.show(),
+                s.drops.show(),
+                self.reference
+                    .steps_to_90(s)
+                    .map(|t| t.to_string())
+                    .unwrap_or_else(|| "—".into()),
+                self.reference
+                    .gain_fraction(s)
+                    .map(|f| format!("{f:.2}"))
+                    .unwrap_or_default(),
+                s.extra.mean
+            );
+        }
+    }
+
+    /// Does FQI beat the best fixed α and the HOOF-style rule, and how much of the oracle's
+    /// gain does it reach.
+    fn answers(&self, md: &mut String, fqi: &MethodStats) {
+        let t_max = self.t_max;
+        let t10 = self
+            .checkpoints
+            .iter()
+            .copied()
+            .find(|&t| t == 10)
+            .unwrap_or(t_max);
+        let hoof = self.find(HOOF);
+        for (label, other) in [
+            (
+                self.best_fixed
+                    .map(|b| format!("the best fixed α, {}", b.name)),
+                self.best_fixed,
+            ),
+            (hoof.map(|_| "the HOOF-style rule".to_string()), hoof),
+        ] {
+            if let (Some(label), Some(o)) = (label, other) {
+                let _ = writeln!(
+                    md,
+                    "- Does FQI beat {label}? Mean J over meta-steps 1..{t_max}: {} ({} against {}; paired by seed, FQI − it = {}). At meta-step {t10}: {} ({} against {}; paired {}).",
+                    verdict(&fqi.mean_j, &o.mean_j),
+                    fqi.mean_j.show(),
+                    o.mean_j.show(),
+                    fqi.paired(o, mean_after_start).show(),
+                    verdict(&at(&fqi.curve, t10), &at(&o.curve, t10)),
+                    at(&fqi.curve, t10).show(),
+                    at(&o.curve, t10).show(),
+                    fqi.paired(o, |c| c.get(t10).copied().unwrap_or(f64::NAN)).show()
+                );
+            }
+        }
+        if let Some(f) = self.reference.gain_fraction(fqi) {
+            let _ = writeln!(
+                md,
+                "- FQI reaches {:.0}% of the lookahead oracle's gain (mean J over meta-steps 1..{t_max}); the oracle paid {:.0} extra trajectories per meta-episode for it.",
+                100.0 * f,
+                self.reference.oracle.map(|o| o.extra.mean).unwrap_or(f64::NAN)
+            );
+        }
+    }
+
+    /// The ablations of the learned rule against it, paired by seed.
+    fn ablations_table(&self, md: &mut String, fqi: &MethodStats) {
+        let _ = writeln!(md, "\n## Ablations (same held-out contexts and seeds)\n");
+        let _ = writeln!(
+            md,
+            "| variant | mean J@1..{} | variant − FQI, paired by seed | against FQI |\n| --- | ---: | ---: | --- |",
+            self.t_max
+        );
+        for s in self.stats.iter().filter(|s| s.name.starts_with("fqi[")) {
+            let _ = writeln!(
+                md,
+                "| {} | {} | {} | {} |",
+                s.name,
+                s.mean_j.show(),
+                s.paired(fqi, mean_after_start).show(),
+                if s.mean_j.above(&fqi.mean_j) {
+                    "better (intervals do not overlap)"
+                } else if fqi.mean_j.above(&s.mean_j) {
+                    "worse (intervals do not overlap)"
+                } else {
+                    "intervals overlap"
+                }
+            );
+        }
+    }
+}
+
+/// The y label of every plot of J.
+const Y: &str = "J (independent scoring batch)";
+
+/// `(t, v)` points of a curve whose first value is at meta-step `first_t`.
+fn points(values: &[f64], first_t: usize) -> Vec<(f64, f64)> {
+    values
+        .iter()
+        .enumerate()
+        .map(|(t, v)| ((t + first_t) as f64, *v))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn estimate(mean: f64, half: f64) -> Estimate {
+        Estimate { mean, half }
+    }
+
+    #[test]
+    fn a_verdict_needs_intervals_that_do_not_overlap() {
+        let (a, b, c) = (estimate(5.0, 1.0), estimate(2.0, 1.5), estimate(4.0, 1.5));
+        assert_eq!(verdict(&a, &b), "yes (the intervals do not overlap)");
+        assert_eq!(
+            verdict(&b, &a),
+            "no: it is lower (the intervals do not overlap)"
+        );
+        assert_eq!(verdict(&a, &c), "not shown: the intervals overlap");
+        assert_eq!(
+            verdict(&a, &estimate(1.0, f64::NAN)),
+            "no interval (one seed)"
+        );
+    }
+}
