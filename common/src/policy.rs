@@ -1,4 +1,4 @@
-//! Linear policies (seed eq. 5.2) with their log-probability and score `∇θ log π(a|s)`.
+//! Linear policies (thesis eq. 5.2) with their log-probability and score `∇θ log π(a|s)`.
 //!
 //! Both act on the features `φ(s) = [s; 1]`. Parameters are stored row-major per action
 //! component: `θ[j·(d+1) + i]` weighs feature `i` for action component `j`.
@@ -132,7 +132,7 @@ impl Policy for LinearLogistic {
     }
 }
 
-/// How the policy of a meta-episode is initialized (seed §5.3–5.5).
+/// How the policy of a meta-episode is initialized (thesis §5.3–5.5).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "lowercase", deny_unknown_fields)]
 pub enum InitDist {

@@ -24,7 +24,7 @@ pub trait StepSizeRule: Send + Sync {
     fn choose_at(&self, t: usize, ep: &mut MetaEpisode<'_>, rng: &mut Rng) -> Result<StepChoice>;
 }
 
-/// A rule that picks h from the meta state x alone (seed eq. 4.32 for the learned one).
+/// A rule that picks h from the meta state x alone (thesis eq. 4.32 for the learned one).
 pub trait MetaStateRule: Send + Sync {
     /// A short name for tables and plots, e.g. `fixed(5)`.
     fn name(&self) -> String;
@@ -149,7 +149,7 @@ impl MetaStateRule for Fixed {
     }
 }
 
-/// The seed's linearly decreasing step size α/t.
+/// The thesis's linearly decreasing step size α/t.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Decreasing(pub f64);
 
@@ -162,7 +162,7 @@ impl MetaStateRule for Decreasing {
     }
 }
 
-/// h ~ U(h_min, h_max): the exploration of Phase 1 (seed Algorithm 10, line 9).
+/// h ~ U(h_min, h_max): the exploration of Phase 1 (thesis Algorithm 10, line 9).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Uniform {
     /// Smallest h.
@@ -180,7 +180,7 @@ impl MetaStateRule for Uniform {
     }
 }
 
-/// The greedy rule h* = argmax_h Q(x, h) of one FQI iteration (seed eq. 4.32).
+/// The greedy rule h* = argmax_h Q(x, h) of one FQI iteration (thesis eq. 4.32).
 #[derive(Debug, Clone)]
 pub struct Greedy {
     /// The learned model.

@@ -1,4 +1,4 @@
-//! Meta-tuples `(x, h, x′, L)` and the dataset FQI learns from (seed §4.4.1).
+//! Meta-tuples `(x, h, x′, L)` and the dataset FQI learns from (thesis §4.4.1).
 
 use crate::matrix::Matrix;
 use crate::{Error, Result};

@@ -1,4 +1,4 @@
-//! CartPole (seed §5.5) with gymnasium's `CartPole-v1` dynamics, bit for bit in the order of
+//! CartPole (thesis §5.5) with gymnasium's `CartPole-v1` dynamics, bit for bit in the order of
 //! operations, so that recorded gymnasium trajectories replay exactly (`tests/cartpole_fixture.rs`).
 
 use super::{ActionSpace, ContextSpace, Env, Transition};
@@ -17,7 +17,7 @@ pub const HALF_LENGTH: f64 = 0.5;
 pub const THETA_THRESHOLD: f64 = 12.0 * 2.0 * std::f64::consts::PI / 360.0;
 /// Cart position beyond which the episode fails.
 pub const X_THRESHOLD: f64 = 2.4;
-/// Horizon H of the seed.
+/// Horizon H of the thesis.
 pub const HORIZON: usize = 100;
 
 /// Cart-pole balancing; context `c = (g, m_pole)`: gravity `~ U(9.8, 12.8)` and pole mass
@@ -174,7 +174,7 @@ impl Env for CartPole {
         HORIZON
     }
     fn discount(&self) -> f64 {
-        // The seed's optimum is J = 100 over H = 100: an undiscounted return.
+        // The thesis's optimum is J = 100 over H = 100: an undiscounted return.
         1.0
     }
     fn context_space(&self) -> ContextSpace {

@@ -1,4 +1,4 @@
-//! Minigolf (seed §5.4, after Penner 2002, "The physics of putting").
+//! Minigolf (thesis §5.4, after Penner 2002, "The physics of putting").
 
 use super::{ActionSpace, ContextSpace, Env, Transition};
 use crate::rng::Rng;
@@ -37,7 +37,7 @@ pub struct Minigolf {
 }
 
 impl Minigolf {
-    /// A new environment whose swing noise ε has standard deviation `noise_std` (seed: 0.25).
+    /// A new environment whose swing noise ε has standard deviation `noise_std` (thesis: 0.25).
     pub fn new(noise_std: f64) -> Self {
         Minigolf {
             noise_std,

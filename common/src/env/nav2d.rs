@@ -1,9 +1,9 @@
-//! Navigation2D (seed §5.3, after Finn et al. 2017): a point walks from the origin to a goal.
+//! Navigation2D (thesis §5.3, after Finn et al. 2017): a point walks from the origin to a goal.
 
 use super::{ActionSpace, ContextSpace, Env, Transition};
 use crate::rng::Rng;
 
-/// Largest speed per axis and step, `v_max` (seed eq. 5.5).
+/// Largest speed per axis and step, `v_max` (thesis eq. 5.5).
 pub const V_MAX: f64 = 0.1;
 /// Distance per coordinate under which the goal counts as reached.
 pub const GOAL_TOLERANCE: f64 = 0.01;
@@ -14,7 +14,7 @@ pub const HORIZON: usize = 10;
 ///
 /// The state is the position, starting at (0, 0). An action `(v_x, v_y)` is clipped to
 /// `[−v_max, v_max]²` and added to the position; the reward is the negative distance to the
-/// goal after the move (seed eq. 5.6, with the sign that makes it a cost).
+/// goal after the move (thesis eq. 5.6, with the sign that makes it a cost).
 #[derive(Debug, Clone, Default)]
 pub struct Navigation2D {
     position: [f64; 2],
@@ -39,7 +39,7 @@ impl Env for Navigation2D {
         HORIZON
     }
     fn discount(&self) -> f64 {
-        // The seed reports the undiscounted cumulative cost over the 10 steps.
+        // The thesis reports the undiscounted cumulative cost over the 10 steps.
         1.0
     }
     fn context_space(&self) -> ContextSpace {

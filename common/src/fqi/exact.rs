@@ -1,4 +1,4 @@
-//! The exact max over h of the double-clipped Q (seed §4.4.2), without a grid.
+//! The exact max over h of the double-clipped Q (thesis §4.4.2), without a grid.
 //!
 //! With the meta state x fixed, each tree is a piecewise-constant function of h whose
 //! breakpoints are its thresholds on h; so is the clipped combination of both ensembles, and
