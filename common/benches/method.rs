@@ -3,7 +3,7 @@
 //! a 30-point grid, and the FQI loop. Single thread unless a name says otherwise. See BENCHMARKS.md.
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
-use metastep_common::config::{FqiConfig, MetaReward};
+use metastep_common::config::{FqiConfig, FqiTarget, MetaReward};
 use metastep_common::env::{self, cartpole, EnvKind, EnvParams};
 use metastep_common::fqi::{FqiModel, PieceScratch};
 use metastep_common::matrix::Matrix;
@@ -94,6 +94,7 @@ fn fqi_config(iterations: usize) -> FqiConfig {
         lambda: 0.75,
         gamma: 0.9,
         reward: MetaReward::Gain,
+        target: FqiTarget::Thesis,
         trees: ExtraTreesParams {
             n_trees: 100,
             min_samples_split: MinSamplesSplit::Fraction(0.01),

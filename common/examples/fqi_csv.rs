@@ -11,7 +11,7 @@
 //! is accepted for the protocol's sake and not used.
 
 use clap::Parser;
-use metastep_common::config::{FqiConfig, MetaReward};
+use metastep_common::config::{FqiConfig, FqiTarget, MetaReward};
 use metastep_common::fqi::FqiModel;
 use metastep_common::trees::{ExtraTreesParams, MinSamplesSplit};
 use metastep_common::tuple::Dataset;
@@ -70,6 +70,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         gamma: args.gamma,
         // A tuples CSV carries the gain L only.
         reward: MetaReward::Gain,
+        target: FqiTarget::Thesis,
         trees: ExtraTreesParams {
             n_trees: args.trees,
             min_samples_split: if args.min_split < 1.0 {

@@ -145,6 +145,12 @@ pub struct MetaConfig {
     pub h_min: f64,
     /// Largest step size h.
     pub h_max: f64,
+    /// Step sizes at which the meta state also carries what the current batch says of a
+    /// step, by weighted importance sampling (as the HOOF-style rule reads it): the
+    /// estimated gain Ĵ(θ + h·d) − Ĵ(θ) and KL(π_θ ‖ π_θ+h·d) for each. No extra
+    /// trajectories; empty (the thesis's meta state): none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub importance_steps: Vec<f64>,
 }
 
 /// Phase 1 data generation (thesis Algorithm 10).
@@ -170,8 +176,36 @@ pub struct FqiConfig {
     /// The meta reward the targets are built on.
     #[serde(default)]
     pub reward: MetaReward,
+    /// What each iteration regresses: the thesis's Q target, or its residual over the state's
+    /// discounted value (advantage learning).
+    #[serde(default)]
+    pub target: FqiTarget,
     /// The ExtraTrees regressor of each ensemble.
     pub trees: ExtraTreesParams,
+}
+
+/// What FQI iteration n fits.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FqiTarget {
+    /// The thesis's target y = L + γ̃·V_{n−1}(x′) with V = max_h Q (Algorithm 11).
+    #[default]
+    Thesis,
+    /// The residual R_n(x, h) of that target over γ̃·V_{n−1}(x), with Q_n = γ̃·V_{n−1}(x) +
+    /// R_n and V_n(x) = γ̃·V_{n−1}(x) + max_h R_n(x, h) (advantage learning, Baird 1995). The
+    /// argmax over h is the same problem, but the trees no longer spend their splits on how
+    /// good the state already is, which otherwise leaves Q nearly flat in h from iteration 2.
+    Residual,
+}
+
+impl FqiTarget {
+    /// `thesis` or `residual`.
+    pub fn name(self) -> &'static str {
+        match self {
+            FqiTarget::Thesis => "thesis",
+            FqiTarget::Residual => "residual",
+        }
+    }
 }
 
 /// The meta reward of a tuple.
@@ -221,6 +255,23 @@ pub struct EvalConfig {
     /// The HOOF-style rule's bound on KL(π_θ ‖ π_θ′).
     #[serde(default = "defaults::hoof_kl")]
     pub hoof_kl: f64,
+    /// The bounds an experiment tries for the HOOF-style rule, the best chosen on the
+    /// validation contexts; empty: `hoof_kl` alone.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub hoof_kl_bounds: Vec<f64>,
+    /// The KL bounds δ an experiment tries for the trust-region step `kl(δ)`, the best chosen
+    /// on the validation contexts; empty: no trust-region rows.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub trust_region_deltas: Vec<f64>,
+    /// Held-out contexts an experiment makes its choices on, disjoint from the `contexts`
+    /// it reports; 0: no validation split (every choice is then made on the reported
+    /// contexts, and the report says so).
+    #[serde(default)]
+    pub validation_contexts: usize,
+    /// The search for the best linear policy of every test context, which regret to the
+    /// per-context optimum is measured against; none: no such regret.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub optimum: Option<OptimumConfig>,
     /// A fall of J larger than this in one meta-step counts as a drop.
     #[serde(default = "defaults::drop")]
     pub drop: f64,
@@ -229,6 +280,64 @@ pub struct EvalConfig {
     /// the method and not how hard each seed's contexts happen to be.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub context_seed: Option<u64>,
+}
+
+/// A grid search over θ, refined in rounds around its best point ([`crate::optimum`]).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OptimumConfig {
+    /// Lower corner of the first round's box, one value per policy parameter.
+    pub low: Vec<f64>,
+    /// Upper corner of the first round's box.
+    pub high: Vec<f64>,
+    /// Grid points per parameter in each round.
+    pub points: usize,
+    /// Trajectories that score each grid point.
+    pub batch: usize,
+    /// Rounds; each searches a box of four grid steps around the best point so far.
+    pub rounds: usize,
+    /// Fresh trajectories that score the winner (its J is what is reported).
+    pub score_batch: usize,
+}
+
+impl OptimumConfig {
+    /// Checks the box against the task's `n_params` and the grid's size.
+    pub fn validate(&self, n_params: usize) -> Result<()> {
+        if self.low.len() != n_params || self.high.len() != n_params {
+            return Err(Error::config(
+                "eval.optimum",
+                format!(
+                    "low and high must have {n_params} components, got {} and {}",
+                    self.low.len(),
+                    self.high.len()
+                ),
+            ));
+        }
+        if let Some(i) = (0..n_params).find(|&i| {
+            !(self.low[i].is_finite() && self.high[i].is_finite() && self.low[i] < self.high[i])
+        }) {
+            return Err(Error::config(
+                "eval.optimum",
+                format!(
+                    "need finite low[{i}] < high[{i}], got {} and {}",
+                    self.low[i], self.high[i]
+                ),
+            ));
+        }
+        check::at_least("eval.optimum.points", self.points, 2)?;
+        if (self.points as f64).powi(n_params as i32) > 1e5 {
+            return Err(Error::config(
+                "eval.optimum.points",
+                format!(
+                    "{}^{n_params} grid points are too many (at most 100 000)",
+                    self.points
+                ),
+            ));
+        }
+        check::at_least("eval.optimum.batch", self.batch, 1)?;
+        check::at_least("eval.optimum.rounds", self.rounds, 1)?;
+        check::at_least("eval.optimum.score_batch", self.score_batch, 1)
+    }
 }
 
 /// Defaults of fields that older configuration files may lack.
@@ -585,6 +694,9 @@ impl NpgConfig {
 impl MetaConfig {
     /// Checks the step-size range.
     pub fn validate(&self) -> Result<()> {
+        for &h in &self.importance_steps {
+            check::positive("meta.importance_steps", h)?;
+        }
         check::non_negative("meta.h_min", self.h_min)?;
         if !(self.h_max.is_finite() && self.h_max > self.h_min) {
             return Err(Error::config(
@@ -629,6 +741,15 @@ impl FqiConfig {
 }
 
 impl EvalConfig {
+    /// The HOOF-style rule's bounds an experiment tries.
+    pub fn hoof_bounds(&self) -> Vec<f64> {
+        if self.hoof_kl_bounds.is_empty() {
+            vec![self.hoof_kl]
+        } else {
+            self.hoof_kl_bounds.clone()
+        }
+    }
+
     /// Checks every field's range.
     pub fn validate(&self) -> Result<()> {
         check::at_least("eval.contexts", self.contexts, 1)?;
@@ -647,6 +768,14 @@ impl EvalConfig {
         check::at_least("eval.score_batch", self.score_batch, 1)?;
         check::at_least("eval.candidates", self.candidates, 2)?;
         check::positive("eval.hoof_kl", self.hoof_kl)?;
+        for (field, grid) in [
+            ("eval.hoof_kl_bounds", &self.hoof_kl_bounds),
+            ("eval.trust_region_deltas", &self.trust_region_deltas),
+        ] {
+            for &v in grid {
+                check::positive(field, v)?;
+            }
+        }
         check::positive("eval.drop", self.drop)
     }
 }
@@ -701,6 +830,7 @@ impl Config {
                 meta_state: MetaStateKind::ThetaGradContext,
                 h_min: 0.0,
                 h_max: d.h_max,
+                importance_steps: Vec::new(),
             },
             data: DataConfig {
                 meta_episodes: 1000,
@@ -711,6 +841,7 @@ impl Config {
                 lambda: 0.75,
                 gamma: 0.9,
                 reward: MetaReward::Gain,
+                target: FqiTarget::Thesis,
                 trees: ExtraTreesParams {
                     n_trees: d.n_trees,
                     min_samples_split: MinSamplesSplit::Fraction(d.min_split),
@@ -725,6 +856,10 @@ impl Config {
                 score_batch: defaults::score_batch(),
                 candidates: defaults::candidates(),
                 hoof_kl: defaults::hoof_kl(),
+                hoof_kl_bounds: Vec::new(),
+                trust_region_deltas: Vec::new(),
+                validation_contexts: 0,
+                optimum: None,
                 drop: d.drop,
                 context_seed: None,
             },
@@ -737,20 +872,32 @@ impl Config {
         Task::of_kind(self.env, &self.env_params, self.policy.sigma)
     }
 
-    /// Names of the meta-state features of `kind` for this configuration's task.
+    /// Names of the meta-state features of `kind` for this configuration's task (without
+    /// the importance-sampling features).
     pub fn meta_state_names(&self, kind: MetaStateKind) -> Vec<String> {
         let task = self.task();
         kind.feature_names(task.policy.n_params(), task.env.context_space().dim())
     }
 
+    /// Names of every feature of the configured meta state x: those of its kind, then the
+    /// importance-sampling features of `meta.importance_steps`.
+    pub fn meta_state_features(&self) -> Vec<String> {
+        let mut names = self.meta_state_names(self.meta.meta_state);
+        for h in &self.meta.importance_steps {
+            names.push(format!("is_gain({h})"));
+            names.push(format!("is_kl({h})"));
+        }
+        names
+    }
+
     /// Dimension of the configured meta state x.
     pub fn meta_state_dim(&self) -> usize {
-        self.meta_state_names(self.meta.meta_state).len()
+        self.meta_state_features().len()
     }
 
     /// Names of the regression inputs: the meta-state features, then `h`.
     pub fn feature_names(&self) -> Vec<String> {
-        let mut names = self.meta_state_names(self.meta.meta_state);
+        let mut names = self.meta_state_features();
         names.push("h".into());
         names
     }
@@ -777,6 +924,9 @@ impl Config {
         self.data.validate()?;
         self.fqi.validate()?;
         self.eval.validate()?;
+        if let Some(o) = &self.eval.optimum {
+            o.validate(crate::task::n_params(self.env))?;
+        }
         self.run.validate()?;
         if self.seed > i64::MAX as u64 {
             return Err(Error::config(
@@ -863,9 +1013,26 @@ mod tests {
         let mut c = base.clone();
         c.fqi.trees.n_trees = 0;
         assert_eq!(field_of(&c), "fqi.trees.n_trees");
-        let mut c = base;
+        let mut c = base.clone();
         c.fqi.trees.min_samples_split = MinSamplesSplit::Fraction(1.5);
         assert_eq!(field_of(&c), "fqi.trees.min_samples_split");
+        let mut c = base.clone();
+        c.eval.trust_region_deltas = vec![0.1, -1.0];
+        assert_eq!(field_of(&c), "eval.trust_region_deltas");
+        let mut c = base.clone();
+        c.eval.hoof_kl_bounds = vec![f64::NAN];
+        assert_eq!(field_of(&c), "eval.hoof_kl_bounds");
+        let mut c = base;
+        c.eval.optimum = Some(OptimumConfig {
+            low: vec![0.0],
+            high: vec![1.0],
+            points: 5,
+            batch: 10,
+            rounds: 1,
+            score_batch: 10,
+        });
+        // Nav2D's policy has more than one parameter.
+        assert_eq!(field_of(&c), "eval.optimum");
         let msg = Error::config("fqi.lambda", "must be in (0.5, 1], got 0.5").to_string();
         assert!(msg.contains("fqi.lambda") && msg.contains("(0.5, 1]"));
     }

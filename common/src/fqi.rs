@@ -15,7 +15,7 @@ mod exact;
 
 pub use exact::{ExactMax, PieceScratch};
 
-use crate::config::FqiConfig;
+use crate::config::{FqiConfig, FqiTarget};
 use crate::matrix::Matrix;
 use crate::rng::{self, purpose};
 use crate::trees::ExtraTrees;
@@ -68,6 +68,10 @@ impl DoubleQ {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct FqiModel {
     iterations: Vec<DoubleQ>,
+    /// What the iterations fit: Q itself, or its residual over γ̃·V_{n−1}(x).
+    target: FqiTarget,
+    /// γ̃, which a residual model needs to add its iterations up into V.
+    gamma: f64,
     lambda: f64,
     h_min: f64,
     h_max: f64,
@@ -81,6 +85,8 @@ pub struct FqiModel {
 impl PartialEq for FqiModel {
     fn eq(&self, other: &Self) -> bool {
         self.iterations == other.iterations
+            && self.target == other.target
+            && self.gamma == other.gamma
             && self.lambda == other.lambda
             && self.h_min == other.h_min
             && self.h_max == other.h_max
@@ -114,6 +120,8 @@ impl FqiModel {
         let x_halves = [sub(&halves[0]), sub(&halves[1])];
         let mut model = FqiModel {
             iterations: Vec::with_capacity(config.iterations),
+            target: config.target,
+            gamma: config.gamma,
             lambda: config.lambda,
             h_min: h_range.0,
             h_max: h_range.1,
@@ -121,15 +129,30 @@ impl FqiModel {
             exact: OnceLock::new(),
         };
         let mut target = data.reward.clone();
+        // V_{n−1} at every row's next state and (for the residual target) its state.
+        let mut v_next = vec![0.0; data.len()];
+        let mut v_here = vec![0.0; data.len()];
         for it in 0..config.iterations {
             let _span = tracing::info_span!("iteration", it = it + 1).entered();
             if let Some(prev) = model.iterations.last() {
-                let v = values(&model.compile(prev), &data.x_next);
+                let compiled = model.compile(prev);
+                let max_next = values(&compiled, &data.x_next);
+                match config.target {
+                    FqiTarget::Thesis => v_next = max_next,
+                    FqiTarget::Residual => {
+                        let max_here = values(&compiled, &data.x);
+                        accumulate(&mut v_next, config.gamma, &max_next);
+                        accumulate(&mut v_here, config.gamma, &max_here);
+                    }
+                }
                 target = data
                     .reward
                     .iter()
-                    .zip(&v)
-                    .map(|(l, v)| l + config.gamma * v)
+                    .zip(v_next.iter().zip(&v_here))
+                    .map(|(l, (vn, vh))| match config.target {
+                        FqiTarget::Thesis => l + config.gamma * vn,
+                        FqiTarget::Residual => l + config.gamma * vn - config.gamma * vh,
+                    })
                     .collect();
             }
             let fit_half = |j: usize| {
@@ -148,6 +171,9 @@ impl FqiModel {
     pub fn check(&self) -> std::result::Result<(), String> {
         if self.iterations.is_empty() {
             return Err("model without iterations".into());
+        }
+        if !(self.gamma >= 0.0 && self.gamma < 1.0) {
+            return Err(format!("gamma {} outside [0, 1)", self.gamma));
         }
         if !crate::config::lambda_in_range(self.lambda) {
             return Err(format!("lambda {} outside (0.5, 1]", self.lambda));
@@ -200,14 +226,25 @@ impl FqiModel {
         SCRATCH.with_borrow_mut(|s| self.exact()[iteration].max(x, s))
     }
 
-    /// max_h Q(x, h) of the last iteration for every row of `x` (rows in parallel).
+    /// What the iterations fit (the thesis's Q, or its residual).
+    pub fn target(&self) -> FqiTarget {
+        self.target
+    }
+
+    /// V(x) = max_h Q(x, h) of the last iteration for every row of `x` (rows in parallel).
+    /// For the residual target it adds the iterations up: V_n = γ̃·V_{n−1} + max_h R_n.
     pub fn values(&self, x: &Matrix) -> Vec<f64> {
-        values(
-            self.exact()
-                .last()
-                .expect("a fitted model has an iteration"),
-            x,
-        )
+        let exact = self.exact();
+        match self.target {
+            FqiTarget::Thesis => values(exact.last().expect("a fitted model has an iteration"), x),
+            FqiTarget::Residual => {
+                let mut v = vec![0.0; x.rows()];
+                for q in exact {
+                    accumulate(&mut v, self.gamma, &values(q, x));
+                }
+                v
+            }
+        }
     }
 
     /// Every iteration compiled for the max over h (compiled once, on first use).
@@ -229,6 +266,13 @@ impl FqiModel {
             .zip(q.q2.feature_importances())
             .map(|(a, b)| 0.5 * (a + b))
             .collect()
+    }
+}
+
+/// `v ← γ̃·v + max`: one iteration more of a residual model's value.
+fn accumulate(v: &mut [f64], gamma: f64, max: &[f64]) {
+    for (v, m) in v.iter_mut().zip(max) {
+        *v = gamma * *v + m;
     }
 }
 

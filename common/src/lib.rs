@@ -43,6 +43,7 @@ pub mod fqi;
 pub mod ipc;
 pub mod matrix;
 pub mod npg;
+pub mod optimum;
 pub mod pipeline;
 pub mod policy;
 pub mod process;

@@ -419,12 +419,31 @@ impl<'c> MetaEpisode<'c> {
         })
     }
 
-    /// The current meta state x.
+    /// The current meta state x: ⟨θ, ∇J, c⟩ (or the configured parts), then, for each step
+    /// size of `meta.importance_steps`, the importance-sampling gain and KL of that step.
     pub fn meta_state(&self) -> Vec<f64> {
-        self.config
-            .meta
-            .meta_state
-            .build(&self.theta, &self.estimate.grad, &self.context)
+        let mut x =
+            self.config
+                .meta
+                .meta_state
+                .build(&self.theta, &self.estimate.grad, &self.context);
+        for &h in &self.config.meta.importance_steps {
+            x.extend(self.importance_features(h));
+        }
+        x
+    }
+
+    /// `[Ĵ_IS(θ + h·d) − Ĵ(θ), KL]` on the current batch: zeros when the guard holds the
+    /// step back (no step is taken, so nothing changes); a non-finite estimate (a step so
+    /// long that every weight underflows) reads as no gain at a large KL.
+    fn importance_features(&self, h: f64) -> [f64; 2] {
+        if self.guarded() {
+            return [0.0, 0.0];
+        }
+        match self.importance_estimate(h) {
+            Ok(e) if e.j.is_finite() && e.kl.is_finite() => [e.j - self.estimate.j, e.kl],
+            _ => [0.0, f64::MAX.sqrt()],
+        }
     }
 
     /// Current policy parameters θ.
@@ -451,6 +470,27 @@ impl<'c> MetaEpisode<'c> {
     /// [`MetaEpisode::lookahead`].
     pub fn extra_trajectories(&self) -> u64 {
         self.extra_trajectories
+    }
+
+    /// dᵀ(F + δI)d for the unit natural direction d of the next step, with the damping the
+    /// direction was solved with: the second-order KL of a step h·d is h²·dᵀ(F + δI)d / 2.
+    /// `None` when the guard holds the step back.
+    pub fn fisher_norm_sq(&self) -> Option<f64> {
+        let Direction::Step(d) = &self.direction else {
+            return None;
+        };
+        let p = d.len();
+        let f = &self.estimate.fisher;
+        let quadratic: f64 = (0..p)
+            .map(|i| {
+                d[i] * f[i * p..(i + 1) * p]
+                    .iter()
+                    .zip(d)
+                    .map(|(a, b)| a * b)
+                    .sum::<f64>()
+            })
+            .sum();
+        Some(quadratic + self.config.npg.damping)
     }
 
     /// Whether the zero-gradient guard holds the next step back (h has no effect).

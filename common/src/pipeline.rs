@@ -66,15 +66,75 @@ impl EpisodeStreams {
         }
     }
 
-    /// The streams of the `k`-th held-out context: the same for every rule (common random
-    /// numbers), and never those of a training meta-episode.
+    /// The streams of the `k`-th held-out test context: the same for every rule (common
+    /// random numbers), and never those of a training meta-episode.
     pub fn held_out(config: &Config, k: usize) -> Self {
-        let k = k as u64;
+        Self::held_out_in(config, Split::Test, k)
+    }
+
+    /// The streams of the `k`-th held-out context of `split`: validation and test contexts
+    /// and their batches come from disjoint streams.
+    pub fn held_out_in(config: &Config, split: Split, k: usize) -> Self {
+        let k64 = k as u64;
         EpisodeStreams {
-            context: held_out_context(config, k as usize),
-            env_rng: rng::derive(config.seed, &[purpose::EVAL, k, 1]),
-            rule_rng: rng::derive(config.seed, &[purpose::EVAL, k, 2]),
-            score_rng: Some(rng::derive(config.seed, &[purpose::EVAL, k, 3])),
+            context: held_out_context_in(config, split, k),
+            env_rng: rng::derive(config.seed, &split.path(&[k64, 1])),
+            rule_rng: rng::derive(config.seed, &split.path(&[k64, 2])),
+            score_rng: Some(rng::derive(config.seed, &split.path(&[k64, 3]))),
+        }
+    }
+}
+
+/// Which held-out contexts an evaluation runs on. An experiment makes every choice (the FQI
+/// variant and iteration, the best fixed α, δ, HOOF's bound) on the validation contexts and
+/// reports the test contexts, which no choice looked at.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Split {
+    /// `eval.validation_contexts` contexts for choosing.
+    Validation,
+    /// `eval.contexts` contexts for reporting (the held-out contexts of a run).
+    Test,
+}
+
+impl Split {
+    /// `validation` or `test`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Split::Validation => "validation",
+            Split::Test => "test",
+        }
+    }
+
+    /// How many contexts `config` evaluates on in this split.
+    pub fn contexts(self, config: &Config) -> usize {
+        match self {
+            Split::Validation => config.eval.validation_contexts,
+            Split::Test => config.eval.contexts,
+        }
+    }
+
+    /// The stream path of this split with `tail` after its purpose.
+    fn path(self, tail: &[u64]) -> Vec<u64> {
+        let purpose = match self {
+            Split::Validation => purpose::VALIDATION,
+            Split::Test => purpose::EVAL,
+        };
+        std::iter::once(purpose)
+            .chain(tail.iter().copied())
+            .collect()
+    }
+}
+
+impl std::str::FromStr for Split {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self, Error> {
+        match s {
+            "validation" => Ok(Split::Validation),
+            "test" => Ok(Split::Test),
+            _ => Err(Error::config(
+                "split",
+                format!("must be `validation` or `test`, got `{s}`"),
+            )),
         }
     }
 }
@@ -270,11 +330,16 @@ pub struct Evaluation {
     pub curves: Vec<Curve>,
 }
 
-/// The `k`-th held-out context of the run.
+/// The `k`-th held-out test context of the run.
 pub fn held_out_context(config: &Config, k: usize) -> Vec<f64> {
+    held_out_context_in(config, Split::Test, k)
+}
+
+/// The `k`-th held-out context of `split`.
+pub fn held_out_context_in(config: &Config, split: Split, k: usize) -> Vec<f64> {
     let space = config.task().env.context_space();
     let seed = config.eval.context_seed.unwrap_or(config.seed);
-    space.sample(&mut rng::derive(seed, &[purpose::EVAL, k as u64]))
+    space.sample(&mut rng::derive(seed, &split.path(&[k as u64])))
 }
 
 /// Phase 3 (thesis Algorithm 12): every rule on `config.eval.contexts` held-out contexts for
@@ -282,21 +347,29 @@ pub fn held_out_context(config: &Config, k: usize) -> Vec<f64> {
 /// is scored on an independent batch at every meta-step, not on the training batch whose
 /// gradient chose the step (that one is optimistic for the rule that picked h on it).
 pub fn evaluate(config: &Config, rules: &[&dyn StepSizeRule]) -> Evaluation {
+    evaluate_in(config, Split::Test, rules)
+}
+
+/// [`evaluate`] on the held-out contexts of `split`.
+pub fn evaluate_in(config: &Config, split: Split, rules: &[&dyn StepSizeRule]) -> Evaluation {
+    let n = split.contexts(config);
     let _span = tracing::info_span!(
         "evaluate",
+        split = split.name(),
         rules = rules.len(),
-        contexts = config.eval.contexts
+        contexts = n
     )
     .entered();
-    let n = config.eval.contexts;
-    let contexts: Vec<Vec<f64>> = (0..n).map(|k| held_out_context(config, k)).collect();
+    let contexts: Vec<Vec<f64>> = (0..n)
+        .map(|k| held_out_context_in(config, split, k))
+        .collect();
     let jobs: Vec<(usize, usize)> = (0..rules.len())
         .flat_map(|m| (0..n).map(move |k| (m, k)))
         .collect();
     let traces: Vec<Trace> = jobs
         .par_iter()
         .map(|&(m, k)| {
-            let streams = EpisodeStreams::held_out(config, k);
+            let streams = EpisodeStreams::held_out_in(config, split, k);
             run_meta_episode(config, streams, rules[m], config.eval.meta_horizon)
         })
         .collect();

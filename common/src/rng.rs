@@ -25,6 +25,11 @@ pub mod purpose {
     pub const EXPLORE: u64 = 5;
     /// The learner's refits (one stream per model version).
     pub const MODEL: u64 = 6;
+    /// The validation contexts, on which experiments make their choices; disjoint from the
+    /// held-out test contexts of [`EVAL`].
+    pub const VALIDATION: u64 = 7;
+    /// The search for the best linear policy of a context ([`crate::optimum`]).
+    pub const OPTIMUM: u64 = 8;
 }
 
 /// SplitMix64 step: a bijective mixer with good avalanche, used to fold a path into a key.
@@ -56,6 +61,12 @@ pub fn derive(seed: u64, path: &[u64]) -> Rng {
 pub fn derive_seed(seed: u64, path: &[u64]) -> u64 {
     use rand::RngCore;
     derive(seed, path).next_u64()
+}
+
+/// The seed of the fit that makes model version `version` of a run with root seed `root`:
+/// the learner's, and what an experiment refits the same tuples with to compare targets.
+pub fn model_seed(root: u64, version: u64) -> u64 {
+    derive_seed(root, &[purpose::MODEL, version])
 }
 
 #[cfg(test)]

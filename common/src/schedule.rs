@@ -2,8 +2,9 @@
 //!
 //! Most rules see only the meta state ([`MetaStateRule`]): the schedules, the exploration
 //! draws and the learned greedy rule. Two baselines look further, at the meta-episode itself
-//! ([`StepSizeRule`]): the lookahead [`Oracle`] tries every h on fresh batches, and [`Hoof`]
-//! weighs the current batch by importance sampling.
+//! ([`StepSizeRule`]): the lookahead [`Oracle`] tries every h on fresh batches, [`Hoof`]
+//! weighs the current batch by importance sampling, and [`TrustRegion`] reads the Fisher
+//! matrix.
 
 use crate::fqi::FqiModel;
 use crate::npg::MetaEpisode;
@@ -100,7 +101,7 @@ pub struct Hoof {
 
 impl StepSizeRule for Hoof {
     fn name(&self) -> String {
-        "hoof".into()
+        format!("hoof({})", self.kl_bound)
     }
     fn choose_at(&self, _: usize, ep: &mut MetaEpisode<'_>, _: &mut Rng) -> Result<StepChoice> {
         let mut best = (self.grid[0], f64::NEG_INFINITY);
@@ -114,6 +115,36 @@ impl StepSizeRule for Hoof {
             }
         }
         Ok(StepChoice::plain(best.0))
+    }
+}
+
+/// The trust-region step of NPG as TRPO runs it: the h whose KL divergence, estimated from
+/// the Fisher matrix, equals the bound δ, h = sqrt(2δ / dᵀF d) for the unit natural direction
+/// d, clipped to the meta action's range [`h_min`, `h_max`] that every rule acts in.
+///
+/// [`h_min`]: TrustRegion::h_min
+/// [`h_max`]: TrustRegion::h_max
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrustRegion {
+    /// The KL bound δ.
+    pub delta: f64,
+    /// Smallest step size.
+    pub h_min: f64,
+    /// Largest step size.
+    pub h_max: f64,
+}
+
+impl StepSizeRule for TrustRegion {
+    fn name(&self) -> String {
+        format!("kl({})", self.delta)
+    }
+    fn choose_at(&self, _: usize, ep: &mut MetaEpisode<'_>, _: &mut Rng) -> Result<StepChoice> {
+        let h = match ep.fisher_norm_sq() {
+            Some(q) if q > 0.0 => (2.0 * self.delta / q).sqrt(),
+            // Guarded (no step is taken) or a flat Fisher: the largest step.
+            _ => self.h_max,
+        };
+        Ok(StepChoice::plain(h.clamp(self.h_min, self.h_max)))
     }
 }
 

@@ -26,7 +26,7 @@ const MESSAGE_MAGIC: &[u8; 4] = b"MSTM";
 pub const MAX_MESSAGE_BYTES: usize = 64 * 1024;
 const MODEL_MAGIC: &[u8; 4] = b"MSTQ";
 /// Format version of the tuple, message and model layouts.
-pub const FORMAT_VERSION: u16 = 2;
+pub const FORMAT_VERSION: u16 = 3;
 /// Largest encoded tuple accepted.
 pub const MAX_TUPLE_BYTES: usize = 64 * 1024;
 /// Largest model payload accepted.

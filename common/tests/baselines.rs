@@ -1,12 +1,12 @@
-//! The rules that look past the meta state: the lookahead oracle and the HOOF-style rule,
-//! and the independent scoring of an evaluation.
+//! The rules that look past the meta state: the lookahead oracle, the HOOF-style rule and
+//! the trust-region step, and the independent scoring of an evaluation.
 
 use metastep_common::config::Config;
 use metastep_common::env::EnvKind;
 use metastep_common::npg::MetaEpisode;
 use metastep_common::pipeline::{self, EpisodeStreams};
 use metastep_common::rng::derive;
-use metastep_common::schedule::{grid, Fixed, Hoof, Oracle, StepSizeRule};
+use metastep_common::schedule::{grid, Fixed, Hoof, Oracle, StepSizeRule, TrustRegion};
 
 fn config() -> Config {
     let mut c = Config::for_env(EnvKind::Nav2d);
@@ -133,4 +133,72 @@ fn evaluations_are_scored_on_an_independent_batch() {
         .collect();
     assert_eq!(o.extra_trajectories, expected);
     assert!(looked > 0);
+}
+
+#[test]
+fn the_trust_region_step_has_the_kl_it_is_bounded_by() {
+    let c = config();
+    let mut ep = episode(&c);
+    let q = ep.fisher_norm_sq().expect("a step is taken");
+    let rule = |delta| TrustRegion {
+        delta,
+        h_min: c.meta.h_min,
+        h_max: c.meta.h_max,
+    };
+    let delta = 1e-3;
+    let h = rule(delta)
+        .choose_at(1, &mut ep, &mut derive(0, &[]))
+        .unwrap()
+        .h;
+    assert!(h > 0.0 && h < c.meta.h_max, "{h}");
+    // Its second-order KL is the bound ...
+    assert!((0.5 * h * h * q - delta).abs() < 1e-12 * delta.max(1.0));
+    // ... and the batch's own estimate of KL(π_θ ‖ π_θ′) agrees to second order.
+    let kl = ep.importance_estimate(h).unwrap().kl;
+    assert!(
+        kl > 0.5 * delta && kl < 2.0 * delta,
+        "KL {kl} for bound {delta}"
+    );
+    // A larger bound steps further; the step stays within the meta action's range.
+    let far = rule(4.0 * delta)
+        .choose_at(1, &mut ep, &mut derive(0, &[]))
+        .unwrap()
+        .h;
+    assert!(
+        (far - 2.0 * h).abs() < 1e-9 * h || far == c.meta.h_max,
+        "{far} {h}"
+    );
+    let clipped = rule(1e12)
+        .choose_at(1, &mut ep, &mut derive(0, &[]))
+        .unwrap()
+        .h;
+    assert_eq!(clipped, c.meta.h_max);
+    assert_eq!(ep.extra_trajectories(), 0, "no new samples");
+}
+
+#[test]
+fn the_meta_state_carries_the_batchs_importance_estimates_when_asked() {
+    let mut c = config();
+    c.meta.importance_steps = vec![0.5, 2.0];
+    c.validate().unwrap();
+    let ep = episode(&c);
+    let x = ep.meta_state();
+    assert_eq!(x.len(), c.meta_state_dim());
+    // Computing them draws no random numbers: the thesis's part of x is the same.
+    let plain_config = config();
+    let plain = episode(&plain_config).meta_state();
+    assert_eq!(&x[..plain.len()], &plain[..]);
+    for (i, &h) in [0.5, 2.0].iter().enumerate() {
+        let e = ep.importance_estimate(h).unwrap();
+        assert_eq!(x[plain.len() + 2 * i], e.j - ep.estimate().j);
+        assert_eq!(x[plain.len() + 2 * i + 1], e.kl);
+    }
+    let names = c.meta_state_features();
+    assert_eq!(
+        names[plain.len()..],
+        ["is_gain(0.5)", "is_kl(0.5)", "is_gain(2)", "is_kl(2)"]
+    );
+    c.meta.importance_steps = vec![-1.0];
+    let e = c.validate().unwrap_err().to_string();
+    assert!(e.contains("meta.importance_steps"), "{e}");
 }

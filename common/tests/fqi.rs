@@ -1,6 +1,6 @@
 //! Double-clipped FQI on meta-MDPs whose optimal Q is known, and the exact max over h.
 
-use metastep_common::config::{FqiConfig, MetaReward};
+use metastep_common::config::{FqiConfig, FqiTarget, MetaReward};
 use metastep_common::fqi::{FqiModel, PieceScratch};
 use metastep_common::rng::derive;
 use metastep_common::trees::{ExtraTreesParams, MinSamplesSplit};
@@ -31,6 +31,7 @@ fn config(iterations: usize, lambda: f64, gamma: f64) -> FqiConfig {
         lambda,
         gamma,
         reward: MetaReward::Gain,
+        target: FqiTarget::Thesis,
         trees: ExtraTreesParams {
             n_trees: 50,
             min_samples_split: MinSamplesSplit::Count(10),
@@ -193,4 +194,81 @@ fn needs_two_meta_episodes() {
         err.to_string().contains("at least 2 meta-episodes"),
         "{err}"
     );
+}
+
+/// The flat-in-h failure, reproduced: a meta-MDP whose state value varies far more across
+/// states than h moves the reward. The state never changes within a meta-episode
+/// (x′ = x ∈ [0, 10]); L(x, h) = 0.1·x − (h − 0.5)² + noise, so h* = 0.5 in every state,
+/// while V grows by 0.1·x per iteration (to 1·x at γ̃ = 0.9). The thesis's target
+/// L + γ̃·V(x′) spends more of the trees' splits on x at every iteration; the residual
+/// target regresses what x does not explain, which here is L itself.
+fn state_dominated_meta_mdp(seed: u64) -> Dataset {
+    let mut rng = derive(seed, &[]);
+    let mut tuples = Vec::new();
+    for e in 0..300 {
+        let x: f64 = 10.0 * rng.random::<f64>();
+        for s in 0..10 {
+            let h: f64 = rng.random();
+            let noise = 0.2 * (rng.random::<f64>() - 0.5);
+            tuples.push(tuple(e, s, x, h, 0.1 * x - (h - 0.5).powi(2) + noise, x));
+        }
+    }
+    Dataset::from_tuples(&tuples).unwrap()
+}
+
+/// Mean |h* − 0.5| of the greedy rule of `model`'s last iteration over states 0.25, 0.75, …
+fn greedy_error(model: &FqiModel) -> f64 {
+    let last = model.iterations().len() - 1;
+    let states: Vec<f64> = (0..20).map(|k| 0.25 + 0.5 * k as f64).collect();
+    states
+        .iter()
+        .map(|&x| (model.greedy(last, &[x]).h - 0.5).abs())
+        .sum::<f64>()
+        / states.len() as f64
+}
+
+#[test]
+fn the_residual_target_keeps_q_steep_in_h_where_the_thesis_target_goes_flat() {
+    for seed in [1, 2, 3] {
+        let data = state_dominated_meta_mdp(seed);
+        let mut thesis = config(4, 0.75, 0.9);
+        thesis.trees.min_samples_split = MinSamplesSplit::Fraction(0.02);
+        let residual = FqiConfig {
+            target: FqiTarget::Residual,
+            ..thesis.clone()
+        };
+        let t = FqiModel::fit(&data, &thesis, (0.0, 1.0), seed).unwrap();
+        let r = FqiModel::fit(&data, &residual, (0.0, 1.0), seed).unwrap();
+        // Iteration 1 fits L in both.
+        assert_eq!(t.iterations()[0], r.iterations()[0]);
+        let h_importance = |m: &FqiModel, it: usize| m.feature_importances(it)[1];
+        let first = h_importance(&t, 0);
+        let (it, ir) = (h_importance(&t, 3), h_importance(&r, 3));
+        let (et, er) = (greedy_error(&t), greedy_error(&r));
+        eprintln!(
+            "seed {seed}: importance of h {first:.4} at iteration 1, {it:.4} (thesis) {ir:.4} \
+             (residual) at 4; |h* - 0.5| {et:.3} {er:.3}"
+        );
+        // The failure: h's share of the splits collapses from iteration 1 on.
+        assert!(
+            it < first / 5.0,
+            "seed {seed}: thesis {it} vs first {first}"
+        );
+        // The fix: it stays near its first-iteration level, and the greedy h is right.
+        assert!(
+            ir > first / 2.0,
+            "seed {seed}: residual {ir} vs first {first}"
+        );
+        assert!(er < 0.1, "seed {seed}: greedy error {er}");
+        // Both estimate about the same value of a state after 4 iterations: at most
+        // V_4(x) = 0.1·x·(1 + γ̃ + γ̃² + γ̃³) = 0.3439·x, less what the clipping's min takes.
+        let x = metastep_common::matrix::Matrix::from_row_major(1, 1, vec![5.0]);
+        let (vt, vr) = (t.values(&x)[0], r.values(&x)[0]);
+        eprintln!("seed {seed}: V(5) {vt:.3} (thesis) {vr:.3} (residual)");
+        assert!(
+            (1.3..1.8).contains(&vt) && (1.3..1.8).contains(&vr),
+            "{vt} {vr}"
+        );
+        assert!((vt - vr).abs() < 0.2, "{vt} {vr}");
+    }
 }

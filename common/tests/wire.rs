@@ -1,6 +1,6 @@
 //! Round trips and rejection of bad bytes for every format of the `wire` module.
 
-use metastep_common::config::{FqiConfig, MetaReward};
+use metastep_common::config::{FqiConfig, FqiTarget, MetaReward};
 use metastep_common::fqi::FqiModel;
 use metastep_common::trees::{ExtraTreesParams, MinSamplesSplit};
 use metastep_common::tuple::{Dataset, MetaTuple, Provenance};
@@ -43,6 +43,7 @@ fn sample_model() -> FqiModel {
         lambda: 0.75,
         gamma: 0.5,
         reward: MetaReward::Gain,
+        target: FqiTarget::Thesis,
         trees: ExtraTreesParams {
             n_trees: 4,
             min_samples_split: MinSamplesSplit::Count(2),

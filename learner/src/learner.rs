@@ -9,7 +9,7 @@ use crate::seq::SeqState;
 use metastep_common::config::Config;
 use metastep_common::fqi::FqiModel;
 use metastep_common::ipc::{Bus, Listener, Receiver, Role, Sender};
-use metastep_common::rng::{self, purpose};
+use metastep_common::rng;
 use metastep_common::run::{
     read_json, read_tuple_log, write_atomic, write_json, LearnerStats, RunDir, TupleLog, Who,
 };
@@ -308,10 +308,7 @@ impl Learner<'_> {
         let data = self.dataset.canonical();
         let fqi = self.config.fqi.clone();
         let range = (self.config.meta.h_min, self.config.meta.h_max);
-        let seed = rng::derive_seed(
-            self.config.seed,
-            &[purpose::MODEL, self.stats.model_versions + 1],
-        );
+        let seed = rng::model_seed(self.config.seed, self.stats.model_versions + 1);
         let dataset_size = data.len();
         tracing::info!(tuples = dataset_size, "refit started");
         self.last_fit_size = dataset_size;
