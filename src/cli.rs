@@ -12,6 +12,10 @@ use metastep_common::Error;
 use std::path::PathBuf;
 use std::time::Instant;
 
+/// Independent runs of an experiment when `--seeds` is not given: enough for 95% intervals
+/// of paired differences that separate the methods.
+pub const DEFAULT_SEEDS: u32 = 10;
+
 /// `metastep run`.
 #[derive(Debug, Clone, Args)]
 pub struct RunArgs {
@@ -53,7 +57,7 @@ pub struct RunArgs {
     #[arg(long, conflicts_with = "env")]
     pub preset: Option<String>,
     /// Run an experiment of this many independent runs (root seeds seed, seed+1, …) and
-    /// report means with 95% confidence intervals; 5 with a preset, else a single run.
+    /// report means with 95% confidence intervals; 10 with a preset, else a single run.
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=100))]
     pub seeds: Option<u32>,
 }
@@ -121,7 +125,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let started = Instant::now();
     if args.preset.is_some() || args.seeds.is_some() {
         let config = resolve_config(&args)?;
-        let seeds = args.seeds.unwrap_or(5) as usize;
+        let seeds = args.seeds.unwrap_or(DEFAULT_SEEDS) as usize;
         let name = args.preset.as_deref().unwrap_or(&args.exp);
         let dir = experiment::create(&args.out, name, args.preset.clone(), config, seeds)?;
         return finish_experiment(&dir, started);

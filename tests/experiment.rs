@@ -11,7 +11,11 @@ use support::*;
 #[test]
 fn an_experiment_scores_every_method_on_every_seed_and_its_report_rebuilds() {
     let base = scratch("experiment");
-    let config = write_config(&base, 8, "");
+    let config = write_config(
+        &base,
+        8,
+        "validation_contexts = 3\ntrust_region_deltas = [0.01, 1.0]\nhoof_kl_bounds = [0.1, 1.0]",
+    );
     let mut launch = Launch::with_config(&base, &config, 24, &["--seeds", "2", "--seed", "3"]);
     let status = launch.wait();
     assert!(status.success(), "launcher failed: {}", launch.log());
@@ -43,53 +47,74 @@ fn an_experiment_scores_every_method_on_every_seed_and_its_report_rebuilds() {
         }
     }
 
-    // Every method, seed, context and meta-step has its row.
+    // Every method, seed, split, context and meta-step has its row.
     let csv = std::fs::read_to_string(dir.evaluations_csv()).unwrap();
-    let mut methods: Vec<String> = Vec::new();
-    let mut start: BTreeMap<(String, String), Vec<String>> = BTreeMap::new();
+    let mut methods: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    let mut start: BTreeMap<(String, String, String), Vec<String>> = BTreeMap::new();
     let mut rows = 0;
     for line in csv.lines().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
         rows += 1;
-        if !methods.iter().any(|m| m == f[1]) {
-            methods.push(f[1].to_string());
+        let of_split = methods.entry(f[1].to_string()).or_default();
+        if !of_split.iter().any(|m| m == f[2]) {
+            of_split.push(f[2].to_string());
         }
-        if f[3] == "0" {
+        if f[4] == "0" {
             start
-                .entry((f[0].to_string(), f[2].to_string()))
+                .entry((f[0].to_string(), f[1].to_string(), f[3].to_string()))
                 .or_default()
-                .push(f[4].to_string());
+                .push(f[5].to_string());
         }
     }
     let expected = [
-        "fqi-it1",
-        "fqi",
+        "fqi-thesis-it1",
+        "fqi-thesis",
+        "fqi-residual-it1",
+        "fqi-residual",
         "fixed(1)",
         "fixed(2)",
         "fixed(5)",
         "fixed(8)",
         "8/t",
+        "kl(0.01)",
+        "kl(1)",
+        "hoof(0.1)",
+        "hoof(1)",
         "oracle",
-        "hoof",
         "fqi[theta-grad]",
         "fqi[theta-context]",
         "fqi[gamma=0.5]",
         "fqi[reward=level]",
         "fqi[explore=epsilon-greedy:0.3]",
+        "fqi-residual[explore=epsilon-greedy:0.3]",
     ];
-    assert_eq!(methods, expected);
-    assert_eq!(rows, 2 * expected.len() * 4 * 6);
-    // Common random numbers: within a seed and context every method starts from the same
-    // scored J(θ₀).
-    assert_eq!(start.len(), 2 * 4);
+    assert_eq!(methods["test"], expected);
+    // The validation contexts score every choice, and the oracle is none.
+    let validation: Vec<&str> = expected
+        .iter()
+        .copied()
+        .filter(|m| *m != "oracle")
+        .collect();
+    assert_eq!(methods["validation"], validation);
+    assert_eq!(rows, 2 * (expected.len() * 4 + validation.len() * 3) * 6);
+    // Common random numbers: within a seed, split and context every method starts from the
+    // same scored J(θ₀); the two splits are different contexts.
+    assert_eq!(start.len(), 2 * (4 + 3));
     for (key, js) in &start {
-        assert_eq!(js.len(), expected.len());
         assert!(js.iter().all(|j| j == &js[0]), "{key:?}: {js:?}");
     }
+    let first =
+        |split: &str| start[&("0".to_string(), split.to_string(), "0".to_string())][0].clone();
+    assert_ne!(first("test"), first("validation"));
 
     let report = std::fs::read_to_string(root.join("report.md")).unwrap();
     assert!(report.contains("2 of 2 seeds scored"), "{report}");
-    assert!(report.contains("Does FQI beat the best fixed α"));
+    assert!(
+        report.contains("## Chosen on validation, reported on test"),
+        "{report}"
+    );
+    assert!(report.contains("beat the best fixed α"), "{report}");
+    assert!(report.contains("beat the best trust region δ"), "{report}");
     for f in ["summary.csv", "curves.csv", "regret.csv", "step_sizes.csv"] {
         assert!(root.join(f).is_file(), "{f}");
     }

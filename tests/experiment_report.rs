@@ -48,6 +48,7 @@ fn report_numbers_are_the_csv_numbers_and_rebuild_identically() {
     let root = temp_dir("experiment-report");
     let mut config = Config::for_env(EnvKind::Nav2d);
     config.eval.drop = 0.5;
+    config.eval.validation_contexts = 2;
     let info = ExperimentInfo {
         preset: None,
         seeds: 2,
@@ -58,22 +59,36 @@ fn report_numbers_are_the_csv_numbers_and_rebuild_identically() {
     let dir = ExperimentDir::create(&root, &config, &info).unwrap();
     for seed in 0..2 {
         let s = seed as f64;
-        let mut fqi_it1 = curve("fqi-it1", -9.0, 1.0, 3.0, 0);
+        let mut fqi_it1 = curve("fqi-thesis-it1", -9.0, 1.0, 3.0, 0);
         // A drop of 2 at step 2 on context 0 (with the threshold at 0.5).
         fqi_it1.returns[0][2] -= 3.0;
         dir.append(&SeedScores {
             seed,
             curves: vec![
                 fqi_it1,
-                curve("fqi", -9.0, 2.0 + 0.02 * s, 6.0, 0),
+                curve("fqi-thesis", -9.0, 2.0 + 0.02 * s, 6.0, 0),
+                // Better than the thesis's target on test, worse on validation.
+                curve("fqi-residual", -9.0, 2.2, 6.0, 0),
                 curve("fixed(1)", -9.0, 1.0, 1.0, 0),
                 curve("fixed(2)", -9.0, 1.5 - 0.01 * s, 2.0, 0),
+                curve("fixed(3)", -9.0, 1.3, 3.0, 0),
                 curve("8/t", -9.0, 1.2, 4.0, 0),
                 curve("oracle", -9.0, 2.5, 5.0, 30),
-                curve("hoof", -9.0, 1.4, 2.5, 0),
+                curve("hoof(0.5)", -9.0, 1.4, 2.5, 0),
+            ],
+            validation: vec![
+                curve("fqi-thesis-it1", -9.0, 1.0, 3.0, 0),
+                curve("fqi-thesis", -9.0, 2.0, 6.0, 0),
+                curve("fqi-residual", -9.0, 1.9, 6.0, 0),
+                // The best fixed α on validation is not the best on test.
+                curve("fixed(1)", -9.0, 1.6 + 0.01 * s, 1.0, 0),
+                curve("fixed(2)", -9.0, 1.5, 2.0, 0),
+                curve("fixed(3)", -9.0, 1.3, 3.0, 0),
+                curve("8/t", -9.0, 1.2, 4.0, 0),
+                curve("hoof(0.5)", -9.0, 1.4, 2.5, 0),
             ],
             importances: vec![(
-                "fqi".into(),
+                "fqi-thesis".into(),
                 vec![
                     ("theta0".into(), 0.25 + 0.1 * s),
                     ("h".into(), 0.75 - 0.1 * s),
@@ -86,29 +101,50 @@ fn report_numbers_are_the_csv_numbers_and_rebuild_identically() {
     let summary = std::fs::read_to_string(root.join("summary.csv")).unwrap();
     // FQI's seed curves over t = 1..3 (context mean −8.5): mean J = −8.5 + 2·slope.
     let fqi = Estimate::of(&[-8.5 + 2.0 * 2.0, -8.5 + 2.0 * 2.02]);
-    let mean: f64 = field(&summary, "fqi", "mean_j").parse().unwrap();
-    let half: f64 = field(&summary, "fqi", "mean_j_ci").parse().unwrap();
+    let mean: f64 = field(&summary, "fqi-thesis", "mean_j").parse().unwrap();
+    let half: f64 = field(&summary, "fqi-thesis", "mean_j_ci").parse().unwrap();
     assert!((mean - fqi.mean).abs() < 1e-12 && (half - fqi.half).abs() < 1e-12);
-    assert_eq!(field(&summary, "fixed(2)", "best_fixed"), "true");
-    assert_eq!(field(&summary, "fixed(1)", "best_fixed"), "false");
+    // Every choice is made on validation: fixed(1) and the thesis's target, although
+    // fixed(2) and the residual target are ahead on test.
+    assert_eq!(field(&summary, "fixed(1)", "chosen"), "fixed");
+    assert_eq!(field(&summary, "fixed(1)", "best_fixed"), "true");
+    assert_eq!(field(&summary, "fixed(2)", "best_fixed"), "false");
+    assert_eq!(field(&summary, "fixed(2)", "chosen"), "");
+    assert_eq!(field(&summary, "fqi-thesis", "chosen"), "fqi");
+    assert_eq!(field(&summary, "fqi-residual", "chosen"), "");
+    assert_eq!(field(&summary, "hoof(0.5)", "chosen"), "hoof");
+    let v: f64 = field(&summary, "fixed(1)", "validation_mean_j")
+        .parse()
+        .unwrap();
+    assert!((v - (-8.5 + 2.0 * 1.605)).abs() < 1e-12, "{v}");
+    assert_eq!(field(&summary, "oracle", "validation_mean_j"), "");
     assert_eq!(field(&summary, "oracle", "extra_trajectories"), "90");
     // One drop on one of two contexts, in both seeds.
-    assert_eq!(field(&summary, "fqi-it1", "drops"), "0.5");
-    assert_eq!(field(&summary, "fqi", "drops"), "0");
+    assert_eq!(field(&summary, "fqi-thesis-it1", "drops"), "0.5");
+    assert_eq!(field(&summary, "fqi-thesis", "drops"), "0");
     // Oracle: J₀ = −8.5, final −8.5 + 7.5 = −1; 90% of the gain is −1.75, reached at t = 3.
     // FQI's mean curve (slope 2.01) ends at −8.5 + 3·2.01 = −2.47: never.
     assert_eq!(field(&summary, "oracle", "steps_to_90_oracle"), "3");
-    assert_eq!(field(&summary, "fqi", "steps_to_90_oracle"), "");
+    assert_eq!(field(&summary, "fqi-thesis", "steps_to_90_oracle"), "");
     // Regret: the best J per context is the oracle's last; the oracle's own regret at t is
     // 2.5·(3 − t), mean over t = 1..3 is 2.5.
     let regret: f64 = field(&summary, "oracle", "regret").parse().unwrap();
     assert!((regret - 2.5).abs() < 1e-12, "{regret}");
 
     let report = std::fs::read_to_string(root.join("report.md")).unwrap();
-    assert!(report.contains("fixed(2) **(best fixed)**"), "{report}");
+    assert!(report.contains("fixed(1) **(best fixed)**"), "{report}");
+    assert!(
+        report.contains("| fixed α | fixed(1) (at its grid's edge) |"),
+        "{report}"
+    );
     assert!(report.contains(&format!("{:.3} ± {:.3}", fqi.mean, fqi.half)));
-    assert!(report
-        .contains("Does FQI beat the best fixed α, fixed(2)? Mean J over meta-steps 1..3: yes"));
+    // Paired by seed, fqi-thesis − fixed(1) is 2·(1 + 0.02·s) − 0.02·s... above 0.
+    assert!(
+        report.contains("Does fqi-thesis beat the best fixed α, fixed(1)?")
+            && report.contains("yes (the 95% interval is above 0)"),
+        "{report}"
+    );
+    assert!(report.contains("| fqi-residual |"), "{report}");
     for plot in [
         "returns_per_context",
         "step_sizes",
@@ -123,7 +159,7 @@ fn report_numbers_are_the_csv_numbers_and_rebuild_identically() {
         assert_eq!(&png[..4], b"\x89PNG", "{plot}");
     }
     let importances = std::fs::read_to_string(root.join("importances_summary.csv")).unwrap();
-    assert!(importances.contains("fqi,h,0.7"), "{importances}");
+    assert!(importances.contains("fqi-thesis,h,0.7"), "{importances}");
 
     // Rebuilt from the CSVs alone: the same report.
     std::fs::remove_file(root.join("summary.csv")).unwrap();
@@ -136,6 +172,37 @@ fn report_numbers_are_the_csv_numbers_and_rebuild_identically() {
     assert_eq!(
         std::fs::read_to_string(root.join("summary.csv")).unwrap(),
         summary
+    );
+    std::fs::remove_dir_all(&root).unwrap();
+}
+
+#[test]
+fn an_experiment_from_before_the_validation_split_still_reports() {
+    let root = temp_dir("experiment-v1");
+    let info = ExperimentInfo {
+        preset: None,
+        seeds: 1,
+        base_seed: 0,
+        runs: Vec::new(),
+        scored: Vec::new(),
+    };
+    let dir = ExperimentDir::create(&root, &Config::for_env(EnvKind::Nav2d), &info).unwrap();
+    let mut csv = format!("{}\n", metastep::experiment::EVALUATIONS_HEADER_V1);
+    for (method, slope) in [("fqi", 1.0), ("fixed(1)", 0.5), ("fixed(2)", 0.8)] {
+        for t in 0..3 {
+            let h = if t == 0 { String::new() } else { "1".into() };
+            csv += &format!("0,{method},0,{t},{},{h},0\n", -3.0 + slope * t as f64);
+        }
+    }
+    std::fs::write(dir.evaluations_csv(), csv).unwrap();
+    write_experiment_report(&root).unwrap();
+    let summary = std::fs::read_to_string(root.join("summary.csv")).unwrap();
+    assert_eq!(field(&summary, "fqi", "chosen"), "fqi");
+    assert_eq!(field(&summary, "fixed(2)", "best_fixed"), "true");
+    let report = std::fs::read_to_string(root.join("report.md")).unwrap();
+    assert!(
+        report.contains("chosen **on the reported contexts**"),
+        "{report}"
     );
     std::fs::remove_dir_all(&root).unwrap();
 }
@@ -155,7 +222,7 @@ fn a_corrupt_evaluations_csv_names_its_line() {
     let header = std::fs::read_to_string(&csv).unwrap();
     std::fs::write(
         &csv,
-        format!("{header}0,fqi,0,0,-3.5,,0\n0,fqi,0,1,oops,1,0\n"),
+        format!("{header}0,test,fqi,0,0,-3.5,,0\n0,test,fqi,0,1,oops,1,0\n"),
     )
     .unwrap();
     let err = write_experiment_report(&root).unwrap_err().to_string();
@@ -185,12 +252,13 @@ fn a_resume_keeps_the_complete_rows_of_the_scored_seeds_only() {
         dir.append(&SeedScores {
             seed,
             curves: vec![curve("fqi", 1.0, 0.5, 2.0, 0)],
+            validation: Vec::new(),
             importances: vec![("fqi".into(), vec![("h".into(), 0.5)])],
         })
         .unwrap();
     }
     let complete = std::fs::read_to_string(dir.evaluations_csv()).unwrap();
-    assert!(complete.contains("\n12,fqi,"));
+    assert!(complete.contains("\n12,test,fqi,"));
     // Seed 12's rows are on disk but it was never recorded as scored, and a crash tore the
     // next append after its first character, "1", which would read as seed 1.
     std::fs::write(dir.evaluations_csv(), complete + "1").unwrap();

@@ -4,6 +4,8 @@
 
 use super::score::SeedScores;
 use metastep_common::config::Config;
+use metastep_common::optimum::Optimum;
+use metastep_common::pipeline::{Curve, Split};
 use metastep_common::run::{read_config, read_json, write_atomic, write_json};
 use metastep_common::{Error, Result};
 use serde::{Deserialize, Serialize};
@@ -31,7 +33,7 @@ pub struct ExperimentInfo {
 /// The two runs of one seed.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SeedRuns {
-    /// The thesis index.
+    /// The seed index.
     pub seed: usize,
     /// The main run (the preset's exploration).
     pub main: String,
@@ -45,8 +47,11 @@ pub struct ExperimentDir {
     root: PathBuf,
 }
 
-/// Header of `evaluations.csv`: one row per seed, method, held-out context and meta-step.
-pub const EVALUATIONS_HEADER: &str = "seed,method,context,t,j,h,extra_trajectories";
+/// Header of `evaluations.csv`: one row per seed, split (validation or test contexts),
+/// method, held-out context and meta-step.
+pub const EVALUATIONS_HEADER: &str = "seed,split,method,context,t,j,h,extra_trajectories";
+/// The header before there were validation contexts: every row is a test row.
+pub const EVALUATIONS_HEADER_V1: &str = "seed,method,context,t,j,h,extra_trajectories";
 /// Header of `importances.csv`.
 pub const IMPORTANCES_HEADER: &str = "seed,model,feature,importance";
 
@@ -119,21 +124,38 @@ impl ExperimentDir {
         self.root.join("importances.csv")
     }
 
+    /// `optimum.csv`: the best linear policy found on each test context (`context,j,theta…`).
+    pub fn optimum_csv(&self) -> PathBuf {
+        self.root.join("optimum.csv")
+    }
+
+    /// Writes `optimum.csv` (atomically).
+    pub fn write_optimum(&self, optima: &[Optimum]) -> Result<()> {
+        let p = optima.first().map_or(0, |o| o.theta.len());
+        let mut text = String::from("context,j");
+        for i in 0..p {
+            text += &format!(",theta{i}");
+        }
+        text.push('\n');
+        for (k, o) in optima.iter().enumerate() {
+            text += &format!("{k},{}", o.j);
+            for v in &o.theta {
+                text += &format!(",{v}");
+            }
+            text.push('\n');
+        }
+        write_atomic(&self.optimum_csv(), text.as_bytes())
+    }
+
     /// Appends one seed's rows to both raw CSVs (flushed before it returns).
     pub fn append(&self, scored: &SeedScores) -> Result<()> {
         let mut rows = String::new();
-        for c in &scored.curves {
-            for (k, returns) in c.returns.iter().enumerate() {
-                for (t, j) in returns.iter().enumerate() {
-                    let (h, extra) = match t {
-                        0 => (String::new(), 0),
-                        t => (
-                            c.step_sizes[k][t - 1].to_string(),
-                            c.extra_trajectories[k][t - 1],
-                        ),
-                    };
-                    rows += &format!("{},{},{k},{t},{j},{h},{extra}\n", scored.seed, c.method);
-                }
+        for (split, curves) in [
+            (Split::Validation, &scored.validation),
+            (Split::Test, &scored.curves),
+        ] {
+            for c in curves {
+                evaluation_rows(&mut rows, scored.seed, split, c);
             }
         }
         append(&self.evaluations_csv(), &rows)?;
@@ -164,6 +186,23 @@ impl ExperimentDir {
             write_atomic(&path, kept.as_bytes())?;
         }
         Ok(())
+    }
+}
+
+/// The `evaluations.csv` rows of one curve.
+fn evaluation_rows(rows: &mut String, seed: usize, split: Split, c: &Curve) {
+    for (k, returns) in c.returns.iter().enumerate() {
+        for (t, j) in returns.iter().enumerate() {
+            let (h, extra) = match t {
+                0 => (String::new(), 0),
+                t => (
+                    c.step_sizes[k][t - 1].to_string(),
+                    c.extra_trajectories[k][t - 1],
+                ),
+            };
+            let (split, method) = (split.name(), &c.method);
+            *rows += &format!("{seed},{split},{method},{k},{t},{j},{h},{extra}\n");
+        }
     }
 }
 

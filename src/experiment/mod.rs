@@ -12,12 +12,20 @@
 mod dir;
 mod score;
 
-pub use dir::{ExperimentDir, ExperimentInfo, SeedRuns, EVALUATIONS_HEADER, IMPORTANCES_HEADER};
-pub use score::{fqi_iteration, load_run, score_seed, SeedInputs, SeedScores, FQI, HOOF, ORACLE};
+pub use dir::{
+    ExperimentDir, ExperimentInfo, SeedRuns, EVALUATIONS_HEADER, EVALUATIONS_HEADER_V1,
+    IMPORTANCES_HEADER,
+};
+pub use score::{
+    fqi_iteration, load_run, score_seed, ExploreRun, LoadedRun, SeedInputs, SeedScores, FQI_IS,
+    FQI_IS_RESIDUAL, FQI_RESIDUAL, FQI_THESIS, ORACLE,
+};
 
 use crate::job;
 use anyhow::Context;
-use metastep_common::config::{Config, Explore};
+use metastep_common::config::{Config, Explore, OptimumConfig};
+use metastep_common::optimum;
+use metastep_common::pipeline::{self, Split};
 use metastep_common::run::{read_json, RunDir, Summary};
 use std::path::Path;
 use std::time::Instant;
@@ -105,6 +113,11 @@ fn run_seeds(
     started: Instant,
 ) -> anyhow::Result<()> {
     job::record_launcher(dir.root())?;
+    if let Some(search) = &config.eval.optimum {
+        if !dir.optimum_csv().exists() {
+            find_optima(dir, config, search)?;
+        }
+    }
     let seeds = info.seeds;
     let other = other_exploration(config.run.explore);
     let todo: Vec<usize> = (0..seeds).filter(|s| !info.scored.contains(s)).collect();
@@ -131,16 +144,18 @@ fn run_seeds(
             "metastep: seed {}/{seeds}: fitting the ablations and scoring every method",
             s + 1
         );
-        let (data, model) =
-            load_run(&main).with_context(|| format!("loading {}", main.root().display()))?;
-        let (_, alt_model) =
+        let main = load_run(&main).with_context(|| format!("loading {}", main.root().display()))?;
+        let alt =
             load_run(&alt_run).with_context(|| format!("loading {}", alt_run.root().display()))?;
         let scored = score_seed(SeedInputs {
             seed: s,
             config: cfg,
-            data,
-            model,
-            explore: Some((other.to_string(), alt_model)),
+            data: main.data,
+            explore: Some(ExploreRun {
+                name: other.to_string(),
+                data: alt.data,
+                model: alt.model,
+            }),
         })?;
         dir.append(&scored)?;
         info.scored.push(s);
@@ -154,6 +169,28 @@ fn run_seeds(
     eprintln!(
         "metastep: every seed scored in {:.0} s",
         started.elapsed().as_secs_f64()
+    );
+    Ok(())
+}
+
+/// The best linear policy of every test context (which every seed shares), for the
+/// report's regret to the per-context optimum.
+fn find_optima(dir: &ExperimentDir, config: &Config, search: &OptimumConfig) -> anyhow::Result<()> {
+    let started = Instant::now();
+    let mut cfg = config.clone();
+    cfg.eval.context_seed = Some(config.eval.context_seed.unwrap_or(config.seed));
+    let optima = (0..cfg.eval.contexts)
+        .map(|k| {
+            let context = pipeline::held_out_context_in(&cfg, Split::Test, k);
+            optimum::best_linear_policy(&cfg, search, &context, k as u64)
+        })
+        .collect::<metastep_common::Result<Vec<_>>>()?;
+    dir.write_optimum(&optima)?;
+    eprintln!(
+        "metastep: best linear policy of each of {} test contexts found in {:.0} s (mean J {:.3})",
+        optima.len(),
+        started.elapsed().as_secs_f64(),
+        optima.iter().map(|o| o.j).sum::<f64>() / optima.len().max(1) as f64
     );
     Ok(())
 }

@@ -10,28 +10,34 @@
 //! (common random numbers, J from an independent scoring batch), and the experiment folder
 //! (`ExperimentDir`) appends the rows, a seed at a time, so that a crash loses at most the seed in progress.
 
-use metastep_common::config::{Config, MetaReward, MetaStateKind};
+use metastep_common::config::{Config, FqiTarget, MetaReward, MetaStateKind};
 use metastep_common::fqi::FqiModel;
-use metastep_common::pipeline::{self, Curve};
+use metastep_common::pipeline::{self, Curve, Split};
 use metastep_common::rng::{self, purpose, Rng};
 use metastep_common::run::{read_json, read_model, read_tuple_log, RunDir, Summary};
 use metastep_common::schedule::{
     self, Decreasing, Fixed, Greedy, Hoof, MetaStateRule, Oracle, StepChoice, StepSizeRule,
+    TrustRegion,
 };
 use metastep_common::tuple::Dataset;
 use metastep_common::{Error, Result};
 use std::sync::Arc;
 
-/// The name of the learned rule of the run's own model (its last FQI iteration).
-pub const FQI: &str = "fqi";
+/// The thesis's method: the greedy rule of the run's own model (its last FQI iteration).
+pub const FQI_THESIS: &str = "fqi-thesis";
+/// The same tuples fit with the residual target ([`FqiTarget::Residual`]), last iteration.
+pub const FQI_RESIDUAL: &str = "fqi-residual";
+/// The run's own model when its meta state carries the importance-sampling features
+/// (`meta.importance_steps`), last iteration.
+pub const FQI_IS: &str = "fqi-is";
+/// The same tuples and features fit with the residual target.
+pub const FQI_IS_RESIDUAL: &str = "fqi-is-residual";
 /// The name of the lookahead oracle.
 pub const ORACLE: &str = "oracle";
-/// The name of the HOOF-style rule.
-pub const HOOF: &str = "hoof";
 
-/// The name of FQI iteration `k` (1-based) of the run's own model.
-pub fn fqi_iteration(k: usize) -> String {
-    format!("fqi-it{k}")
+/// The name of FQI iteration `k` (1-based) of the model named `base` (`fqi-thesis`, …).
+pub fn fqi_iteration(base: &str, k: usize) -> String {
+    format!("{base}-it{k}")
 }
 
 /// The greedy rule of a model fit on some features of the meta state only.
@@ -50,34 +56,54 @@ impl MetaStateRule for Projected {
     }
 }
 
-/// One seed's scores: every method's curves and the feature importances of the models.
+/// One seed's scores: every method's curves on each split and the feature importances of
+/// the models.
 #[derive(Debug, Clone)]
 pub struct SeedScores {
-    /// The thesis index.
+    /// The seed index.
     pub seed: usize,
-    /// One curve per method, named as the report expects.
+    /// One curve per method on the test contexts, named as the report expects.
     pub curves: Vec<Curve>,
+    /// The same methods on the validation contexts (the oracle left out: it is no choice).
+    pub validation: Vec<Curve>,
     /// (model, [(feature, importance)]) for the run's model and the meta-state ablations.
     pub importances: Vec<(String, Vec<(String, f64)>)>,
 }
 
 /// What [`score_seed`] gets from the runs of one seed.
 pub struct SeedInputs {
-    /// The thesis index.
+    /// The seed index.
     pub seed: usize,
     /// The configuration of the main run (its root seed included).
     pub config: Config,
     /// The main run's tuples, in canonical order.
     pub data: Dataset,
-    /// The main run's final model.
+    /// The run that sampled with the other exploration.
+    pub explore: Option<ExploreRun>,
+}
+
+/// The run of a seed that sampled with the other exploration, at the same tuple budget.
+pub struct ExploreRun {
+    /// The exploration's name, e.g. `epsilon-greedy:0.3`.
+    pub name: String,
+    /// Its tuples, in canonical order.
+    pub data: Dataset,
+    /// Its final model (what its samplers' model became).
     pub model: FqiModel,
-    /// The final model of the run that sampled with the other exploration, with that
-    /// exploration's name.
-    pub explore: Option<(String, FqiModel)>,
+}
+
+/// What an experiment takes from a finished run.
+pub struct LoadedRun {
+    /// The tuples, in canonical order.
+    pub data: Dataset,
+    /// The final model.
+    pub model: FqiModel,
+    /// Its version.
+    pub version: u64,
 }
 
 /// The tuples (in canonical order) and the final model of a finished run.
-pub fn load_run(run: &RunDir) -> Result<(Dataset, FqiModel)> {
+pub fn load_run(run: &RunDir) -> Result<LoadedRun> {
     let summary: Summary = read_json(&run.summary_path())?;
     let version = summary.learner.model_versions;
     let blob = read_model(&run.model_path(version))?;
@@ -91,7 +117,11 @@ pub fn load_run(run: &RunDir) -> Result<(Dataset, FqiModel)> {
             data.len()
         )));
     }
-    Ok((data, blob.model))
+    Ok(LoadedRun {
+        data,
+        model: blob.model,
+        version,
+    })
 }
 
 /// The feature importances of a model's last iteration (the mean over both ensembles),
@@ -111,92 +141,183 @@ type Rules = Vec<(String, Box<dyn StepSizeRule>)>;
 /// `(model, [(feature, importance)])`, as [`SeedScores::importances`] holds them.
 type Importances = Vec<(String, Vec<(String, f64)>)>;
 
-/// Scores every method of the comparison and every ablation for one seed.
+/// Scores every method of the comparison and every ablation for one seed, on the test
+/// contexts and (but the oracle) on the validation contexts.
 ///
-/// Methods: FQI's greedy rule for each iteration (the last is [`FQI`]), fixed α over
-/// `eval.fixed_alphas`, α/t, the lookahead [`ORACLE`] and the [`HOOF`]-style rule over
-/// `eval.candidates` step sizes. Ablations, all on the same tuples unless said: the meta
-/// states ⟨θ, ∇J⟩ and ⟨θ, c⟩ (features dropped), the other γ̃ of {0.5, 0.9}, the other meta
-/// reward, and the other exploration (its own run's model, at the same tuple budget).
+/// Methods: FQI's greedy rule for each iteration of the thesis's method fit on the run's
+/// tuples (the last is [`FQI_THESIS`]) and of the residual-target fit ([`FQI_RESIDUAL`]), with
+/// and without the importance-sampling features where the run's meta state has them,
+/// fixed α over `eval.fixed_alphas`, α/t, the trust-region step over
+/// `eval.trust_region_deltas`, the HOOF-style rule over its bounds, and the lookahead
+/// [`ORACLE`], the last two over `eval.candidates` step sizes. Ablations, all on the same
+/// tuples unless said: the meta states ⟨θ, ∇J⟩ and ⟨θ, c⟩ (features dropped), the other γ̃
+/// of {0.5, 0.9}, the other meta reward, and the other exploration (its own run's model, at
+/// the same tuple budget).
 pub fn score_seed(inputs: SeedInputs) -> Result<SeedScores> {
     let SeedInputs {
         seed,
         config,
         data,
-        model,
         explore,
     } = inputs;
     let _span = tracing::info_span!("score_seed", seed, tuples = data.len()).entered();
-    let model = Arc::new(model);
-    let mut importances = vec![(
-        FQI.to_string(),
-        importances(&model, &config.feature_names()),
-    )];
-    let mut rules = method_rules(&config, &model);
     let ablations = Ablations {
         config: &config,
         data: &data,
     };
+    let mut importances = Vec::new();
+    let mut rules: Rules = Vec::new();
+    // The learned rule's variants: the thesis's meta state and target, and the residual
+    // target; and, where the run's meta state also carries the importance-sampling features,
+    // both again with them. The thesis's row is always the thesis's method: fit on exactly
+    // the thesis's meta state with the run's own seed.
+    let thesis_columns = ablations.thesis_columns();
+    if thesis_columns.is_some() {
+        let names = config.feature_names();
+        for (name, target) in [
+            (FQI_IS, FqiTarget::Thesis),
+            (FQI_IS_RESIDUAL, FqiTarget::Residual),
+        ] {
+            let model = Arc::new(ablations.fit(target, None)?);
+            importances.push((name.to_string(), self::importances(&model, &names)));
+            rules.extend(iteration_rules(name, &model, None));
+        }
+    }
+    let cols = thesis_columns.as_deref();
+    let thesis = Arc::new(ablations.fit(FqiTarget::Thesis, cols)?);
+    let residual = Arc::new(ablations.fit(FqiTarget::Residual, cols)?);
+    let mut names = config.meta_state_names(config.meta.meta_state);
+    names.push("h".into());
+    importances.insert(
+        0,
+        (
+            FQI_RESIDUAL.to_string(),
+            self::importances(&residual, &names),
+        ),
+    );
+    importances.insert(
+        0,
+        (FQI_THESIS.to_string(), self::importances(&thesis, &names)),
+    );
+    let mut learned = iteration_rules(FQI_THESIS, &thesis, thesis_columns.clone());
+    learned.extend(iteration_rules(
+        FQI_RESIDUAL,
+        &residual,
+        thesis_columns.clone(),
+    ));
+    rules.splice(0..0, learned);
+    rules.extend(baseline_rules(&config));
     if config.meta.meta_state == MetaStateKind::ThetaGradContext {
         ablations.meta_states(&mut rules, &mut importances)?;
     }
     rules.push(ablations.gamma()?);
     rules.push(ablations.reward()?);
-    // Exploration ablation: the other run's model.
-    if let Some((explore, m)) = explore {
+    // Exploration ablation: the other run's model, and its tuples refit with the residual
+    // target (and the importance-sampling features, where the meta state has them).
+    if let Some(run) = explore {
         rules.push((
-            format!("fqi[explore={explore}]"),
-            Box::new(Greedy::last(Arc::new(m))),
+            format!("fqi[explore={}]", run.name),
+            Box::new(Greedy::last(Arc::new(run.model))),
+        ));
+        let other = Ablations {
+            config: &config,
+            data: &run.data,
+        };
+        let base = if thesis_columns.is_some() {
+            FQI_IS_RESIDUAL
+        } else {
+            FQI_RESIDUAL
+        };
+        rules.push((
+            format!("{base}[explore={}]", run.name),
+            Box::new(Greedy::last(Arc::new(
+                other.fit(FqiTarget::Residual, None)?,
+            ))),
         ));
     }
-    let refs: Vec<&dyn StepSizeRule> = rules.iter().map(|(_, r)| r.as_ref()).collect();
-    let mut eval = pipeline::evaluate(&config, &refs);
-    for (curve, (name, _)) in eval.curves.iter_mut().zip(&rules) {
-        curve.method = name.clone();
-    }
+    let validation = evaluate(&config, Split::Validation, &rules, |name| name != ORACLE);
     Ok(SeedScores {
         seed,
-        curves: eval.curves,
+        curves: evaluate(&config, Split::Test, &rules, |_| true),
+        validation,
         importances,
     })
 }
 
-/// The comparison: FQI's greedy rule of every iteration of `model`, every fixed α, α/t,
-/// the lookahead oracle and the HOOF-style rule.
-fn method_rules(config: &Config, model: &Arc<FqiModel>) -> Rules {
-    let mut rules: Rules = Vec::new();
-    let k = model.iterations().len();
-    for it in 0..k {
-        let name = if it + 1 == k {
-            FQI.to_string()
-        } else {
-            fqi_iteration(it + 1)
-        };
-        let greedy = Greedy {
-            model: model.clone(),
-            iteration: it,
-            version: None,
-        };
-        rules.push((name, Box::new(greedy)));
+/// Every rule of `rules` that `keep` names, on the held-out contexts of `split` (none when
+/// the configuration has no such contexts).
+fn evaluate(config: &Config, split: Split, rules: &Rules, keep: fn(&str) -> bool) -> Vec<Curve> {
+    let chosen: Vec<&(String, Box<dyn StepSizeRule>)> =
+        rules.iter().filter(|(name, _)| keep(name)).collect();
+    if split.contexts(config) == 0 || chosen.is_empty() {
+        return Vec::new();
     }
+    let refs: Vec<&dyn StepSizeRule> = chosen.iter().map(|(_, r)| r.as_ref()).collect();
+    let mut eval = pipeline::evaluate_in(config, split, &refs);
+    for (curve, (name, _)) in eval.curves.iter_mut().zip(&chosen) {
+        curve.method = name.clone();
+    }
+    eval.curves
+}
+
+/// The greedy rule of every iteration of `model`, named after `base` (the last is `base`);
+/// a model fit on `columns` of the meta state sees only those.
+fn iteration_rules(base: &str, model: &Arc<FqiModel>, columns: Option<Vec<usize>>) -> Rules {
+    let k = model.iterations().len();
+    (0..k)
+        .map(|it| {
+            let name = if it + 1 == k {
+                base.to_string()
+            } else {
+                fqi_iteration(base, it + 1)
+            };
+            let greedy = Greedy {
+                model: model.clone(),
+                iteration: it,
+                version: None,
+            };
+            let rule: Box<dyn StepSizeRule> = match &columns {
+                Some(columns) => Box::new(Projected {
+                    columns: columns.clone(),
+                    greedy,
+                }),
+                None => Box::new(greedy),
+            };
+            (name, rule)
+        })
+        .collect()
+}
+
+/// The baselines: every fixed α, α/t, every trust-region δ, every HOOF bound and the oracle.
+fn baseline_rules(config: &Config) -> Rules {
+    let mut rules: Rules = Vec::new();
     for &a in &config.eval.fixed_alphas {
         let f = Fixed(a);
         rules.push((MetaStateRule::name(&f), Box::new(f)));
     }
     let d = Decreasing(config.eval.decreasing_alpha);
     rules.push((MetaStateRule::name(&d), Box::new(d)));
-    let candidates = schedule::grid(config.meta.h_min, config.meta.h_max, config.eval.candidates);
+    let (h_min, h_max) = (config.meta.h_min, config.meta.h_max);
+    for &delta in &config.eval.trust_region_deltas {
+        let tr = TrustRegion {
+            delta,
+            h_min,
+            h_max,
+        };
+        rules.push((tr.name(), Box::new(tr)));
+    }
+    let candidates = schedule::grid(h_min, h_max, config.eval.candidates);
+    for kl_bound in config.eval.hoof_bounds() {
+        let hoof = Hoof {
+            grid: candidates.clone(),
+            kl_bound,
+        };
+        rules.push((hoof.name(), Box::new(hoof)));
+    }
     rules.push((
         ORACLE.into(),
         Box::new(Oracle {
             grid: candidates.clone(),
-        }),
-    ));
-    rules.push((
-        HOOF.into(),
-        Box::new(Hoof {
-            grid: candidates,
-            kl_bound: config.eval.hoof_kl,
         }),
     ));
     rules
@@ -209,6 +330,38 @@ struct Ablations<'a> {
 }
 
 impl Ablations<'_> {
+    /// The same tuples (on `columns` of the meta state, or all) fit with `target`, every
+    /// variant with one seed: the same trees at iteration 1 where the columns are the same,
+    /// so that variants differ only by what they change. The seed is not the run's final
+    /// model's, which depends on how many refits the run's timing allowed: the scores of a
+    /// seed depend on its tuples alone.
+    fn fit(&self, target: FqiTarget, columns: Option<&[usize]>) -> Result<FqiModel> {
+        let mut fqi = self.config.fqi.clone();
+        fqi.target = target;
+        let projected;
+        let data = match columns {
+            Some(c) => {
+                projected = self.data.select_features(c)?;
+                &projected
+            }
+            None => self.data,
+        };
+        FqiModel::fit(data, &fqi, self.range(), self.fit_seed(12))
+    }
+
+    /// The columns of the thesis's meta state within the run's, when the run's carries
+    /// more (the importance-sampling features); `None` when they are the same.
+    fn thesis_columns(&self) -> Option<Vec<usize>> {
+        if self.config.meta.importance_steps.is_empty() {
+            return None;
+        }
+        let n = self
+            .config
+            .meta_state_names(self.config.meta.meta_state)
+            .len();
+        Some((0..n).collect())
+    }
+
     fn range(&self) -> (f64, f64) {
         (self.config.meta.h_min, self.config.meta.h_max)
     }
@@ -220,7 +373,7 @@ impl Ablations<'_> {
 
     /// The meta states ⟨θ, ∇J⟩ and ⟨θ, c⟩: the same tuples, features dropped.
     fn meta_states(&self, rules: &mut Rules, importances: &mut Importances) -> Result<()> {
-        let full_names = self.config.meta_state_names(self.config.meta.meta_state);
+        let full_names = self.config.meta_state_features();
         for (tag, kind) in [MetaStateKind::ThetaGrad, MetaStateKind::ThetaContext]
             .into_iter()
             .enumerate()

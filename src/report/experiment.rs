@@ -13,14 +13,16 @@
 //! - Steps to 90% of the oracle: the first t whose mean J reaches J₀ + 0.9·(J_oracle(T) − J₀).
 //! - Oracle gain fraction: (mean J@1..T − J₀) / (oracle's mean J@1..T − J₀).
 
+use super::choice::{self, Choice};
 use super::plot::{self, Series};
 use super::stats::Estimate;
 use super::Result;
 use crate::experiment::{
-    fqi_iteration, ExperimentDir, ExperimentInfo, EVALUATIONS_HEADER, FQI, HOOF, ORACLE,
+    fqi_iteration, ExperimentDir, ExperimentInfo, EVALUATIONS_HEADER, EVALUATIONS_HEADER_V1,
+    FQI_RESIDUAL, FQI_THESIS, ORACLE,
 };
 use metastep_common::config::Config;
-use metastep_common::pipeline::mean_after_start;
+use metastep_common::pipeline::{mean_after_start, Split};
 use metastep_common::run::write_atomic;
 use metastep_common::Error;
 use std::collections::BTreeMap;
@@ -44,11 +46,68 @@ struct Evaluations {
     episodes: BTreeMap<(usize, usize), BTreeMap<usize, Episode>>,
 }
 
-fn read_evaluations(path: &Path) -> Result<Evaluations> {
+/// `evaluations.csv` in memory, by split.
+struct Splits {
+    validation: Evaluations,
+    test: Evaluations,
+}
+
+impl Evaluations {
+    fn new() -> Self {
+        Evaluations {
+            methods: Vec::new(),
+            seeds: Vec::new(),
+            episodes: BTreeMap::new(),
+        }
+    }
+
+    /// Records J(θ_t) (and h_t, the extra trajectories) of `method` on `context` of `seed`;
+    /// false when t does not follow the context's last meta-step.
+    fn push(
+        &mut self,
+        method: &str,
+        seed: usize,
+        context: usize,
+        t: usize,
+        j: f64,
+        h: Option<(f64, u64)>,
+    ) -> bool {
+        let m = match self.methods.iter().position(|m| m == method) {
+            Some(m) => m,
+            None => {
+                self.methods.push(method.to_string());
+                self.methods.len() - 1
+            }
+        };
+        if !self.seeds.contains(&seed) {
+            self.seeds.push(seed);
+        }
+        let e = self
+            .episodes
+            .entry((m, seed))
+            .or_default()
+            .entry(context)
+            .or_default();
+        if t != e.j.len() {
+            return false;
+        }
+        e.j.push(j);
+        if let Some((h, extra)) = h {
+            e.h.push(h);
+            e.extra = extra;
+        }
+        true
+    }
+}
+
+/// Reads `evaluations.csv`; a file from before the validation split (no `split` column) is
+/// all test rows.
+fn read_evaluations(path: &Path) -> Result<Splits> {
     let text = std::fs::read_to_string(path).map_err(Error::io(path))?;
     let mut lines = text.lines().enumerate();
-    match lines.next() {
-        Some((_, h)) if h == EVALUATIONS_HEADER => {}
+    let with_split = match lines.next() {
+        Some((_, h)) if h == EVALUATIONS_HEADER => true,
+        Some((_, h)) if h == EVALUATIONS_HEADER_V1 => false,
         _ => {
             return Err(Error::Parse {
                 path: path.to_path_buf(),
@@ -57,11 +116,10 @@ fn read_evaluations(path: &Path) -> Result<Evaluations> {
             }
             .into())
         }
-    }
-    let mut ev = Evaluations {
-        methods: Vec::new(),
-        seeds: Vec::new(),
-        episodes: BTreeMap::new(),
+    };
+    let mut splits = Splits {
+        validation: Evaluations::new(),
+        test: Evaluations::new(),
     };
     for (k, line) in lines.filter(|(_, l)| !l.trim().is_empty()) {
         let bad = |m: &str| Error::Parse {
@@ -69,40 +127,41 @@ fn read_evaluations(path: &Path) -> Result<Evaluations> {
             line: k + 1,
             message: m.to_string(),
         };
-        let f: Vec<&str> = line.split(',').collect();
+        let mut f: Vec<&str> = line.split(',').collect();
+        let split = if with_split {
+            if f.len() != 8 {
+                return Err(bad("expected 8 fields").into());
+            }
+            f.remove(1)
+                .parse::<Split>()
+                .map_err(|_| bad("split is not validation or test"))?
+        } else {
+            Split::Test
+        };
         if f.len() != 7 {
             return Err(bad("expected 7 fields").into());
         }
         let int = |s: &str| s.parse::<usize>().map_err(|_| bad("not a count"));
         let (seed, context, t) = (int(f[0])?, int(f[2])?, int(f[3])?);
         let j: f64 = f[4].parse().map_err(|_| bad("J is not a number"))?;
-        let m = match ev.methods.iter().position(|m| m == f[1]) {
-            Some(m) => m,
-            None => {
-                ev.methods.push(f[1].to_string());
-                ev.methods.len() - 1
-            }
+        let h = match t {
+            0 => None,
+            _ => Some((
+                f[5].parse().map_err(|_| bad("h is not a number"))?,
+                f[6].parse().map_err(|_| bad("not a count"))?,
+            )),
         };
-        if !ev.seeds.contains(&seed) {
-            ev.seeds.push(seed);
-        }
-        let e = ev
-            .episodes
-            .entry((m, seed))
-            .or_default()
-            .entry(context)
-            .or_default();
-        if t != e.j.len() {
+        let ev = match split {
+            Split::Validation => &mut splits.validation,
+            Split::Test => &mut splits.test,
+        };
+        if !ev.push(f[1], seed, context, t, j, h) {
             return Err(bad("meta-steps of a context must follow each other from 0").into());
         }
-        e.j.push(j);
-        if t > 0 {
-            e.h.push(f[5].parse().map_err(|_| bad("h is not a number"))?);
-            e.extra = f[6].parse().map_err(|_| bad("not a count"))?;
-        }
     }
-    ev.seeds.sort_unstable();
-    Ok(ev)
+    splits.validation.seeds.sort_unstable();
+    splits.test.seeds.sort_unstable();
+    Ok(splits)
 }
 
 /// Mean over the contexts that reached each t.
@@ -119,8 +178,8 @@ fn mean_by_t(rows: impl Iterator<Item = Vec<f64>>) -> Vec<f64> {
 
 /// Everything the report shows of one method.
 #[derive(Debug, Clone)]
-struct MethodStats {
-    name: String,
+pub(super) struct MethodStats {
+    pub(super) name: String,
     /// J by t over seeds.
     curve: Vec<Estimate>,
     /// Regret by t over seeds.
@@ -128,9 +187,11 @@ struct MethodStats {
     /// Mean h by meta-step t = 1..T.
     step_size: Vec<Estimate>,
     /// Mean J over t = 1..T.
-    mean_j: Estimate,
+    pub(super) mean_j: Estimate,
     /// Mean regret over t = 1..T.
     mean_regret: Estimate,
+    /// Mean regret to the per-context optimum over t = 1..T (NaN without `optimum.csv`).
+    optimum_regret: Estimate,
     /// Drops per meta-episode.
     drops: Estimate,
     /// Extra trajectories per meta-episode.
@@ -160,7 +221,7 @@ fn at(v: &[Estimate], t: usize) -> Estimate {
     })
 }
 
-fn method_stats(ev: &Evaluations, drop: f64) -> Vec<MethodStats> {
+fn method_stats(ev: &Evaluations, drop: f64, optimum: &BTreeMap<usize, f64>) -> Vec<MethodStats> {
     // The best J seen on each (seed, context), over every method and step.
     let mut best: BTreeMap<(usize, usize), f64> = BTreeMap::new();
     for (&(_, seed), contexts) in &ev.episodes {
@@ -183,7 +244,7 @@ fn method_stats(ev: &Evaluations, drop: f64) -> Vec<MethodStats> {
         .enumerate()
         .map(|(m, name)| {
             let (mut curves, mut regrets, mut hs) = (Vec::new(), Vec::new(), Vec::new());
-            let (mut drops, mut extra) = (Vec::new(), Vec::new());
+            let (mut drops, mut extra, mut to_optimum) = (Vec::new(), Vec::new(), Vec::new());
             let mut seed_curves = BTreeMap::new();
             for &seed in &ev.seeds {
                 let Some(contexts) = ev.episodes.get(&(m, seed)) else {
@@ -206,6 +267,17 @@ fn method_stats(ev: &Evaluations, drop: f64) -> Vec<MethodStats> {
                         / n,
                 );
                 extra.push(contexts.values().map(|e| e.extra as f64).sum::<f64>() / n);
+                if !optimum.is_empty() {
+                    to_optimum.push(
+                        contexts
+                            .iter()
+                            .map(|(k, e)| {
+                                optimum.get(k).copied().unwrap_or(f64::NAN) - mean_after_start(&e.j)
+                            })
+                            .sum::<f64>()
+                            / n,
+                    );
+                }
             }
             MethodStats {
                 name: name.clone(),
@@ -226,10 +298,36 @@ fn method_stats(ev: &Evaluations, drop: f64) -> Vec<MethodStats> {
                 ),
                 drops: Estimate::of(&drops),
                 extra: Estimate::of(&extra),
+                optimum_regret: Estimate::of(&to_optimum),
                 seed_curves,
             }
         })
         .collect()
+}
+
+/// J of the best linear policy found on each test context (`optimum.csv`), if the
+/// experiment searched for it.
+fn read_optimum(path: &Path) -> Result<BTreeMap<usize, f64>> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(BTreeMap::new());
+    };
+    let mut out = BTreeMap::new();
+    for (k, line) in text.lines().enumerate().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        let parsed = (f.len() >= 2)
+            .then(|| Some((f[0].parse::<usize>().ok()?, f[1].parse::<f64>().ok()?)))
+            .flatten();
+        let Some((context, j)) = parsed else {
+            return Err(Error::Parse {
+                path: path.to_path_buf(),
+                line: k + 1,
+                message: "expected context,j,theta…".into(),
+            }
+            .into());
+        };
+        out.insert(context, j);
+    }
+    Ok(out)
 }
 
 /// Mean importance of each (model, feature) over seeds, in first-appearance order.
@@ -344,26 +442,13 @@ fn opt<T: std::fmt::Display>(v: Option<T>) -> String {
     v.map(|v| v.to_string()).unwrap_or_default()
 }
 
-/// The report's answer to "does `a` beat `b`" on two estimates.
-fn verdict(a: &Estimate, b: &Estimate) -> &'static str {
-    if !(a.half.is_finite() && b.half.is_finite()) {
-        "no interval (one seed)"
-    } else if a.above(b) {
-        "yes (the intervals do not overlap)"
-    } else if b.above(a) {
-        "no: it is lower (the intervals do not overlap)"
-    } else {
-        "not shown: the intervals overlap"
-    }
-}
-
 /// Rebuilds the metric CSVs, the plots and `report.md` of the experiment in `root`.
 pub fn write_experiment_report(root: &Path) -> Result<()> {
     let dir = ExperimentDir::open(root)?;
     let config = dir.config()?;
     let info = dir.info()?;
-    let ev = read_evaluations(&dir.evaluations_csv())?;
-    if ev.methods.is_empty() {
+    let splits = read_evaluations(&dir.evaluations_csv())?;
+    if splits.test.methods.is_empty() {
         return Err(Error::Parse {
             path: dir.evaluations_csv(),
             line: 1,
@@ -371,9 +456,20 @@ pub fn write_experiment_report(root: &Path) -> Result<()> {
         }
         .into());
     }
-    let stats = method_stats(&ev, config.eval.drop);
+    let optimum = read_optimum(&dir.optimum_csv())?;
+    let stats = method_stats(&splits.test, config.eval.drop, &optimum);
+    let validation = method_stats(&splits.validation, config.eval.drop, &BTreeMap::new());
     let importances = read_importances(&dir.importances_csv())?;
-    let report = Report::new(root, &config, &info, &ev, &stats, &importances);
+    let mut report = Report::new(
+        root,
+        &config,
+        &info,
+        &splits.test,
+        (&stats, &validation),
+        &importances,
+    );
+    report.optimum_j =
+        (!optimum.is_empty()).then(|| optimum.values().sum::<f64>() / optimum.len() as f64);
     report.write_csvs()?;
     let plots = report.write_plots()?;
     Ok(write_atomic(
@@ -390,13 +486,23 @@ struct Report<'a> {
     root: &'a Path,
     config: &'a Config,
     info: &'a ExperimentInfo,
+    /// The test rows.
     ev: &'a Evaluations,
+    /// Every method on the test contexts.
     stats: &'a [MethodStats],
+    /// Every method on the validation contexts (empty without a validation split).
+    validation: &'a [MethodStats],
     importances: &'a [(String, String, Estimate)],
+    /// The row chosen of each family, the learned rule's first.
+    choices: Vec<Choice<'a>>,
+    /// The thesis's method: the run's own model, last iteration.
+    thesis: Option<&'a MethodStats>,
     best_fixed: Option<&'a MethodStats>,
     reference: Reference<'a>,
     checkpoints: Vec<usize>,
     t_max: usize,
+    /// Mean J of the best linear policy found per test context, if searched for.
+    optimum_j: Option<f64>,
 }
 
 impl<'a> Report<'a> {
@@ -405,13 +511,23 @@ impl<'a> Report<'a> {
         config: &'a Config,
         info: &'a ExperimentInfo,
         ev: &'a Evaluations,
-        stats: &'a [MethodStats],
+        (stats, validation): (&'a [MethodStats], &'a [MethodStats]),
         importances: &'a [(String, String, Estimate)],
     ) -> Self {
-        let best_fixed = stats
-            .iter()
-            .filter(|s| s.name.starts_with("fixed("))
-            .max_by(|a, b| a.mean_j.mean.total_cmp(&b.mean_j.mean));
+        // Experiments from before the thesis row was named call it `fqi`.
+        let thesis_name = if stats.iter().any(|s| s.name == FQI_THESIS) {
+            FQI_THESIS
+        } else {
+            "fqi"
+        };
+        let choices = choice::choose(stats, validation, thesis_name);
+        let chosen = |key: &str| {
+            choices
+                .iter()
+                .find(|c| c.family.key == key)
+                .map(|c| c.method)
+        };
+        let best_fixed = chosen("fixed");
         let j0 = stats
             .first()
             .map(|s| at(&s.curve, 0).mean)
@@ -427,12 +543,41 @@ impl<'a> Report<'a> {
             info,
             ev,
             stats,
+            validation,
             importances,
+            thesis: stats.iter().find(|s| s.name == thesis_name),
             best_fixed,
+            choices,
             reference,
             checkpoints: crate::run_report::checkpoints(t_max),
             t_max,
+            optimum_j: None,
         }
+    }
+
+    /// The learned rule the report is about: the chosen FQI row.
+    fn fqi(&self) -> Option<&'a MethodStats> {
+        self.choices
+            .iter()
+            .find(|c| c.family.key == "fqi")
+            .map(|c| c.method)
+    }
+
+    /// The chosen FQI row's name (`fqi-thesis` when there is none).
+    fn fqi_name(&self) -> &'a str {
+        self.fqi().map_or(FQI_THESIS, |s| s.name.as_str())
+    }
+
+    /// The family key of `name` when it is its family's choice.
+    fn chosen_key(&self, name: &str) -> Option<&'static str> {
+        self.choices
+            .iter()
+            .find(|c| c.method.name == name)
+            .map(|c| c.family.key)
+    }
+
+    fn validation_of(&self, name: &str) -> Option<&'a MethodStats> {
+        self.validation.iter().find(|s| s.name == name)
     }
 
     fn find(&self, name: &str) -> Option<&'a MethodStats> {
@@ -456,21 +601,31 @@ impl<'a> Report<'a> {
         )?)
     }
 
-    /// `summary.csv`: per method the mean J with its interval, J at the checkpoints, regret,
-    /// drops, steps to 90% of the oracle, the oracle gain fraction and extra trajectories.
+    /// `summary.csv`: per method (test contexts) whether it is its family's choice, the
+    /// validation mean J it was chosen by, the mean J with its interval, J at the
+    /// checkpoints, regret, drops, steps to 90% of the oracle, the oracle gain fraction and
+    /// extra trajectories.
     fn summary_csv(&self) -> String {
         let (best_fixed, reference) = (self.best_fixed, &self.reference);
-        let mut csv = String::from("method,best_fixed,mean_j,mean_j_ci");
+        let mut csv = String::from(
+            "method,chosen,best_fixed,validation_mean_j,validation_mean_j_ci,mean_j,mean_j_ci",
+        );
         for t in &self.checkpoints {
             let _ = write!(csv, ",j{t},j{t}_ci");
         }
-        csv += ",regret,regret_ci,drops,drops_ci,steps_to_90_oracle,oracle_gain_fraction,extra_trajectories\n";
+        csv += ",regret,regret_ci,regret_to_optimum,regret_to_optimum_ci,drops,drops_ci,steps_to_90_oracle,oracle_gain_fraction,extra_trajectories\n";
         for s in self.stats {
             let is_best = best_fixed.is_some_and(|b| b.name == s.name);
+            let v = self.validation_of(&s.name).map(|v| v.mean_j);
             let _ = write!(
                 csv,
-                "{},{is_best},{},{}",
-                s.name, s.mean_j.mean, s.mean_j.half
+                "{},{},{is_best},{},{},{},{}",
+                s.name,
+                opt(self.chosen_key(&s.name)),
+                opt(v.map(|v| v.mean)),
+                opt(v.map(|v| v.half)),
+                s.mean_j.mean,
+                s.mean_j.half
             );
             for &t in &self.checkpoints {
                 let e = at(&s.curve, t);
@@ -478,9 +633,11 @@ impl<'a> Report<'a> {
             }
             let _ = writeln!(
                 csv,
-                ",{},{},{},{},{},{},{}",
+                ",{},{},{},{},{},{},{},{},{}",
                 s.mean_regret.mean,
                 s.mean_regret.half,
+                s.optimum_regret.mean,
+                s.optimum_regret.half,
                 s.drops.mean,
                 s.drops.half,
                 opt(reference.steps_to_90(s)),
@@ -564,7 +721,8 @@ impl<'a> Report<'a> {
                 per_context(&b.name),
             ));
         }
-        panels.push((format!("FQI, seed {first_seed}"), per_context(FQI)));
+        let fqi = self.fqi_name();
+        panels.push((format!("{fqi}, seed {first_seed}"), per_context(fqi)));
         plot::line_panels(
             &plots.join("returns_per_context.png"),
             &panels,
@@ -580,7 +738,7 @@ impl<'a> Report<'a> {
     /// Step sizes: FQI per context, and mean h of the adaptive rules.
     fn step_sizes(&self, plots: &Path) -> Result<Plot> {
         let fqi_h: Vec<Series> = self
-            .first_seed_episodes(FQI)
+            .first_seed_episodes(self.fqi_name())
             .map(|contexts| {
                 contexts
                     .values()
@@ -588,12 +746,19 @@ impl<'a> Report<'a> {
                     .collect()
             })
             .unwrap_or_default();
-        let mean_h = self.series(&[FQI, ORACLE, HOOF], |s| &s.step_size, 1, true);
+        let mut names = vec![self.fqi_name(), ORACLE];
+        names.extend(self.chosen_name("hoof"));
+        names.extend(self.chosen_name("kl"));
+        let mean_h = self.series(&names, |s| &s.step_size, 1, true);
         plot::line_panels(
             &plots.join("step_sizes.png"),
             &[
                 (
-                    format!("h chosen by FQI per context, seed {}", self.first_seed()),
+                    format!(
+                        "h chosen by {} per context, seed {}",
+                        self.fqi_name(),
+                        self.first_seed()
+                    ),
                     fqi_h,
                 ),
                 ("mean h chosen".into(), mean_h),
@@ -604,36 +769,50 @@ impl<'a> Report<'a> {
         Ok(("step_sizes.png", "step sizes chosen".into()))
     }
 
-    /// FQI's iterations against each other.
+    /// FQI's iterations against each other, for the thesis's target and the residual one.
     fn fqi_iterations(&self, plots: &Path) -> Result<Plot> {
-        let k = (1..)
-            .take_while(|k| self.find(&fqi_iteration(*k)).is_some())
-            .count();
-        let iterations: Vec<String> = (1..=k)
-            .map(fqi_iteration)
-            .chain([FQI.to_string()])
+        let thesis = self.thesis.map_or(FQI_THESIS, |s| s.name.as_str());
+        let panels: Vec<(String, Vec<Series>)> = [thesis, FQI_RESIDUAL]
+            .into_iter()
+            .filter(|base| self.find(base).is_some())
+            .map(|base| {
+                let k = (1..)
+                    .take_while(|k| self.find(&fqi_iteration(base, *k)).is_some())
+                    .count();
+                let iterations: Vec<String> = (1..=k)
+                    .map(|k| fqi_iteration(base, k))
+                    .chain([base.to_string()])
+                    .collect();
+                let names: Vec<&str> = iterations.iter().map(String::as_str).collect();
+                (
+                    format!("{base}: iterations 1..{} ({base} = the last)", k + 1),
+                    self.group(&names),
+                )
+            })
             .collect();
-        let names: Vec<&str> = iterations.iter().map(String::as_str).collect();
-        plot::line_panels(
-            &plots.join("fqi_iterations.png"),
-            &[(
-                format!("FQI iterations 1..{} (fqi = the last)", k + 1),
-                self.group(&names),
-            )],
-            "meta-step",
-            Y,
-        )?;
+        plot::line_panels(&plots.join("fqi_iterations.png"), &panels, "meta-step", Y)?;
         Ok(("fqi_iterations.png", "FQI iterations compared".into()))
+    }
+
+    /// The chosen row of family `key`, by name.
+    fn chosen_name(&self, key: &str) -> Option<&'a str> {
+        self.choices
+            .iter()
+            .find(|c| c.family.key == key)
+            .map(|c| c.method.name.as_str())
     }
 
     /// FQI against the baselines, and their regret.
     fn baselines(&self, plots: &Path) -> Result<Plot> {
         let alpha_t = format!("{}/t", self.config.eval.decreasing_alpha);
-        let mut main: Vec<&str> = vec![FQI];
-        if let Some(b) = self.best_fixed {
-            main.push(&b.name);
+        let mut main: Vec<&str> = vec![self.fqi_name()];
+        if let Some(t) = self.thesis.filter(|t| t.name != self.fqi_name()) {
+            main.push(&t.name);
         }
-        main.extend([alpha_t.as_str(), HOOF, ORACLE]);
+        main.extend(self.chosen_name("fixed"));
+        main.extend(self.chosen_name("kl"));
+        main.extend(self.chosen_name("hoof"));
+        main.extend([alpha_t.as_str(), ORACLE]);
         let regret = self.series(&main, |s| &s.regret, 0, false);
         plot::line_panels(
             &plots.join("baselines.png"),
@@ -674,12 +853,12 @@ impl<'a> Report<'a> {
                 "ablations.png",
                 "γ̃, meta reward and exploration",
                 "γ̃, meta reward and exploration ablations",
-                |n| n.starts_with("fqi[") && !n.starts_with("fqi[theta"),
+                |n| n.starts_with("fqi[") && !n.starts_with("fqi[theta") || n == FQI_RESIDUAL,
             ),
         ];
         let mut written = Vec::new();
         for (file, title, caption, keep) in against_fqi {
-            let names: Vec<&str> = std::iter::once(FQI)
+            let names: Vec<&str> = std::iter::once(self.fqi_name())
                 .chain(
                     self.stats
                         .iter()
@@ -708,7 +887,7 @@ impl<'a> Report<'a> {
         let values: Vec<f64> = main_imp.iter().map(|i| i.2.mean).collect();
         plot::bars(
             &plots.join("importances.png"),
-            "feature importances of FQI's last iteration (mean over seeds)",
+            "feature importances of the chosen FQI model's last iteration (mean over seeds)",
             &labels,
             &values,
             "importance",
@@ -716,26 +895,38 @@ impl<'a> Report<'a> {
         Ok(Some(("importances.png", "feature importances".into())))
     }
 
+    /// The importances of the model behind the chosen FQI row (the thesis's model or the
+    /// residual fit).
     fn main_importances(&self) -> Vec<&'a (String, String, Estimate)> {
-        self.importances.iter().filter(|i| i.0 == FQI).collect()
+        let model = if self.fqi_name().starts_with(FQI_RESIDUAL) {
+            FQI_RESIDUAL
+        } else {
+            self.thesis.map_or(FQI_THESIS, |s| s.name.as_str())
+        };
+        self.importances.iter().filter(|i| i.0 == model).collect()
     }
 
-    /// `report.md`: the setting, the methods table, the answers, the ablations, the
-    /// importances and the plots.
+    /// `report.md`: the setting, what was chosen on validation, the answers on test, the
+    /// levers, every method, the importances and the plots.
     fn markdown(&self, plots: &[Plot]) -> String {
         let mut md = self.introduction();
-        self.methods_table(&mut md);
-        let _ = writeln!(md, "\n## Answers\n");
-        if let Some(fqi) = self.find(FQI) {
+        self.choices_table(&mut md);
+        let _ = writeln!(md, "\n## Answers (test contexts)\n");
+        if let Some(fqi) = self.fqi() {
             self.answers(&mut md, fqi);
-            self.ablations_table(&mut md, fqi);
         }
+        if let Some(thesis) = self.thesis {
+            self.levers_table(&mut md, thesis);
+        }
+        let _ = writeln!(md);
+        self.methods_table(&mut md);
         let mut ranked = self.main_importances();
         if !ranked.is_empty() {
             ranked.sort_by(|a, b| b.2.mean.total_cmp(&a.2.mean));
             let _ = writeln!(
                 md,
-                "\nFeature importances of FQI's last iteration, highest first: {}.",
+                "\nFeature importances of {}'s last iteration, highest first: {}.",
+                ranked[0].0,
                 ranked
                     .iter()
                     .take(8)
@@ -755,6 +946,62 @@ impl<'a> Report<'a> {
              `evaluations.csv` and `importances.csv`."
         );
         md
+    }
+
+    /// What was chosen of each family, on which contexts, and how it did on test.
+    fn choices_table(&self, md: &mut String) {
+        let _ = writeln!(md, "## Chosen on validation, reported on test\n");
+        if self.validation.is_empty() {
+            let _ = writeln!(
+                md,
+                "This experiment has no validation contexts: the learned rule is the thesis's \
+                 method, and each baseline's best value below was chosen **on the reported \
+                 contexts**, which flatters the baselines.\n"
+            );
+        }
+        let _ = writeln!(
+            md,
+            "| what was chosen | chosen | validation mean J@1..{t} | test mean J@1..{t} | test J@{t} |\n| --- | --- | ---: | ---: | ---: |",
+            t = self.t_max
+        );
+        for c in &self.choices {
+            let _ = writeln!(
+                md,
+                "| {} | {}{} | {} | {} | {} |",
+                c.family.label,
+                c.method.name,
+                if self.at_grid_edge(c) {
+                    " (at its grid's edge)"
+                } else {
+                    ""
+                },
+                c.validation.map(|v| v.show()).unwrap_or_else(|| "—".into()),
+                c.method.mean_j.show(),
+                at(&c.method.curve, self.t_max).show()
+            );
+        }
+    }
+
+    /// Whether a choice is the smallest or largest value its family tried.
+    fn at_grid_edge(&self, c: &Choice<'_>) -> bool {
+        let value = |name: &str| -> Option<f64> {
+            let inner = name.split_once('(')?.1.strip_suffix(')')?;
+            inner.parse().ok()
+        };
+        let values: Vec<f64> = self
+            .stats
+            .iter()
+            .filter(|s| (c.family.member)(&s.name))
+            .filter_map(|s| value(&s.name))
+            .collect();
+        match value(&c.method.name) {
+            Some(v) if values.len() > 2 => {
+                let lo = values.iter().copied().fold(f64::INFINITY, f64::min);
+                let hi = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                v == lo || v == hi
+            }
+            _ => false,
+        }
     }
 
     /// The title and the paragraph that defines every column.
@@ -779,7 +1026,7 @@ impl<'a> Report<'a> {
              method, any step) minus J(θ_t), averaged over contexts and steps 1..{t_max}. Drops: meta-steps \
              per meta-episode where J fell by more than {}. Steps to 90%: the first meta-step whose \
              mean J reaches J₀ + 0.9·(oracle's final J − J₀); oracle gain fraction: (mean J − J₀) / \
-             (oracle's mean J − J₀), with J₀ = {:.3} the common start.\n",
+             (oracle's mean J − J₀), with J₀ = {:.3} the common start. {}\n",
             self.ev.seeds.len(),
             info.seeds,
             info.base_seed,
@@ -788,15 +1035,35 @@ impl<'a> Report<'a> {
             t_max,
             config.eval.score_batch,
             config.eval.drop,
-            self.reference.j0
+            self.reference.j0,
+            if self.validation.is_empty() {
+                "There are no validation contexts.".to_string()
+            } else {
+                format!(
+                    "Every choice (the FQI variant and iteration, the fixed α, δ, HOOF's bound) \
+                     was made on {} validation contexts, drawn from streams disjoint from the {} \
+                     test contexts that every table reports.",
+                    config.eval.validation_contexts, config.eval.contexts
+                )
+            }
         );
+        if let Some(j) = self.optimum_j {
+            let _ = writeln!(
+                md,
+                "The best linear policy found on each test context (a grid search over θ, \
+                 refined in rounds, its J scored on a fresh batch: `optimum.csv`) reaches a mean \
+                 J of {j:.3}; regret to the per-context optimum is that J minus J(θ_t), averaged \
+                 over contexts and meta-steps 1..{}.\n",
+                self.t_max
+            );
+        }
         md
     }
 
     /// One row per method.
     fn methods_table(&self, md: &mut String) {
         let t_max = self.t_max;
-        let _ = writeln!(md, "## Methods\n");
+        let _ = writeln!(md, "## Every method (test contexts)\n");
         let mut header = format!("| method | mean J@1..{t_max} |");
         let mut rule = "| --- | ---: |".to_string();
         for t in &self.checkpoints {
@@ -808,10 +1075,10 @@ impl<'a> Report<'a> {
             "{header} regret | drops | steps to 90% oracle | oracle gain fraction | extra trajectories |\n{rule} ---: | ---: | ---: | ---: | ---: |"
         );
         for s in self.stats {
-            let mark = if self.best_fixed.is_some_and(|b| b.name == s.name) {
-                " **(best fixed)**"
-            } else {
-                ""
+            let mark = match self.chosen_key(&s.name) {
+                Some("fixed") => " **(best fixed)**",
+                Some(_) => " **(chosen)**",
+                None => "",
             };
             let mut line = format!("| {}{mark} | {} |", s.name, s.mean_j.show());
             for &t in &self.checkpoints {
@@ -835,74 +1102,90 @@ impl<'a> Report<'a> {
         }
     }
 
-    /// Does FQI beat the best fixed α and the HOOF-style rule, and how much of the oracle's
-    /// gain does it reach.
+    /// Does the chosen FQI row beat the thesis's method and each chosen baseline, paired by
+    /// seed on the test contexts, and how much of the oracle's gain does it reach.
     fn answers(&self, md: &mut String, fqi: &MethodStats) {
         let t_max = self.t_max;
-        let t10 = self
-            .checkpoints
-            .iter()
-            .copied()
-            .find(|&t| t == 10)
-            .unwrap_or(t_max);
-        let hoof = self.find(HOOF);
-        for (label, other) in [
-            (
-                self.best_fixed
-                    .map(|b| format!("the best fixed α, {}", b.name)),
-                self.best_fixed,
-            ),
-            (hoof.map(|_| "the HOOF-style rule".to_string()), hoof),
-        ] {
-            if let (Some(label), Some(o)) = (label, other) {
-                let _ = writeln!(
-                    md,
-                    "- Does FQI beat {label}? Mean J over meta-steps 1..{t_max}: {} ({} against {}; paired by seed, FQI − it = {}). At meta-step {t10}: {} ({} against {}; paired {}).",
-                    verdict(&fqi.mean_j, &o.mean_j),
-                    fqi.mean_j.show(),
-                    o.mean_j.show(),
-                    fqi.paired(o, mean_after_start).show(),
-                    verdict(&at(&fqi.curve, t10), &at(&o.curve, t10)),
-                    at(&fqi.curve, t10).show(),
-                    at(&o.curve, t10).show(),
-                    fqi.paired(o, |c| c.get(t10).copied().unwrap_or(f64::NAN)).show()
-                );
-            }
+        let mut others: Vec<(String, &MethodStats)> = Vec::new();
+        if let Some(t) = self.thesis.filter(|t| t.name != fqi.name) {
+            others.push((format!("the thesis's method, {}", t.name), t));
+        }
+        for c in self.choices.iter().filter(|c| c.family.key != "fqi") {
+            others.push((
+                format!("the best {}, {}", c.family.label, c.method.name),
+                c.method,
+            ));
+        }
+        let alpha_t = format!("{}/t", self.config.eval.decreasing_alpha);
+        others.extend(self.find(&alpha_t).map(|s| (alpha_t.clone(), s)));
+        for (label, o) in others {
+            let paired = fqi.paired(o, mean_after_start);
+            let _ = writeln!(
+                md,
+                "- Does {} beat {label}? Mean J over meta-steps 1..{t_max}: {} against {}; \
+                 paired by seed, difference {}: {}.",
+                fqi.name,
+                fqi.mean_j.show(),
+                o.mean_j.show(),
+                paired.show(),
+                paired_verdict(&paired)
+            );
         }
         if let Some(f) = self.reference.gain_fraction(fqi) {
             let _ = writeln!(
                 md,
-                "- FQI reaches {:.0}% of the lookahead oracle's gain (mean J over meta-steps 1..{t_max}); the oracle paid {:.0} extra trajectories per meta-episode for it.",
+                "- {} reaches {:.0}% of the lookahead oracle's gain (mean J over meta-steps 1..{t_max}); the oracle paid {:.0} extra trajectories per meta-episode for it.",
+                fqi.name,
                 100.0 * f,
                 self.reference.oracle.map(|o| o.extra.mean).unwrap_or(f64::NAN)
             );
         }
     }
 
-    /// The ablations of the learned rule against it, paired by seed.
-    fn ablations_table(&self, md: &mut String, fqi: &MethodStats) {
-        let _ = writeln!(md, "\n## Ablations (same held-out contexts and seeds)\n");
+    /// Every variant of the learned rule against the thesis's method, paired by seed on
+    /// the validation and on the test contexts: what each lever moved.
+    fn levers_table(&self, md: &mut String, thesis: &MethodStats) {
+        let t = self.t_max;
         let _ = writeln!(
             md,
-            "| variant | mean J@1..{} | variant − FQI, paired by seed | against FQI |\n| --- | ---: | ---: | --- |",
-            self.t_max
+            "\n## Levers: every variant of the learned rule against {}\n\n\
+             | variant | validation mean J@1..{t} | − {0}, paired (validation) | test mean J@1..{t} | − {0}, paired (test) |\n| --- | ---: | ---: | ---: | ---: |",
+            thesis.name
         );
-        for s in self.stats.iter().filter(|s| s.name.starts_with("fqi[")) {
+        let v_thesis = self.validation_of(&thesis.name);
+        for s in self.stats.iter().filter(|s| s.name.starts_with("fqi")) {
+            let v = self.validation_of(&s.name);
+            let v_paired = match (v, v_thesis) {
+                (Some(v), Some(vt)) => v.paired(vt, mean_after_start).show(),
+                _ => "—".into(),
+            };
             let _ = writeln!(
                 md,
-                "| {} | {} | {} | {} |",
+                "| {}{} | {} | {v_paired} | {} | {} |",
                 s.name,
-                s.mean_j.show(),
-                s.paired(fqi, mean_after_start).show(),
-                if s.mean_j.above(&fqi.mean_j) {
-                    "better (intervals do not overlap)"
-                } else if fqi.mean_j.above(&s.mean_j) {
-                    "worse (intervals do not overlap)"
+                if self.chosen_key(&s.name) == Some("fqi") {
+                    " **(chosen)**"
                 } else {
-                    "intervals overlap"
-                }
+                    ""
+                },
+                v.map(|v| v.mean_j.show()).unwrap_or_else(|| "—".into()),
+                s.mean_j.show(),
+                s.paired(thesis, mean_after_start).show()
             );
         }
+    }
+}
+
+/// What a paired difference says: above 0, below 0, or not shown, by its 95% interval.
+fn paired_verdict(d: &Estimate) -> &'static str {
+    if !d.half.is_finite() {
+        "no interval (one seed)"
+    } else if d.low() > 0.0 {
+        "yes (the 95% interval is above 0)"
+    } else if d.high() < 0.0 {
+        "no: it is lower (the 95% interval is below 0)"
+    } else {
+        "not shown (the 95% interval contains 0)"
     }
 }
 
@@ -927,16 +1210,21 @@ mod tests {
     }
 
     #[test]
-    fn a_verdict_needs_intervals_that_do_not_overlap() {
-        let (a, b, c) = (estimate(5.0, 1.0), estimate(2.0, 1.5), estimate(4.0, 1.5));
-        assert_eq!(verdict(&a, &b), "yes (the intervals do not overlap)");
+    fn a_paired_difference_counts_only_when_its_interval_excludes_zero() {
         assert_eq!(
-            verdict(&b, &a),
-            "no: it is lower (the intervals do not overlap)"
+            paired_verdict(&estimate(0.5, 0.4)),
+            "yes (the 95% interval is above 0)"
         );
-        assert_eq!(verdict(&a, &c), "not shown: the intervals overlap");
         assert_eq!(
-            verdict(&a, &estimate(1.0, f64::NAN)),
+            paired_verdict(&estimate(-0.5, 0.4)),
+            "no: it is lower (the 95% interval is below 0)"
+        );
+        assert_eq!(
+            paired_verdict(&estimate(0.5, 0.6)),
+            "not shown (the 95% interval contains 0)"
+        );
+        assert_eq!(
+            paired_verdict(&estimate(1.0, f64::NAN)),
             "no interval (one seed)"
         );
     }

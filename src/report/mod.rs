@@ -2,6 +2,7 @@
 //! (so that `metastep report --run DIR` gives the same files long after the run), with its
 //! plots and statistics. A single run's report is [`crate::run_report`].
 
+mod choice;
 mod experiment;
 pub mod plot;
 mod stats;
