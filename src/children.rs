@@ -21,11 +21,10 @@ impl Proc {
     pub fn spawn(name: &str, args: &[&std::ffi::OsStr], log: &Path) -> anyhow::Result<Proc> {
         let exe = std::env::current_exe().context("locating the metastep binary")?;
         // Appended to: a restarted process continues the log of the one before it.
-        let log_file = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(log)
-            .with_context(|| format!("opening {}", log.display()))?;
+        let log_file = metastep_common::run::private_file(
+            log,
+            std::fs::OpenOptions::new().create(true).append(true),
+        )?;
         let mut command = Command::new(exe);
         // SAFETY: prctl is async-signal-safe; it runs in the child between fork and exec.
         // The child gets SIGTERM when the launcher dies, even of a SIGKILL: no orphans.

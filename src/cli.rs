@@ -142,8 +142,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         }
         None => {
             let config = resolve_config(&args)?;
-            std::fs::create_dir_all(&args.out)
-                .with_context(|| format!("creating {}", args.out.display()))?;
+            metastep_common::run::private_dir(&args.out)?;
             (
                 RunDir::create(&args.out, &args.exp, &config)?,
                 config,

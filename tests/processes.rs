@@ -286,3 +286,43 @@ fn invalid_config_exits_2_naming_the_field() {
         "nothing is created for an invalid config"
     );
 }
+
+#[test]
+fn every_file_and_folder_a_run_writes_is_private_to_its_user() {
+    // The usual umask would leave files readable by every user; the run must not.
+    // SAFETY: umask(2) only sets this process's creation mask (inherited by the launcher).
+    let old = unsafe { libc::umask(0o022) };
+    let base = scratch("private");
+    let config = write_config(&base, 10, "[run]\nrefit_every = 100");
+    let mut launch = Launch::with_config(&base, &config, 20, &["--seed", "2"]);
+    let run = launch.run_dir();
+    let status = launch.wait();
+    unsafe { libc::umask(old) };
+    assert!(status.success(), "launcher failed: {}", launch.log());
+    let mut seen = 0;
+    let mut stack = vec![base.join("runs")];
+    while let Some(dir) = stack.pop() {
+        for entry in std::fs::read_dir(&dir).unwrap().flatten() {
+            let path = entry.path();
+            let meta = entry.metadata().unwrap();
+            let mode = std::os::unix::fs::PermissionsExt::mode(&meta.permissions()) & 0o777;
+            assert_eq!(mode & 0o077, 0, "{} is {mode:o}", path.display());
+            seen += 1;
+            if meta.is_dir() {
+                stack.push(path);
+            }
+        }
+    }
+    // The run folder, its subfolders, config, log, models, scores, stats, logs, report.
+    assert!(
+        seen >= 15,
+        "only {seen} entries under {}",
+        run.root().display()
+    );
+    let root_mode = std::fs::metadata(run.root()).unwrap().permissions();
+    assert_eq!(
+        std::os::unix::fs::PermissionsExt::mode(&root_mode) & 0o777,
+        0o700
+    );
+    std::fs::remove_dir_all(&base).unwrap();
+}

@@ -3,6 +3,16 @@
 use crate::Error;
 use std::process::ExitCode;
 
+/// Makes every file and folder this process (and every child it starts) creates private to
+/// its user, whatever umask it was started with: a run folder holds the same tuples and
+/// models as the run's shared memory, which iceoryx2 already keeps `0600`.
+pub fn private_files() {
+    // SAFETY: umask(2) only sets the process's file-mode creation mask; it cannot fail.
+    unsafe {
+        libc::umask(0o077);
+    }
+}
+
 /// Logs to standard error, filtered by `RUST_LOG` (default `info`), for the processes.
 pub fn init_logging() {
     let filter =

@@ -6,7 +6,7 @@ use super::score::SeedScores;
 use metastep_common::config::Config;
 use metastep_common::optimum::Optimum;
 use metastep_common::pipeline::{Curve, Split};
-use metastep_common::run::{read_config, read_json, write_atomic, write_json};
+use metastep_common::run::{private_dir, read_config, read_json, write_atomic, write_json};
 use metastep_common::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
@@ -58,7 +58,7 @@ pub const IMPORTANCES_HEADER: &str = "seed,model,feature,importance";
 impl ExperimentDir {
     /// Makes `root` with its base configuration and a fresh `experiment.json`.
     pub fn create(root: &Path, config: &Config, info: &ExperimentInfo) -> Result<Self> {
-        std::fs::create_dir_all(root).map_err(Error::io(root))?;
+        private_dir(root)?;
         let dir = ExperimentDir {
             root: root.to_path_buf(),
         };

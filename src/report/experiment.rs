@@ -684,7 +684,7 @@ impl<'a> Report<'a> {
     /// Every plot, into `plots/`; returns what was written, with captions.
     fn write_plots(&self) -> Result<Vec<Plot>> {
         let plots = self.root.join("plots");
-        std::fs::create_dir_all(&plots).map_err(Error::io(&plots))?;
+        metastep_common::run::private_dir(&plots)?;
         let mut written = vec![
             self.returns_per_context(&plots)?,
             self.step_sizes(&plots)?,

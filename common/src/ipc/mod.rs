@@ -216,7 +216,10 @@ fn enough_shm(free: u64, samplers: usize) -> Result<(), IpcError> {
 /// process id, so that a later launcher can clean what a killed run left behind (iceoryx2
 /// cleans dead nodes only within a prefix, and every run has its own).
 fn registry_dir() -> PathBuf {
-    std::env::temp_dir().join("metastep-runs")
+    // One per user: a folder another user made (private to them) would refuse this one.
+    // SAFETY: getuid(2) cannot fail.
+    let uid = unsafe { libc::getuid() };
+    std::env::temp_dir().join(format!("metastep-runs-{uid}"))
 }
 
 /// Registers run `run_id` as owned by this process.

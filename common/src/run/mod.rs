@@ -59,7 +59,7 @@ impl RunDir {
             root.join("samplers"),
             root.join("logs"),
         ] {
-            std::fs::create_dir_all(&d).map_err(Error::io(&d))?;
+            private_dir(&d)?;
         }
         // Short, unique on this machine, and a valid file-name prefix: seconds, process id
         // and sub-second nanoseconds in hex.
@@ -155,10 +155,14 @@ impl RunDir {
     pub fn claim_sampler_id(&self) -> Result<u32> {
         for id in 0..u32::MAX {
             let path = self.root.join("samplers").join(format!("{id}.claim"));
-            match OpenOptions::new().write(true).create_new(true).open(&path) {
+            match private_file(&path, OpenOptions::new().write(true).create_new(true)) {
                 Ok(_) => return Ok(id),
-                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
-                Err(e) => return Err(Error::io(&path)(e)),
+                Err(Error::Io { source, .. })
+                    if source.kind() == std::io::ErrorKind::AlreadyExists =>
+                {
+                    continue
+                }
+                Err(e) => return Err(e),
             }
         }
         Err(Error::NoFreeSamplerId {
@@ -244,10 +248,33 @@ pub fn read_config(path: &Path) -> Result<Config> {
     Ok(config)
 }
 
-/// Writes `bytes` to `path` atomically (a temporary file renamed over it).
+/// Creates `path` (and its missing parents) private to its user (`0700`).
+pub fn private_dir(path: &Path) -> Result<()> {
+    use std::os::unix::fs::DirBuilderExt;
+    std::fs::DirBuilder::new()
+        .recursive(true)
+        .mode(0o700)
+        .create(path)
+        .map_err(Error::io(path))
+}
+
+/// Opens `path` for writing as `options` say, creating it private to its user (`0600`).
+pub fn private_file(path: &Path, options: &mut OpenOptions) -> Result<std::fs::File> {
+    use std::os::unix::fs::OpenOptionsExt;
+    options.mode(0o600).open(path).map_err(Error::io(path))
+}
+
+/// Writes `bytes` to `path` atomically (a temporary file renamed over it), private to its
+/// user.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    use std::io::Write;
     let tmp = path.with_extension(format!("tmp{}", std::process::id()));
-    std::fs::write(&tmp, bytes).map_err(Error::io(&tmp))?;
+    let mut f = private_file(
+        &tmp,
+        OpenOptions::new().write(true).create(true).truncate(true),
+    )?;
+    f.write_all(bytes).map_err(Error::io(&tmp))?;
+    drop(f);
     std::fs::rename(&tmp, path).map_err(Error::io(path))
 }
 

@@ -88,13 +88,14 @@ impl ScoresCsv {
             .map(|t| t.lines().count())
             .unwrap_or(0);
         let fresh = lines < 1 + keep_rows;
-        let file = OpenOptions::new()
-            .create(true)
-            .write(true)
-            .append(!fresh)
-            .truncate(fresh)
-            .open(path)
-            .map_err(Error::io(path))?;
+        let file = super::private_file(
+            path,
+            OpenOptions::new()
+                .create(true)
+                .write(true)
+                .append(!fresh)
+                .truncate(fresh),
+        )?;
         let mut csv = ScoresCsv {
             file: BufWriter::new(file),
             path: path.to_path_buf(),

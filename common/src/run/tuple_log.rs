@@ -16,11 +16,7 @@ pub struct TupleLog {
 impl TupleLog {
     /// Opens `path` for appending (creating it).
     pub fn open(path: &Path) -> Result<TupleLog> {
-        let file = OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(path)
-            .map_err(Error::io(path))?;
+        let file = super::private_file(path, OpenOptions::new().create(true).append(true))?;
         Ok(TupleLog {
             file: BufWriter::with_capacity(1 << 16, file),
             path: path.to_path_buf(),
