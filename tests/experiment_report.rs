@@ -33,6 +33,20 @@ fn curve(method: &str, start: f64, slope: f64, h: f64, extra: u64) -> Curve {
     }
 }
 
+/// A fresh experiment folder on Nav2D's defaults, for `seeds` seeds.
+fn nav2d_experiment(name: &str, seeds: usize) -> (PathBuf, ExperimentDir) {
+    let root = temp_dir(name);
+    let info = ExperimentInfo {
+        preset: None,
+        seeds,
+        base_seed: 0,
+        runs: Vec::new(),
+        scored: Vec::new(),
+    };
+    let dir = ExperimentDir::create(&root, &Config::for_env(EnvKind::Nav2d), &info).unwrap();
+    (root, dir)
+}
+
 fn field<'a>(summary: &'a str, method: &str, column: &str) -> &'a str {
     let mut lines = summary.lines();
     let header: Vec<&str> = lines.next().unwrap().split(',').collect();
@@ -178,15 +192,7 @@ fn report_numbers_are_the_csv_numbers_and_rebuild_identically() {
 
 #[test]
 fn an_experiment_from_before_the_validation_split_still_reports() {
-    let root = temp_dir("experiment-v1");
-    let info = ExperimentInfo {
-        preset: None,
-        seeds: 1,
-        base_seed: 0,
-        runs: Vec::new(),
-        scored: Vec::new(),
-    };
-    let dir = ExperimentDir::create(&root, &Config::for_env(EnvKind::Nav2d), &info).unwrap();
+    let (root, dir) = nav2d_experiment("experiment-v1", 1);
     let mut csv = format!("{}\n", metastep::experiment::EVALUATIONS_HEADER_V1);
     for (method, slope) in [("fqi", 1.0), ("fixed(1)", 0.5), ("fixed(2)", 0.8)] {
         for t in 0..3 {
@@ -209,15 +215,7 @@ fn an_experiment_from_before_the_validation_split_still_reports() {
 
 #[test]
 fn a_corrupt_evaluations_csv_names_its_line() {
-    let root = temp_dir("experiment-corrupt");
-    let info = ExperimentInfo {
-        preset: None,
-        seeds: 1,
-        base_seed: 0,
-        runs: Vec::new(),
-        scored: Vec::new(),
-    };
-    let dir = ExperimentDir::create(&root, &Config::for_env(EnvKind::Nav2d), &info).unwrap();
+    let (root, dir) = nav2d_experiment("experiment-corrupt", 1);
     let csv = dir.evaluations_csv();
     let header = std::fs::read_to_string(&csv).unwrap();
     std::fs::write(
@@ -238,16 +236,7 @@ fn a_corrupt_evaluations_csv_names_its_line() {
 
 #[test]
 fn a_resume_keeps_the_complete_rows_of_the_scored_seeds_only() {
-    let root = temp_dir("experiment-keep");
-    let config = Config::for_env(EnvKind::Nav2d);
-    let info = ExperimentInfo {
-        preset: None,
-        seeds: 12,
-        base_seed: 0,
-        runs: Vec::new(),
-        scored: Vec::new(),
-    };
-    let dir = ExperimentDir::create(&root, &config, &info).unwrap();
+    let (root, dir) = nav2d_experiment("experiment-keep", 12);
     for seed in [1, 12] {
         dir.append(&SeedScores {
             seed,

@@ -959,25 +959,43 @@ impl<'a> Report<'a> {
                  contexts**, which flatters the baselines.\n"
             );
         }
+        let with_optimum = self.optimum_j.is_some();
         let _ = writeln!(
             md,
-            "| what was chosen | chosen | validation mean J@1..{t} | test mean J@1..{t} | test J@{t} |\n| --- | --- | ---: | ---: | ---: |",
+            "| what was chosen | chosen | validation mean J@1..{t} | test mean J@1..{t} | test J@{t} |{}\n| --- | --- | ---: | ---: | ---: |{}",
+            if with_optimum { " test regret to the per-context optimum |" } else { "" },
+            if with_optimum { " ---: |" } else { "" },
             t = self.t_max
         );
-        for c in &self.choices {
+        let rows = self.choices.iter().map(|c| {
+            let edge = if self.at_grid_edge(c) {
+                " (at its grid's edge)"
+            } else {
+                ""
+            };
+            (
+                c.family.label,
+                format!("{}{edge}", c.method.name),
+                c.validation,
+                c.method,
+            )
+        });
+        let oracle = self
+            .reference
+            .oracle
+            .map(|o| ("(the ceiling of one-step choice)", o.name.clone(), None, o));
+        for (label, name, validation, s) in rows.chain(oracle) {
+            let optimum = if with_optimum {
+                format!(" {} |", s.optimum_regret.show())
+            } else {
+                String::new()
+            };
             let _ = writeln!(
                 md,
-                "| {} | {}{} | {} | {} | {} |",
-                c.family.label,
-                c.method.name,
-                if self.at_grid_edge(c) {
-                    " (at its grid's edge)"
-                } else {
-                    ""
-                },
-                c.validation.map(|v| v.show()).unwrap_or_else(|| "—".into()),
-                c.method.mean_j.show(),
-                at(&c.method.curve, self.t_max).show()
+                "| {label} | {name} | {} | {} | {} |{optimum}",
+                validation.map(|v| v.show()).unwrap_or_else(|| "—".into()),
+                s.mean_j.show(),
+                at(&s.curve, self.t_max).show()
             );
         }
     }
