@@ -5,6 +5,7 @@
 //! zero-gradient guard; see the project's method notes) are fields here, never constants in
 //! code, so that presets and ablations can set them and reports can state them.
 
+use crate::check;
 use crate::env::{EnvKind, EnvParams};
 use crate::policy::InitDist;
 use crate::task::Task;
@@ -282,7 +283,7 @@ pub struct EvalConfig {
     pub context_seed: Option<u64>,
 }
 
-/// A grid search over θ, refined in rounds around its best point ([`crate::optimum`]).
+/// A grid search over θ, refined in rounds around its best point (the `optimum` module).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct OptimumConfig {
@@ -584,50 +585,6 @@ impl EnvDefaults {
                 decreasing_alpha: 10.0,
                 drop: 10.0,
             },
-        }
-    }
-}
-
-/// The range checks every section's validation is made of; each error names the field.
-pub(crate) mod check {
-    use crate::{Error, Result};
-
-    /// `v` is finite and `> 0`.
-    pub fn positive(field: &str, v: f64) -> Result<()> {
-        finite_and(field, v, v > 0.0, "> 0")
-    }
-
-    /// `v` is finite and `>= 0`.
-    pub fn non_negative(field: &str, v: f64) -> Result<()> {
-        finite_and(field, v, v >= 0.0, ">= 0")
-    }
-
-    fn finite_and(field: &str, v: f64, ok: bool, what: &str) -> Result<()> {
-        if v.is_finite() && ok {
-            Ok(())
-        } else {
-            Err(Error::config(
-                field,
-                format!("must be finite and {what}, got {v}"),
-            ))
-        }
-    }
-
-    /// `v` is a count of at least `min`.
-    pub fn at_least(field: &str, v: usize, min: usize) -> Result<()> {
-        if v >= min {
-            Ok(())
-        } else {
-            Err(Error::config(field, format!("must be >= {min}, got {v}")))
-        }
-    }
-
-    /// `v` is in the interval `range` (its text, e.g. "(0.5, 1]", for the message).
-    pub fn within(field: &str, v: f64, ok: bool, range: &str) -> Result<()> {
-        if ok {
-            Ok(())
-        } else {
-            Err(Error::config(field, format!("must be in {range}, got {v}")))
         }
     }
 }

@@ -36,6 +36,7 @@
 //! ```
 #![warn(missing_docs)]
 
+mod check;
 pub mod config;
 pub mod env;
 mod error;

@@ -28,7 +28,7 @@ pub mod purpose {
     /// The validation contexts, on which experiments make their choices; disjoint from the
     /// held-out test contexts of [`EVAL`].
     pub const VALIDATION: u64 = 7;
-    /// The search for the best linear policy of a context ([`crate::optimum`]).
+    /// The search for the best linear policy of a context (the `optimum` module).
     pub const OPTIMUM: u64 = 8;
 }
 

@@ -165,75 +165,15 @@ pub fn score_seed(inputs: SeedInputs) -> Result<SeedScores> {
         config: &config,
         data: &data,
     };
-    let mut importances = Vec::new();
-    let mut rules: Rules = Vec::new();
-    // The learned rule's variants: the thesis's meta state and target, and the residual
-    // target; and, where the run's meta state also carries the importance-sampling features,
-    // both again with them. The thesis's row is always the thesis's method: fit on exactly
-    // the thesis's meta state with the run's own seed.
-    let thesis_columns = ablations.thesis_columns();
-    if thesis_columns.is_some() {
-        let names = config.feature_names();
-        for (name, target) in [
-            (FQI_IS, FqiTarget::Thesis),
-            (FQI_IS_RESIDUAL, FqiTarget::Residual),
-        ] {
-            let model = Arc::new(ablations.fit(target, None)?);
-            importances.push((name.to_string(), self::importances(&model, &names)));
-            rules.extend(iteration_rules(name, &model, None));
-        }
-    }
-    let cols = thesis_columns.as_deref();
-    let thesis = Arc::new(ablations.fit(FqiTarget::Thesis, cols)?);
-    let residual = Arc::new(ablations.fit(FqiTarget::Residual, cols)?);
-    let mut names = config.meta_state_names(config.meta.meta_state);
-    names.push("h".into());
-    importances.insert(
-        0,
-        (
-            FQI_RESIDUAL.to_string(),
-            self::importances(&residual, &names),
-        ),
-    );
-    importances.insert(
-        0,
-        (FQI_THESIS.to_string(), self::importances(&thesis, &names)),
-    );
-    let mut learned = iteration_rules(FQI_THESIS, &thesis, thesis_columns.clone());
-    learned.extend(iteration_rules(
-        FQI_RESIDUAL,
-        &residual,
-        thesis_columns.clone(),
-    ));
-    rules.splice(0..0, learned);
+    let (mut rules, mut importances) = ablations.learned_rules()?;
     rules.extend(baseline_rules(&config));
     if config.meta.meta_state == MetaStateKind::ThetaGradContext {
         ablations.meta_states(&mut rules, &mut importances)?;
     }
     rules.push(ablations.gamma()?);
     rules.push(ablations.reward()?);
-    // Exploration ablation: the other run's model, and its tuples refit with the residual
-    // target (and the importance-sampling features, where the meta state has them).
     if let Some(run) = explore {
-        rules.push((
-            format!("fqi[explore={}]", run.name),
-            Box::new(Greedy::last(Arc::new(run.model))),
-        ));
-        let other = Ablations {
-            config: &config,
-            data: &run.data,
-        };
-        let base = if thesis_columns.is_some() {
-            FQI_IS_RESIDUAL
-        } else {
-            FQI_RESIDUAL
-        };
-        rules.push((
-            format!("{base}[explore={}]", run.name),
-            Box::new(Greedy::last(Arc::new(
-                other.fit(FqiTarget::Residual, None)?,
-            ))),
-        ));
+        rules.extend(ablations.exploration(run)?);
     }
     let validation = evaluate(&config, Split::Validation, &rules, |name| name != ORACLE);
     Ok(SeedScores {
@@ -330,6 +270,62 @@ struct Ablations<'a> {
 }
 
 impl Ablations<'_> {
+    /// The learned rule's variants, every iteration: the thesis's meta state and target
+    /// (`fqi-thesis`, always the thesis's method: fit on exactly the thesis's meta state),
+    /// the residual target; and, where the run's meta state also carries the
+    /// importance-sampling features, both again with them. With their models' importances.
+    fn learned_rules(&self) -> Result<(Rules, Importances)> {
+        let (mut rules, mut importances): (Rules, Importances) = (Vec::new(), Vec::new());
+        let thesis_columns = self.thesis_columns();
+        let mut names = self.config.meta_state_names(self.config.meta.meta_state);
+        names.push("h".into());
+        for (name, target) in [
+            (FQI_THESIS, FqiTarget::Thesis),
+            (FQI_RESIDUAL, FqiTarget::Residual),
+        ] {
+            let model = Arc::new(self.fit(target, thesis_columns.as_deref())?);
+            importances.push((name.to_string(), self::importances(&model, &names)));
+            rules.extend(iteration_rules(name, &model, thesis_columns.clone()));
+        }
+        if thesis_columns.is_some() {
+            let names = self.config.feature_names();
+            for (name, target) in [
+                (FQI_IS, FqiTarget::Thesis),
+                (FQI_IS_RESIDUAL, FqiTarget::Residual),
+            ] {
+                let model = Arc::new(self.fit(target, None)?);
+                importances.push((name.to_string(), self::importances(&model, &names)));
+                rules.extend(iteration_rules(name, &model, None));
+            }
+        }
+        Ok((rules, importances))
+    }
+
+    /// The exploration ablation: the other run's own model, and its tuples refit with the
+    /// residual target (on the run's whole meta state, features included).
+    fn exploration(&self, run: ExploreRun) -> Result<Rules> {
+        let other = Ablations {
+            config: self.config,
+            data: &run.data,
+        };
+        let base = if self.thesis_columns().is_some() {
+            FQI_IS_RESIDUAL
+        } else {
+            FQI_RESIDUAL
+        };
+        let refit = Arc::new(other.fit(FqiTarget::Residual, None)?);
+        Ok(vec![
+            (
+                format!("fqi[explore={}]", run.name),
+                Box::new(Greedy::last(Arc::new(run.model))),
+            ),
+            (
+                format!("{base}[explore={}]", run.name),
+                Box::new(Greedy::last(refit)),
+            ),
+        ])
+    }
+
     /// The same tuples (on `columns` of the meta state, or all) fit with `target`, every
     /// variant with one seed: the same trees at iteration 1 where the columns are the same,
     /// so that variants differ only by what they change. The seed is not the run's final

@@ -221,6 +221,80 @@ fn at(v: &[Estimate], t: usize) -> Estimate {
     })
 }
 
+/// One seed's statistics of one method, before they are summarized over seeds.
+#[derive(Default)]
+struct PerSeed {
+    curves: Vec<Vec<f64>>,
+    regrets: Vec<Vec<f64>>,
+    step_sizes: Vec<Vec<f64>>,
+    drops: Vec<f64>,
+    extra: Vec<f64>,
+    to_optimum: Vec<f64>,
+    seed_curves: BTreeMap<usize, Vec<f64>>,
+}
+
+impl PerSeed {
+    /// Adds seed `seed`'s episodes by context; `best` is the best J seen per (seed, context),
+    /// `optimum` the per-context optimum's J (empty if not searched).
+    fn add(
+        &mut self,
+        seed: usize,
+        contexts: &BTreeMap<usize, Episode>,
+        best: &BTreeMap<(usize, usize), f64>,
+        (drop, optimum): (f64, &BTreeMap<usize, f64>),
+    ) {
+        let curve = mean_by_t(contexts.values().map(|e| e.j.clone()));
+        self.seed_curves.insert(seed, curve.clone());
+        self.curves.push(curve);
+        self.regrets.push(mean_by_t(contexts.iter().map(|(k, e)| {
+            let b = best[&(seed, *k)];
+            e.j.iter().map(|j| b - j).collect()
+        })));
+        self.step_sizes
+            .push(mean_by_t(contexts.values().map(|e| e.h.clone())));
+        let n = contexts.len() as f64;
+        let mean = |f: &dyn Fn(usize, &Episode) -> f64| {
+            contexts.iter().map(|(k, e)| f(*k, e)).sum::<f64>() / n
+        };
+        self.drops.push(mean(&|_, e| {
+            e.j.windows(2).filter(|w| w[0] - w[1] > drop).count() as f64
+        }));
+        self.extra.push(mean(&|_, e| e.extra as f64));
+        if !optimum.is_empty() {
+            self.to_optimum.push(mean(&|k, e| {
+                optimum.get(&k).copied().unwrap_or(f64::NAN) - mean_after_start(&e.j)
+            }));
+        }
+    }
+
+    fn summarize(self, name: &str) -> MethodStats {
+        let by_t = |per_seed: &[Vec<f64>]| -> Vec<Estimate> {
+            let len = per_seed.iter().map(Vec::len).max().unwrap_or(0);
+            (0..len)
+                .map(|t| {
+                    let v: Vec<f64> = per_seed.iter().filter_map(|c| c.get(t).copied()).collect();
+                    Estimate::of(&v)
+                })
+                .collect()
+        };
+        let after_start = |c: &[Vec<f64>]| {
+            Estimate::of(&c.iter().map(|c| mean_after_start(c)).collect::<Vec<_>>())
+        };
+        MethodStats {
+            name: name.to_string(),
+            curve: by_t(&self.curves),
+            regret: by_t(&self.regrets),
+            step_size: by_t(&self.step_sizes),
+            mean_j: after_start(&self.curves),
+            mean_regret: after_start(&self.regrets),
+            drops: Estimate::of(&self.drops),
+            extra: Estimate::of(&self.extra),
+            optimum_regret: Estimate::of(&self.to_optimum),
+            seed_curves: self.seed_curves,
+        }
+    }
+}
+
 fn method_stats(ev: &Evaluations, drop: f64, optimum: &BTreeMap<usize, f64>) -> Vec<MethodStats> {
     // The best J seen on each (seed, context), over every method and step.
     let mut best: BTreeMap<(usize, usize), f64> = BTreeMap::new();
@@ -230,77 +304,17 @@ fn method_stats(ev: &Evaluations, drop: f64, optimum: &BTreeMap<usize, f64>) -> 
             *b = e.j.iter().copied().fold(*b, f64::max);
         }
     }
-    let by_t = |per_seed: &[Vec<f64>]| -> Vec<Estimate> {
-        let len = per_seed.iter().map(Vec::len).max().unwrap_or(0);
-        (0..len)
-            .map(|t| {
-                let v: Vec<f64> = per_seed.iter().filter_map(|c| c.get(t).copied()).collect();
-                Estimate::of(&v)
-            })
-            .collect()
-    };
     ev.methods
         .iter()
         .enumerate()
         .map(|(m, name)| {
-            let (mut curves, mut regrets, mut hs) = (Vec::new(), Vec::new(), Vec::new());
-            let (mut drops, mut extra, mut to_optimum) = (Vec::new(), Vec::new(), Vec::new());
-            let mut seed_curves = BTreeMap::new();
+            let mut per_seed = PerSeed::default();
             for &seed in &ev.seeds {
-                let Some(contexts) = ev.episodes.get(&(m, seed)) else {
-                    continue;
-                };
-                let curve = mean_by_t(contexts.values().map(|e| e.j.clone()));
-                seed_curves.insert(seed, curve.clone());
-                curves.push(curve);
-                regrets.push(mean_by_t(contexts.iter().map(|(k, e)| {
-                    let b = best[&(seed, *k)];
-                    e.j.iter().map(|j| b - j).collect()
-                })));
-                hs.push(mean_by_t(contexts.values().map(|e| e.h.clone())));
-                let n = contexts.len() as f64;
-                drops.push(
-                    contexts
-                        .values()
-                        .map(|e| e.j.windows(2).filter(|w| w[0] - w[1] > drop).count() as f64)
-                        .sum::<f64>()
-                        / n,
-                );
-                extra.push(contexts.values().map(|e| e.extra as f64).sum::<f64>() / n);
-                if !optimum.is_empty() {
-                    to_optimum.push(
-                        contexts
-                            .iter()
-                            .map(|(k, e)| {
-                                optimum.get(k).copied().unwrap_or(f64::NAN) - mean_after_start(&e.j)
-                            })
-                            .sum::<f64>()
-                            / n,
-                    );
+                if let Some(contexts) = ev.episodes.get(&(m, seed)) {
+                    per_seed.add(seed, contexts, &best, (drop, optimum));
                 }
             }
-            MethodStats {
-                name: name.clone(),
-                curve: by_t(&curves),
-                regret: by_t(&regrets),
-                step_size: by_t(&hs),
-                mean_j: Estimate::of(
-                    &curves
-                        .iter()
-                        .map(|c| mean_after_start(c))
-                        .collect::<Vec<_>>(),
-                ),
-                mean_regret: Estimate::of(
-                    &regrets
-                        .iter()
-                        .map(|c| mean_after_start(c))
-                        .collect::<Vec<_>>(),
-                ),
-                drops: Estimate::of(&drops),
-                extra: Estimate::of(&extra),
-                optimum_regret: Estimate::of(&to_optimum),
-                seed_curves,
-            }
+            per_seed.summarize(name)
         })
         .collect()
 }

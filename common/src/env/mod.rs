@@ -200,6 +200,6 @@ impl Default for EnvParams {
 impl EnvParams {
     /// Checks every field's range.
     pub fn validate(&self) -> Result<()> {
-        crate::config::check::non_negative("env_params.minigolf_noise_std", self.minigolf_noise_std)
+        crate::check::non_negative("env_params.minigolf_noise_std", self.minigolf_noise_std)
     }
 }
