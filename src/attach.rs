@@ -27,10 +27,7 @@ pub struct AttachArgs {
 /// have ended.
 pub fn run(args: AttachArgs) -> anyhow::Result<()> {
     let run = RunDir::open(&args.run)?;
-    if run.summary_path().exists()
-        || run.root().join("finishing").exists()
-        || live_launcher(run.root()).is_none()
-    {
+    if run.summary_path().exists() || run.is_finishing() || live_launcher(run.root()).is_none() {
         bail!(
             "{} is not a running job (its launcher has ended or is finishing)",
             run.root().display()

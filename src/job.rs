@@ -58,7 +58,7 @@ pub fn prepare_resume(run: &RunDir) -> anyhow::Result<Config> {
     children::wait_for_run_processes(run, patience)?;
     // Nothing of the run is alive: what its processes left in shared memory goes.
     ipc::remove_run_files(run.run_id());
-    let _ = std::fs::remove_file(run.root().join("finishing"));
+    run.clear_finishing();
     let _ = std::fs::remove_file(run.summary_path());
     Ok(config)
 }
@@ -99,6 +99,7 @@ pub fn run_job(run: &RunDir, config: &Config, resume: bool) -> anyhow::Result<Su
     if !(summary.learner.finished && summary.evaluator.finished) {
         bail!("the run did not complete: {}", summary.problems.join("; "));
     }
+    run.clear_run_state();
     Ok(summary)
 }
 
@@ -207,8 +208,7 @@ impl<'a> Job<'a> {
     /// Phase 2: the learner's last refit, then the evaluator's last score.
     fn finish(mut self, progress: &mut Progress) -> anyhow::Result<()> {
         let run = self.run;
-        std::fs::write(run.root().join("finishing"), b"")
-            .context("marking the run as finishing")?;
+        run.mark_finishing()?;
         progress.bar.set_message("final refit");
         self.send(Control::LearnerFinish)?;
         let status = self.wait_for(Role::Learner, progress)?;

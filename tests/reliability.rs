@@ -43,6 +43,53 @@ fn a_killed_learner_is_restarted_and_resumes_from_its_log() {
 }
 
 #[test]
+fn a_learner_killed_during_the_final_refit_is_restarted_and_the_run_completes() {
+    // A final refit that lasts seconds (5 iterations of 2 × 40 trees on 12 000 tuples), so
+    // that the kill lands inside it on a busy machine too.
+    let base = scratch("learner-final-kill");
+    let config = base.join("final.toml");
+    std::fs::write(
+        &config,
+        "env = \"nav2d\"\n[npg]\nbatch_size = 10\n[data]\nmeta_horizon = 5\n\
+         [fqi]\niterations = 5\n[fqi.trees]\nn_trees = 40\n\
+         [eval]\ncontexts = 4\nmeta_horizon = 5\n[run]\nrefit_every = 5000\n",
+    )
+    .unwrap();
+    let mut launch = Launch::with_config(&base, &config, 2400, &[]);
+    let run = launch.run_dir();
+    // The samplers have ended and the learner has taken the finish request: its last refit.
+    wait_until("the final refit", || {
+        let log = std::fs::read_to_string(run.log_path("learner")).ok()?;
+        log.contains("finish requested").then_some(())
+    });
+    let pid = wait_until("the learner's pid", || pid_of("learner", &run));
+    signal(pid, libc::SIGKILL);
+    assert!(launch.wait().success(), "{}", launch.log());
+    let s = summary(&run);
+    assert_eq!(s.learner.restarts, 1);
+    assert_exact_accounting(&s);
+    // Every version was published once: models/v1..vK, each file its own version, each
+    // fit on more tuples than the one before, the last on all of them.
+    let k = s.learner.model_versions;
+    let mut sizes = Vec::new();
+    for v in 1..=k {
+        let blob = metastep_common::run::read_model(&run.model_path(v)).unwrap();
+        assert_eq!(blob.version, v);
+        sizes.push(blob.dataset_size);
+    }
+    assert!(sizes.windows(2).all(|w| w[0] < w[1]), "{sizes:?}");
+    assert_eq!(sizes.last(), Some(&s.learner.tuples_accepted));
+    assert_eq!(run.latest_model_version(), Some(k));
+    assert_eq!(s.evaluator.latest.as_ref().map(|l| l.version), Some(k));
+    // A completed run keeps its record, not its running state.
+    for f in ["finishing", "learner.pid", "evaluator.pid"] {
+        assert!(!run.root().join(f).exists(), "{f} left in a finished run");
+    }
+    assert_no_leftovers(&run);
+    std::fs::remove_dir_all(&base).unwrap();
+}
+
+#[test]
 fn a_killed_evaluator_is_restarted_and_the_run_completes() {
     let (mut launch, run) = start_heavy("evaluator-kill", "[run]\nrefit_every = 100000", 3000);
     flowing(&run);

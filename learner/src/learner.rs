@@ -92,7 +92,8 @@ pub fn run(run: &RunDir) -> Result<LearnerStats> {
         stats: LearnerStats::default(),
         fit: None,
         last_fit_size: 0,
-        finishing: false,
+        // Set again by a learner restarted while the run finishes.
+        finishing: run.is_finishing(),
         started: Instant::now(),
     };
     l.resume(contents)?;
@@ -151,6 +152,11 @@ impl Learner<'_> {
             *stats.accepted_by_sampler.entry(p.sampler_id).or_default() += 1;
             stats.tuples_accepted += 1;
         }
+        // The versions on disk are the record (stats lag by up to a second): a restarted
+        // learner never reuses a number, so never overwrites a model file.
+        stats.model_versions = stats
+            .model_versions
+            .max(self.run.latest_model_version().unwrap_or(0));
         if stats.model_versions > 0 {
             let bytes =
                 std::fs::read(self.run.model_path(stats.model_versions)).unwrap_or_default();

@@ -126,6 +126,50 @@ impl RunDir {
         self.root.join("models").join(format!("v{version}.bin"))
     }
 
+    /// The newest model version in `models/` (the files are the record: a learner may die
+    /// between publishing a version and counting it in its stats).
+    pub fn latest_model_version(&self) -> Option<u64> {
+        std::fs::read_dir(self.root.join("models"))
+            .ok()?
+            .flatten()
+            .filter_map(|e| {
+                let name = e.file_name().to_string_lossy().to_string();
+                name.strip_prefix('v')?.strip_suffix(".bin")?.parse().ok()
+            })
+            .max()
+    }
+
+    /// Marks the run as finishing: its samplers have ended and the learner is asked for its
+    /// last refit. A learner that starts while the mark is there finishes too, so that a
+    /// learner restarted during the final refit is never left waiting for a request that
+    /// its predecessor consumed.
+    pub fn mark_finishing(&self) -> Result<()> {
+        write_atomic(&self.finishing_path(), b"")
+    }
+
+    /// Whether the run is finishing (see [`RunDir::mark_finishing`]).
+    pub fn is_finishing(&self) -> bool {
+        self.finishing_path().exists()
+    }
+
+    /// Removes the finishing mark (a resume, or the run's clean end).
+    pub fn clear_finishing(&self) {
+        let _ = std::fs::remove_file(self.finishing_path());
+    }
+
+    /// Removes what only a running job needs (the finishing mark, the learner's and the
+    /// evaluator's pid files): a completed run keeps its record, not its state.
+    pub fn clear_run_state(&self) {
+        self.clear_finishing();
+        for role in ["learner", "evaluator"] {
+            let _ = std::fs::remove_file(self.root.join(format!("{role}.pid")));
+        }
+    }
+
+    fn finishing_path(&self) -> PathBuf {
+        self.root.join("finishing")
+    }
+
     /// `scores.csv`.
     pub fn scores_csv(&self) -> PathBuf {
         self.root.join("scores.csv")
