@@ -1,7 +1,7 @@
 //! `metastep-learner`: keeps the run's dataset, refits double-clipped FQI as it grows, and
 //! publishes each new Q-model.
 //!
-//! The loop is [`learner::run`], the per-sampler dedup [`seq::SeqState`]; this file is the
+//! The loop is [`learner::run`], the per-sampler dedup `seq::SeqState`; this file is the
 //! process's command line.
 
 pub mod learner;

@@ -7,7 +7,7 @@
 //! CSVs before the next seed starts. The report is derived from those CSVs at the end (and
 //! by `metastep report --run DIR` at any time, from the seeds scored so far).
 //!
-//! [`dir`] is the experiment folder's layout, [`score`] the scoring of one seed.
+//! `dir` is the experiment folder's layout, `score` the scoring of one seed.
 
 mod dir;
 mod score;
