@@ -3,12 +3,13 @@
 //! [`super::ExperimentDir::append`] writes to the raw CSVs and from which
 //! the experiment's report derives every table and plot.
 //!
-//! One seed of an experiment is one run of the process system (its tuples and final model)
-//! plus, for the exploration ablation, a second run that sampled with the other
-//! exploration. [`score_seed`] fits the ablation models on exactly the run's tuples (features
-//! dropped, another γ̃, the level reward), evaluates every rule with the same streams
-//! (common random numbers, J from an independent scoring batch), and the experiment folder
-//! (`ExperimentDir`) appends the rows, a seed at a time, so that a crash loses at most the seed in progress.
+//! One seed of an experiment is one run of the process system (its tuples) plus, for the
+//! exploration ablation, a second run that sampled with the other exploration.
+//! [`score_seed`] fits every FQI variant on exactly the run's tuples (the thesis's target and
+//! the residual one, features dropped, another γ̃, the level reward), evaluates every rule
+//! with the same streams on the validation and the test contexts (common random numbers, J
+//! from an independent scoring batch), and the experiment folder (`ExperimentDir`) appends
+//! the rows, a seed at a time, so that a crash loses at most the seed in progress.
 
 use metastep_common::config::{Config, FqiTarget, MetaReward, MetaStateKind};
 use metastep_common::fqi::FqiModel;
@@ -23,11 +24,12 @@ use metastep_common::tuple::Dataset;
 use metastep_common::{Error, Result};
 use std::sync::Arc;
 
-/// The thesis's method: the greedy rule of the run's own model (its last FQI iteration).
+/// The thesis's method: the greedy rule of FQI fit on the run's tuples with the thesis's
+/// meta state and target (its last iteration).
 pub const FQI_THESIS: &str = "fqi-thesis";
 /// The same tuples fit with the residual target ([`FqiTarget::Residual`]), last iteration.
 pub const FQI_RESIDUAL: &str = "fqi-residual";
-/// The run's own model when its meta state carries the importance-sampling features
+/// FQI on the run's whole meta state when it carries the importance-sampling features
 /// (`meta.importance_steps`), last iteration.
 pub const FQI_IS: &str = "fqi-is";
 /// The same tuples and features fit with the residual target.
