@@ -132,11 +132,20 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     }
     let (run, config, resume) = match &args.resume {
         Some(dir) if ExperimentDir::is_experiment(dir) => {
+            if ExperimentDir::open(dir)?.is_complete()? {
+                eprintln!("metastep: {} is complete: nothing to resume", dir.display());
+                return Ok(());
+            }
             let dir = experiment::resume(dir)?;
             return finish_experiment(&dir, started);
         }
         Some(dir) => {
             let run = RunDir::open(dir)?;
+            if job::is_complete(&run) {
+                // Resuming is idempotent: a finished run is left as it is.
+                eprintln!("metastep: {} is complete: nothing to resume", dir.display());
+                return Ok(());
+            }
             let config = job::prepare_resume(&run)?;
             (run, config, true)
         }
@@ -150,7 +159,13 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
             )
         }
     };
-    job::run_job(&run, &config, resume).map(|_| ())
+    job::run_job(&run, &config, resume)
+        .map(|_| ())
+        .inspect_err(|e| {
+            if job::is_stop(e) {
+                job::say_how_to_resume(run.root());
+            }
+        })
 }
 
 /// Writes the report of an experiment whose seeds are all scored, and says where it is.

@@ -44,6 +44,26 @@ pub fn ensure_not_running(root: &Path) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Whether the run in `run` completed (its learner and evaluator finished, as its
+/// `summary.json` says): there is nothing to resume.
+pub fn is_complete(run: &RunDir) -> bool {
+    read_json::<Summary>(&run.summary_path())
+        .is_ok_and(|s| s.learner.finished && s.evaluator.finished)
+}
+
+/// Whether `error` is the stop that SIGINT or SIGTERM asked for.
+pub fn is_stop(error: &anyhow::Error) -> bool {
+    matches!(error.downcast_ref::<Error>(), Some(Error::Stopped))
+}
+
+/// Says how to continue the folder at `root` after a stop by a signal.
+pub fn say_how_to_resume(root: &Path) {
+    eprintln!(
+        "metastep: stopped; continue with `metastep run --resume {}`",
+        root.display()
+    );
+}
+
 /// Makes an interrupted run ready for [`run_job`] with `resume`: its launcher gone, its
 /// processes ended, what they left in shared memory removed. Returns the run's config.
 pub fn prepare_resume(run: &RunDir) -> anyhow::Result<Config> {
@@ -285,7 +305,7 @@ impl<'a> Job<'a> {
         for p in &mut procs {
             p.wait_or_kill(Duration::from_secs(4));
         }
-        bail!("stopped by a signal")
+        Err(Error::Stopped.into())
     }
 }
 

@@ -119,6 +119,11 @@ fn an_experiment_scores_every_method_on_every_seed_and_its_report_rebuilds() {
         assert!(root.join(f).is_file(), "{f}");
     }
     assert!(root.join("plots/baselines.png").is_file());
+    // Resuming the finished experiment changes nothing.
+    let before = snapshot(&root);
+    let out = metastep_ok(&["run", "--resume", root.to_str().unwrap()]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("is complete: nothing to resume"));
+    assert_eq!(snapshot(&root), before, "a file of the experiment changed");
     // `metastep report` rebuilds the same report from the CSVs.
     std::fs::remove_file(root.join("report.md")).unwrap();
     metastep_ok(&["report", "--run", root.to_str().unwrap()]);

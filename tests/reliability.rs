@@ -90,6 +90,22 @@ fn a_learner_killed_during_the_final_refit_is_restarted_and_the_run_completes() 
 }
 
 #[test]
+fn resuming_a_finished_run_changes_no_file() {
+    let base = scratch("resume-finished");
+    let config = write_config(&base, 10, "[run]\nrefit_every = 100");
+    let mut launch = Launch::with_config(&base, &config, 20, &[]);
+    let run = launch.run_dir();
+    assert!(launch.wait().success(), "{}", launch.log());
+    let before = snapshot(run.root());
+    let out = metastep_ok(&["run", "--resume", run.root().to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("is complete: nothing to resume"), "{err}");
+    assert_eq!(snapshot(run.root()), before, "a file changed");
+    assert_no_leftovers(&run);
+    std::fs::remove_dir_all(&base).unwrap();
+}
+
+#[test]
 fn a_killed_evaluator_is_restarted_and_the_run_completes() {
     let (mut launch, run) = start_heavy("evaluator-kill", "[run]\nrefit_every = 100000", 3000);
     flowing(&run);
@@ -135,7 +151,10 @@ fn sigint_stops_every_process_within_five_seconds_and_keeps_the_data() {
     let status = launch.wait();
     let took = sent.elapsed();
     assert!(took < Duration::from_secs(5), "stopping took {took:?}");
-    assert!(!status.success());
+    // As shells report Ctrl-C, and with the way to continue.
+    assert_eq!(status.code(), Some(130), "{}", launch.log());
+    let resume = format!("metastep run --resume {}", run.root().display());
+    assert!(launch.log().contains(&resume), "{}", launch.log());
     assert!(
         !std::path::Path::new(&format!("/proc/{learner}")).exists() || !children_alive(learner)
     );

@@ -24,10 +24,12 @@ pub fn init_logging() {
 }
 
 /// The process exit code for an error: 2 for an invalid configuration (the message names the
-/// field), 1 for everything else.
+/// field), 130 for a stop by SIGINT or SIGTERM (as shells report Ctrl-C), 1 for everything
+/// else.
 pub fn exit_code(error: &anyhow::Error) -> u8 {
     match error.downcast_ref::<Error>() {
         Some(Error::Config { .. }) => 2,
+        Some(Error::Stopped) => 130,
         _ => 1,
     }
 }

@@ -114,6 +114,13 @@ impl ExperimentDir {
         write_json(&self.root.join("experiment.json"), info)
     }
 
+    /// Whether every seed is scored and the report written: there is nothing to resume.
+    pub fn is_complete(&self) -> Result<bool> {
+        let info = self.info()?;
+        let all = (0..info.seeds).all(|s| info.scored.contains(&s));
+        Ok(all && self.root.join("report.md").is_file())
+    }
+
     /// `evaluations.csv`.
     pub fn evaluations_csv(&self) -> PathBuf {
         self.root.join("evaluations.csv")

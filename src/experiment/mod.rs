@@ -105,8 +105,22 @@ pub fn resume(root: &Path) -> anyhow::Result<ExperimentDir> {
     Ok(dir)
 }
 
-/// Runs and scores every seed of `info` not scored yet.
+/// Runs and scores every seed of `info` not scored yet; after a stop by a signal, says how
+/// to continue.
 fn run_seeds(
+    dir: &ExperimentDir,
+    config: &Config,
+    info: ExperimentInfo,
+    started: Instant,
+) -> anyhow::Result<()> {
+    score_every_seed(dir, config, info, started).inspect_err(|e| {
+        if job::is_stop(e) {
+            job::say_how_to_resume(dir.root());
+        }
+    })
+}
+
+fn score_every_seed(
     dir: &ExperimentDir,
     config: &Config,
     mut info: ExperimentInfo,
