@@ -35,8 +35,7 @@ enum Command {
 }
 
 fn main() -> ExitCode {
-    process::private_files();
-    process::init_logging();
+    process::start();
     let cli = Cli::parse();
     // No subcommand: `metastep run` with its defaults (as `cargo run --release` does).
     let command = cli.command.unwrap_or_else(|| {

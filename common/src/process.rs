@@ -3,6 +3,14 @@
 use crate::Error;
 use std::process::ExitCode;
 
+/// What every metastep process does first: handle SIGINT and SIGTERM (so that a signal
+/// from here on stops it in order), make its files private, and log.
+pub fn start() {
+    crate::ipc::handle_termination_signals();
+    private_files();
+    init_logging();
+}
+
 /// Makes every file and folder this process (and every child it starts) creates private to
 /// its user, whatever umask it was started with: a run folder holds the same tuples and
 /// models as the run's shared memory, which iceoryx2 already keeps `0600`.

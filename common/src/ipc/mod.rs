@@ -256,6 +256,26 @@ pub fn reap_dead_runs() -> Vec<String> {
     reaped
 }
 
+/// Set once SIGINT or SIGTERM has been seen: iceoryx2 reports a signal once (it swaps its
+/// record of the last signal out), and every later check must still see the stop.
+static TERMINATION_SEEN: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+
+/// Installs the handlers of SIGINT and SIGTERM that [`Bus::termination_requested`] reads.
+/// iceoryx2 installs them lazily, at the first look, not when a node is made: until then a
+/// signal takes its default action and kills the process without a flush. Every process
+/// calls this first thing.
+pub fn handle_termination_signals() {
+    termination_requested();
+}
+
+fn termination_requested() -> bool {
+    use std::sync::atomic::Ordering;
+    if iceoryx2_bb_posix::signal::SignalHandler::termination_requested() {
+        TERMINATION_SEEN.store(true, Ordering::Relaxed);
+    }
+    TERMINATION_SEEN.load(Ordering::Relaxed)
+}
+
 /// One process's membership of a run: its iceoryx2 node.
 pub struct Bus {
     node: Node<Svc>,
@@ -285,10 +305,10 @@ impl Bus {
         })
     }
 
-    /// Whether SIGINT or SIGTERM arrived (the node installed the handlers). A flag read, no
-    /// system call: cheap enough to ask between meta-steps.
+    /// Whether SIGINT or SIGTERM arrived (see [`handle_termination_signals`]). A flag read,
+    /// no system call: cheap enough to ask between meta-steps.
     pub fn termination_requested(&self) -> bool {
-        iceoryx2_bb_posix::signal::SignalHandler::termination_requested()
+        termination_requested()
     }
 
     /// Removes the resources of dead nodes of the run (a `kill -9`ed sampler, say), which
