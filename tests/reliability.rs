@@ -25,16 +25,26 @@ fn assert_exact_accounting(s: &metastep_common::run::Summary) {
     assert_eq!(s.tuples_acked, s.tuples_sent, "acknowledged vs sent");
 }
 
+/// Kills the run's learner (`kill -9`) and waits for the run to complete: the learner was
+/// restarted once and the accounting is exact.
+fn kill_the_learner_once(
+    launch: &mut Launch,
+    run: &metastep_common::run::RunDir,
+) -> metastep_common::run::Summary {
+    let pid = wait_until("the learner's pid", || pid_of("learner", run));
+    signal(pid, libc::SIGKILL);
+    assert!(launch.wait().success(), "{}", launch.log());
+    let s = summary(run);
+    assert_eq!(s.learner.restarts, 1);
+    assert_exact_accounting(&s);
+    s
+}
+
 #[test]
 fn a_killed_learner_is_restarted_and_resumes_from_its_log() {
     let (mut launch, run) = start_heavy("learner-kill", "[run]\nrefit_every = 100000", 4000);
     flowing(&run);
-    let pid = wait_until("the learner's pid", || pid_of("learner", &run));
-    signal(pid, libc::SIGKILL);
-    assert!(launch.wait().success(), "{}", launch.log());
-    let s = summary(&run);
-    assert_eq!(s.learner.restarts, 1);
-    assert_exact_accounting(&s);
+    let s = kill_the_learner_once(&mut launch, &run);
     let logged = read_tuple_log(&run.tuple_log()).unwrap();
     assert_eq!(logged.tuples.len() as u64, s.learner.tuples_accepted);
     assert_eq!(s.learner.tuples_accepted, 4000 * 5);
@@ -62,12 +72,7 @@ fn a_learner_killed_during_the_final_refit_is_restarted_and_the_run_completes() 
         let log = std::fs::read_to_string(run.log_path("learner")).ok()?;
         log.contains("finish requested").then_some(())
     });
-    let pid = wait_until("the learner's pid", || pid_of("learner", &run));
-    signal(pid, libc::SIGKILL);
-    assert!(launch.wait().success(), "{}", launch.log());
-    let s = summary(&run);
-    assert_eq!(s.learner.restarts, 1);
-    assert_exact_accounting(&s);
+    let s = kill_the_learner_once(&mut launch, &run);
     // Every version was published once: models/v1..vK, each file its own version, each
     // fit on more tuples than the one before, the last on all of them.
     let k = s.learner.model_versions;
