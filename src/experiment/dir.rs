@@ -6,7 +6,9 @@ use super::score::SeedScores;
 use metastep_common::config::Config;
 use metastep_common::optimum::Optimum;
 use metastep_common::pipeline::{Curve, Split};
-use metastep_common::run::{private_dir, read_config, read_json, write_atomic, write_json};
+use metastep_common::run::{
+    private_dir, read_config, read_json, write_atomic, write_config, write_json,
+};
 use metastep_common::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
@@ -62,9 +64,7 @@ impl ExperimentDir {
         let dir = ExperimentDir {
             root: root.to_path_buf(),
         };
-        let text =
-            toml::to_string_pretty(config).map_err(|e| Error::config("config", e.to_string()))?;
-        write_atomic(&dir.config_path(), text.as_bytes())?;
+        write_config(&dir.config_path(), config)?;
         dir.write_info(info)?;
         for (path, header) in [
             (dir.evaluations_csv(), EVALUATIONS_HEADER),

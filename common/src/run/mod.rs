@@ -77,7 +77,7 @@ impl RunDir {
                 created_unix: stamp,
             },
         )?;
-        dir.write_config(config)?;
+        write_config(&dir.config_path(), config)?;
         Ok(dir)
     }
 
@@ -108,12 +108,6 @@ impl RunDir {
     /// The resolved configuration of the run.
     pub fn config(&self) -> Result<Config> {
         read_config(&self.config_path())
-    }
-
-    fn write_config(&self, config: &Config) -> Result<()> {
-        let text =
-            toml::to_string_pretty(config).map_err(|e| Error::config("config", e.to_string()))?;
-        write_atomic(&self.config_path(), text.as_bytes())
     }
 
     /// The append-only tuple log.
@@ -306,6 +300,13 @@ pub fn private_dir(path: &Path) -> Result<()> {
 pub fn private_file(path: &Path, options: &mut OpenOptions) -> Result<std::fs::File> {
     use std::os::unix::fs::OpenOptionsExt;
     options.mode(0o600).open(path).map_err(Error::io(path))
+}
+
+/// Writes a configuration file (the fully resolved TOML) that [`read_config`] reads back.
+pub fn write_config(path: &Path, config: &Config) -> Result<()> {
+    let text =
+        toml::to_string_pretty(config).map_err(|e| Error::config("config", e.to_string()))?;
+    write_atomic(path, text.as_bytes())
 }
 
 /// Writes `bytes` to `path` atomically (a temporary file renamed over it), private to its
