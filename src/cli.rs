@@ -46,11 +46,15 @@ pub struct RunArgs {
     /// Refit whenever the dataset has grown by this many tuples.
     #[arg(long)]
     pub refit_every: Option<usize>,
+    /// Collect in this many rounds: round k acts with the model fit on the rounds before it,
+    /// so ε-greedy tuples do not depend on timing (0: no rounds).
+    #[arg(long)]
+    pub rounds: Option<usize>,
     /// Continue the run in this folder (its launcher died): the learner reloads the tuple
     /// log, unfinished samplers continue their sequences. Other settings come from the run.
     /// An experiment's folder continues the experiment: scored seeds are kept, complete
     /// runs reused, the interrupted one resumed.
-    #[arg(long, conflicts_with_all = ["env", "samplers", "seed", "config", "explore", "meta_episodes", "refit_every", "preset", "seeds"])]
+    #[arg(long, conflicts_with_all = ["env", "samplers", "seed", "config", "explore", "meta_episodes", "refit_every", "rounds", "preset", "seeds"])]
     pub resume: Option<PathBuf>,
     /// Run an experiment from a built-in preset: thesis-nav2d, thesis-minigolf or
     /// thesis-cartpole (the config file and flags are laid over it).
@@ -115,6 +119,9 @@ pub fn resolve_config(args: &RunArgs) -> anyhow::Result<Config> {
     }
     if let Some(n) = args.refit_every {
         config.run.refit_every = n;
+    }
+    if let Some(n) = args.rounds {
+        config.run.rounds = n;
     }
     config.validate()?;
     Ok(config)

@@ -211,6 +211,7 @@ impl<'a> Job<'a> {
             self.evaluator.keep_alive(self.run)?;
             for p in &mut self.samplers {
                 p.restart_if_crashed(self.run, self.config.run.sampler_restarts)?;
+                check_rounds_can_go_on(self.run, self.config, p)?;
             }
             let own_done = self.samplers.iter_mut().all(|p| p.proc.poll().is_some());
             if own_done && attached_done(self.run)? {
@@ -323,4 +324,22 @@ fn attached_done(run: &RunDir) -> anyhow::Result<bool> {
         }
     }
     Ok(true)
+}
+
+/// Under rounds every sampler of the job must finish each round before any goes on: one that
+/// ended without finishing (and is not restarted) would hold the others forever.
+fn check_rounds_can_go_on(run: &RunDir, config: &Config, p: &mut OwnSampler) -> anyhow::Result<()> {
+    if config.run.rounds == 0 {
+        return Ok(());
+    }
+    match p.proc.poll().filter(|s| !s.success()) {
+        Some(status) => bail!(
+            "sampler {} {} and the run collects in rounds (`run.rounds`), so the other \
+             samplers cannot go on without its tuples; see {}",
+            p.id,
+            children::describe(status),
+            run.log_path(&format!("sampler-{}", p.id)).display()
+        ),
+        None => Ok(()),
+    }
 }

@@ -3,13 +3,15 @@
 
 mod support;
 
-use metastep_common::config::Config;
+use metastep_common::config::{Config, Explore};
 use metastep_common::fqi::FqiModel;
-use metastep_common::pipeline;
+use metastep_common::pipeline::{self, EpisodeStreams};
 use metastep_common::rng::{self, purpose};
 use metastep_common::run::{read_tuple_log, RunDir};
+use metastep_common::schedule::{EpsilonGreedy, Greedy, Uniform};
 use metastep_common::tuple::Dataset;
 use metastep_common::wire;
+use std::sync::Arc;
 use support::*;
 
 fn models_published(run: &RunDir) -> u64 {
@@ -263,6 +265,99 @@ fn a_model_reaches_the_evaluator_and_the_samplers_with_the_same_version() {
         .iter()
         .all(|&x| x >= 1 && x <= s.learner.model_versions));
     assert_eq!(s.learner.tuples_accepted, s.tuples_sent);
+    assert_no_leftovers(&run);
+}
+
+/// Under rounds the tuples and models are a function of the configuration alone: round k's
+/// model is the in-process fit on exactly the tuples of the rounds before it, and every
+/// meta-episode is the in-process ε-greedy meta-episode with its round's model, whatever
+/// the timing of the two samplers and the learner.
+#[test]
+fn collection_in_rounds_is_a_function_of_the_configuration_alone() {
+    let base = scratch("rounds");
+    let config = write_config(
+        &base,
+        10,
+        "[run]\nrounds = 3\nexplore = \"epsilon-greedy:0.5\"",
+    );
+    let mut launch = Launch::with_config(&base, &config, 60, &["--seed", "3"]);
+    let run = launch.run_dir();
+    let status = launch.wait();
+    assert!(status.success(), "launcher failed: {}", launch.log());
+    let s = summary(&run);
+    let config: Config = run.config().unwrap();
+    assert_eq!(s.tuples_sent, 300);
+    // Two round models, then the final refit.
+    assert_eq!(s.learner.model_versions, 3);
+    let logged = read_tuple_log(&run.tuple_log()).unwrap().tuples;
+    let len = config.run.round_length(60).unwrap();
+    assert_eq!(len, 10);
+    let range = (config.meta.h_min, config.meta.h_max);
+    let mut models: Vec<Option<Arc<FqiModel>>> = vec![None];
+    for k in 1..=2 {
+        let before: Vec<_> = logged
+            .iter()
+            .filter(|t| t.provenance.meta_episode < k * len)
+            .cloned()
+            .collect();
+        let data = Dataset::from_tuples(&before).unwrap().canonical();
+        let fit =
+            FqiModel::fit(&data, &config.fqi, range, rng::model_seed(config.seed, k)).unwrap();
+        let blob = wire::decode_model(&std::fs::read(run.model_path(k)).unwrap()).unwrap();
+        assert_eq!(blob.dataset_size, before.len() as u64, "round model {k}");
+        assert!(
+            fit == blob.model,
+            "round model {k} differs from the in-process fit"
+        );
+        models.push(Some(Arc::new(fit)));
+    }
+    let Explore::EpsilonGreedy(epsilon) = config.run.explore else {
+        panic!("the test config explores ε-greedily")
+    };
+    let mut greedy_steps = 0;
+    for id in 0..2 {
+        for e in 0..30 {
+            let k = e / len;
+            let rule = EpsilonGreedy {
+                epsilon,
+                uniform: Uniform {
+                    h_min: range.0,
+                    h_max: range.1,
+                },
+                greedy: models[k as usize].clone().map(Greedy::last),
+            };
+            let streams = EpisodeStreams::new(&config, id, e);
+            let trace =
+                pipeline::run_meta_episode(&config, streams, &rule, config.data.meta_horizon);
+            let mut got: Vec<_> = logged
+                .iter()
+                .filter(|t| t.provenance.sampler_id == id && t.provenance.meta_episode == e)
+                .cloned()
+                .collect();
+            got.sort_by_key(|t| t.provenance.step);
+            assert_eq!(
+                got.len(),
+                trace.steps.len(),
+                "sampler {id} meta-episode {e}"
+            );
+            for (t, step) in got.iter().zip(trace.steps) {
+                let version = t.provenance.model_version;
+                assert!(
+                    version.is_none() || version == Some(k),
+                    "{:?} in round {}",
+                    t.provenance,
+                    k + 1
+                );
+                greedy_steps += usize::from(version.is_some());
+                assert_eq!(
+                    &step.into_tuple(t.provenance),
+                    t,
+                    "sampler {id} meta-episode {e}"
+                );
+            }
+        }
+    }
+    assert!(greedy_steps > 0, "no step was chosen by a round's model");
     assert_no_leftovers(&run);
 }
 

@@ -427,6 +427,14 @@ pub struct RunSettings {
     pub refit_every: usize,
     /// How samplers pick h.
     pub explore: Explore,
+    /// Collect in this many rounds (0: no rounds). Each sampler's share of meta-episodes is
+    /// cut into `rounds` equal runs; the meta-episodes of round k act with model version
+    /// k − 1, fit on exactly the tuples of rounds 1 … k − 1, and the learner refits only when
+    /// every sampler of the job has finished a round (`refit_every` is then unused). Without
+    /// rounds the learner refits every `refit_every` tuples and a sampler acts with
+    /// whichever model has reached it: faster, but under ε-greedy the tuples then depend on
+    /// timing. With rounds they are a function of the configuration alone.
+    pub rounds: usize,
     /// How long a sampler waits for acknowledgements without progress before it gives up.
     pub ack_timeout_s: f64,
     /// Times the launcher restarts a sampler killed by a signal, with the same id and its
@@ -440,6 +448,7 @@ impl Default for RunSettings {
             samplers: 2,
             refit_every: 2500,
             explore: Explore::Uniform,
+            rounds: 0,
             ack_timeout_s: 60.0,
             sampler_restarts: 3,
         }
@@ -450,6 +459,27 @@ impl RunSettings {
     /// Meta-episodes of one sampler's share of `total`.
     pub fn episodes_per_sampler(&self, total: usize) -> u64 {
         total.div_ceil(self.samplers.max(1)) as u64
+    }
+
+    /// Meta-episodes of one sampler's round, `None` without rounds.
+    pub fn round_length(&self, total: usize) -> Option<u64> {
+        (self.rounds > 0).then(|| {
+            self.episodes_per_sampler(total)
+                .div_ceil(self.rounds as u64)
+        })
+    }
+
+    /// Rounds a sampler's share really has (the last one may be short, and a share that
+    /// does not divide leaves fewer than `rounds`); 0 without rounds.
+    pub fn round_count(&self, total: usize) -> u64 {
+        self.round_length(total)
+            .map_or(0, |len| self.episodes_per_sampler(total).div_ceil(len))
+    }
+
+    /// The model version a sampler's meta-episode `episode` acts with under rounds: the
+    /// number of rounds before its own (0: none yet, explore uniformly).
+    pub fn round_model(&self, total: usize, episode: u64) -> Option<u64> {
+        self.round_length(total).map(|len| episode / len)
     }
 }
 
@@ -885,6 +915,16 @@ impl Config {
             o.validate(crate::task::n_params(self.env))?;
         }
         self.run.validate()?;
+        let share = self.run.episodes_per_sampler(self.data.meta_episodes);
+        if self.run.rounds as u64 > share {
+            return Err(Error::config(
+                "run.rounds",
+                format!(
+                    "must be at most a sampler's share of data.meta_episodes ({share}), got {}",
+                    self.run.rounds
+                ),
+            ));
+        }
         if self.seed > i64::MAX as u64 {
             return Err(Error::config(
                 "seed",
@@ -1012,6 +1052,36 @@ mod tests {
         assert_eq!(toml::from_str::<Config>(&text).unwrap(), c);
         let unknown = toml::from_str::<Config>(&text.replace("[npg]", "[npg]\nbogus = 1"));
         assert!(unknown.unwrap_err().to_string().contains("bogus"));
+    }
+
+    #[test]
+    fn rounds_cut_each_share_and_name_the_model_each_meta_episode_acts_with() {
+        let mut run = RunSettings {
+            samplers: 2,
+            rounds: 4,
+            ..RunSettings::default()
+        };
+        // 1000 meta-episodes: 500 a sampler, rounds of 125.
+        assert_eq!(run.round_length(1000), Some(125));
+        assert_eq!(run.round_count(1000), 4);
+        let models: Vec<_> = [0, 124, 125, 250, 499]
+            .iter()
+            .map(|&e| run.round_model(1000, e).unwrap())
+            .collect();
+        assert_eq!(models, [0, 0, 1, 2, 3]);
+        // A share of 10 in rounds of 2 (six asked, five there).
+        run.rounds = 6;
+        assert_eq!(run.round_length(20), Some(2));
+        assert_eq!(run.round_count(20), 5);
+        run.rounds = 0;
+        assert_eq!(run.round_length(1000), None);
+        assert_eq!(run.round_count(1000), 0);
+        let mut c = Config::for_env(EnvKind::Nav2d);
+        c.data.meta_episodes = 20;
+        c.run.rounds = 11;
+        assert_eq!(field_of(&c), "run.rounds");
+        c.run.rounds = 10;
+        c.validate().unwrap();
     }
 
     #[test]

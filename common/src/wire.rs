@@ -239,6 +239,18 @@ pub enum Message {
         /// Its next sequence number.
         from_seq: u64,
     },
+    /// A sampler has made every meta-episode of round `round` (collection in rounds): its
+    /// tuples of that round are the sequence numbers below `next_seq`. Sent again while the
+    /// sampler waits for the round's model, so that a lost one or a restarted learner
+    /// costs a resend, not a stall.
+    RoundDone {
+        /// The sampler.
+        sampler_id: u32,
+        /// The round finished (1 is the first).
+        round: u64,
+        /// Its next sequence number.
+        next_seq: u64,
+    },
 }
 
 /// Encodes a control-plane message.

@@ -156,6 +156,11 @@ fn message_round_trips() {
             sampler_id: 1,
             from_seq: 77,
         },
+        Message::RoundDone {
+            sampler_id: 3,
+            round: 2,
+            next_seq: 1250,
+        },
     ] {
         assert_eq!(wire::decode_message(&wire::encode_message(&m)).unwrap(), m);
     }

@@ -59,6 +59,9 @@ struct Learner<'a> {
     dataset: Dataset,
     meta_state_dim: usize,
     seqs: BTreeMap<u32, SeqState>,
+    /// Under rounds, the last round each sampler has said it finished, with its next
+    /// sequence number then.
+    rounds_done: BTreeMap<u32, (u64, u64)>,
     stats: LearnerStats,
     fit: Option<Fit>,
     last_fit_size: usize,
@@ -89,6 +92,7 @@ pub fn run(run: &RunDir) -> Result<LearnerStats> {
         dataset: Dataset::new(meta_state_dim),
         meta_state_dim,
         seqs: BTreeMap::new(),
+        rounds_done: BTreeMap::new(),
         stats: LearnerStats::default(),
         fit: None,
         last_fit_size: 0,
@@ -183,8 +187,7 @@ impl Learner<'_> {
             }
             self.read_control()?;
             self.collect_fit()?;
-            let grown = self.dataset.len() - self.last_fit_size;
-            if self.fit.is_none() && !self.finishing && grown >= self.config.run.refit_every {
+            if self.fit.is_none() && !self.finishing && self.refit_due() {
                 self.start_fit();
             }
             if self.finishing && self.fit.is_none() {
@@ -210,13 +213,32 @@ impl Learner<'_> {
         }
     }
 
+    /// Without rounds, when the dataset has grown by `refit_every`; under rounds, when every
+    /// sampler of the job has finished the next round and the learner holds all its tuples
+    /// (the last round's model is the final refit).
+    fn refit_due(&self) -> bool {
+        let run = &self.config.run;
+        if run.rounds == 0 {
+            return self.dataset.len() - self.last_fit_size >= run.refit_every;
+        }
+        let round = self.stats.model_versions + 1;
+        round < run.round_count(self.config.data.meta_episodes)
+            && (0..run.samplers as u32).all(|id| {
+                self.rounds_done.get(&id).is_some_and(|&(done, next_seq)| {
+                    let held = self.seqs.get(&id).map_or(0, |s| s.contiguous);
+                    done >= round && held >= next_seq
+                })
+            })
+    }
+
     /// Takes every waiting tuple; returns how many were accepted.
     fn receive(&mut self) -> Result<usize> {
         let mut accepted = 0;
         let mut failure: Option<Error> = None;
-        let (dataset, seqs, stats, log, dim) = (
+        let (dataset, seqs, rounds_done, stats, log, dim) = (
             &mut self.dataset,
             &mut self.seqs,
+            &mut self.rounds_done,
             &mut self.stats,
             &mut self.log,
             self.meta_state_dim,
@@ -225,14 +247,27 @@ impl Learner<'_> {
             if failure.is_some() {
                 return;
             }
-            if let Ok(Message::Resume {
-                sampler_id,
-                from_seq,
-            }) = wire::decode_message(bytes)
-            {
-                tracing::info!(sampler_id, from_seq, "sampler resumed");
-                seqs.entry(sampler_id).or_default().resume_at(from_seq);
-                return;
+            match wire::decode_message(bytes) {
+                Ok(Message::Resume {
+                    sampler_id,
+                    from_seq,
+                }) => {
+                    tracing::info!(sampler_id, from_seq, "sampler resumed");
+                    seqs.entry(sampler_id).or_default().resume_at(from_seq);
+                    return;
+                }
+                Ok(Message::RoundDone {
+                    sampler_id,
+                    round,
+                    next_seq,
+                }) => {
+                    let latest = rounds_done.entry(sampler_id).or_insert((round, next_seq));
+                    if round >= latest.0 {
+                        *latest = (round, next_seq);
+                    }
+                    return;
+                }
+                _ => {}
             }
             let tuple = match wire::decode_tuple(bytes) {
                 Ok(t) if t.x.len() == dim => t,
@@ -336,6 +371,12 @@ impl Learner<'_> {
     fn publish_model(&mut self, model: Result<FqiModel>, dataset_size: usize) -> Result<()> {
         let model = match model {
             Ok(m) => m,
+            // A round's samplers wait for its model: without it the run cannot go on.
+            Err(e) if self.config.run.rounds > 0 && !self.finishing => {
+                let round = self.stats.model_versions + 2;
+                tracing::error!(round, %e, "the model a round acts with could not be fit");
+                return Err(e);
+            }
             Err(e) => {
                 // Too few meta-episodes yet, say: keep collecting.
                 tracing::warn!(%e, "refit failed");

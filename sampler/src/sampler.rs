@@ -11,7 +11,7 @@ use metastep_common::config::{Config, Explore};
 use metastep_common::ipc::{Bus, Listener, Receiver, Role, Sender};
 use metastep_common::npg::MetaEpisode;
 use metastep_common::pipeline::EpisodeStreams;
-use metastep_common::run::{read_json, write_json, RunDir, SamplerStats, Who};
+use metastep_common::run::{read_json, read_model, write_json, RunDir, SamplerStats, Who};
 use metastep_common::schedule::{EpsilonGreedy, Greedy, MetaStateRule, Uniform};
 use metastep_common::tuple::Provenance;
 use metastep_common::wire::{self, Message, SamplerAck, MAX_OUTBOX};
@@ -95,6 +95,11 @@ struct Sampler<'a> {
     last_wake: Instant,
     last_stats: Instant,
     last_progress: Instant,
+    /// When the last acknowledgement table arrived (the learner is alive, even while a
+    /// long refit keeps it from acknowledging anything new).
+    last_heard: Instant,
+    /// Under rounds, the model version the rule acts with (0: none yet).
+    round_model: u64,
     /// The sequence number of the next tuple.
     next_seq: u64,
     /// Every sequence number below this may leave the outbox.
@@ -142,6 +147,8 @@ pub fn run(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStats> {
         last_wake: now,
         last_stats: now,
         last_progress: now,
+        last_heard: now,
+        round_model: 0,
         next_seq: 0,
         contiguous: 0,
         heard: Heard::Nothing,
@@ -206,6 +213,13 @@ impl Sampler<'_> {
     fn produce(&mut self, episodes: std::ops::Range<u64>) -> Result<()> {
         let id = self.stats.id;
         for e in episodes {
+            if let Some(version) = self
+                .config
+                .run
+                .round_model(self.config.data.meta_episodes, e)
+            {
+                self.enter_round(version)?;
+            }
             let streams = EpisodeStreams::new(self.config, id, e);
             let mut rule_rng = streams.rule_rng;
             let mut ep = match MetaEpisode::start(self.config, streams.context, streams.env_rng) {
@@ -245,6 +259,49 @@ impl Sampler<'_> {
             }
             self.stats.meta_episodes += 1;
         }
+        Ok(())
+    }
+
+    /// Under rounds: makes the rule act with model `version`, the one fit on the rounds
+    /// before this one. At a round's end that model does not exist yet: the sampler says
+    /// the round is done and waits until the learner has written it (every sampler of the
+    /// job has to finish the round first). A sampler resumed inside a round finds its model
+    /// in the run folder.
+    fn enter_round(&mut self, version: u64) -> Result<()> {
+        if version == self.round_model {
+            return Ok(());
+        }
+        let path = self.run.model_path(version);
+        let mut said: Option<Instant> = None;
+        while !path.exists() {
+            if said.is_none_or(|at| at.elapsed() >= RESEND_AFTER) {
+                let bytes = wire::encode_message(&Message::RoundDone {
+                    sampler_id: self.stats.id,
+                    round: version,
+                    next_seq: self.next_seq,
+                });
+                self.tuples.send(&bytes)?;
+                self.wake_learner();
+                said = Some(Instant::now());
+            }
+            self.bus.wait(&self.listener, Duration::from_millis(100))?;
+            self.service()?;
+            let silent = self.last_heard.elapsed().as_secs_f64();
+            if silent > self.config.run.ack_timeout_s {
+                return Err(Error::Unresponsive(format!(
+                    "no word from the learner for {silent:.0} s while waiting for the model of round {}",
+                    version + 1
+                )));
+            }
+        }
+        let blob = read_model(&path)?;
+        tracing::info!(version, round = version + 1, "round model loaded");
+        if let Rule::EpsilonGreedy(eg) = &mut self.rule {
+            let mut g = Greedy::last(Arc::new(blob.model));
+            g.version = Some(version);
+            eg.greedy = Some(g);
+        }
+        self.round_model = version;
         Ok(())
     }
 
@@ -345,6 +402,7 @@ impl Sampler<'_> {
             })?;
         let Some(heard) = latest else { return Ok(()) };
         self.heard = heard;
+        self.last_heard = Instant::now();
         let Some(a) = heard.entry() else {
             return Ok(());
         };
@@ -370,7 +428,9 @@ impl Sampler<'_> {
         if let Some(blob) = newest.model {
             tracing::info!(version = blob.version, "model received");
             self.stats.latest_model_version = Some(blob.version);
-            if let Rule::EpsilonGreedy(eg) = &mut self.rule {
+            // Under rounds the rule changes model only at a round's start (`enter_round`).
+            let rounds = self.config.run.rounds > 0;
+            if let (Rule::EpsilonGreedy(eg), false) = (&mut self.rule, rounds) {
                 let mut g = Greedy::last(Arc::new(blob.model));
                 g.version = Some(blob.version);
                 eg.greedy = Some(g);

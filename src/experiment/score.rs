@@ -331,8 +331,8 @@ impl Ablations<'_> {
     /// The same tuples (on `columns` of the meta state, or all) fit with `target`, every
     /// variant with one seed: the same trees at iteration 1 where the columns are the same,
     /// so that variants differ only by what they change. The seed is not the run's final
-    /// model's, which depends on how many refits the run's timing allowed: the scores of a
-    /// seed depend on its tuples alone.
+    /// model's, which (without rounds) depends on how many refits the run's timing allowed:
+    /// the scores of a seed depend on its tuples alone.
     fn fit(&self, target: FqiTarget, columns: Option<&[usize]>) -> Result<FqiModel> {
         let mut fqi = self.config.fqi.clone();
         fqi.target = target;
