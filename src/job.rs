@@ -143,7 +143,13 @@ fn supervise(
     resume: bool,
     progress: &mut Progress,
 ) -> anyhow::Result<()> {
-    ipc::check_shm_space(config.run.samplers)?;
+    let tuple_bytes = wire::max_tuple_bytes(config.meta_state_dim());
+    let (reserved, free) = ipc::check_shm_space(config.run.samplers, tuple_bytes)?;
+    eprintln!(
+        "metastep: shared memory: the run reserves {:.1} MiB of /dev/shm ({} MiB free)",
+        reserved as f64 / f64::from(1 << 20),
+        free >> 20
+    );
     let bus = Bus::join(run.run_id(), "launcher")?;
     bus.cleanup_dead_nodes();
     let _services = bus.create_services()?;

@@ -361,6 +361,40 @@ fn collection_in_rounds_is_a_function_of_the_configuration_alone() {
     assert_no_leftovers(&run);
 }
 
+/// The default job in Docker's default /dev/shm of 64 MiB, and eight samplers in 256 MiB,
+/// each in a mount namespace of its own with a tmpfs of that size on /dev/shm.
+#[test]
+fn the_default_job_fits_a_64_mib_dev_shm_and_eight_samplers_256_mib() {
+    for (mib, samplers) in [(64, "2"), (256, "8")] {
+        let base = scratch(&format!("small-shm-{mib}"));
+        let mut launch = match Launch::in_small_shm(&base, mib, &["--samplers", samplers]) {
+            Ok(l) => l,
+            Err(why) => {
+                eprintln!("skipped: no mount namespace with a small /dev/shm here ({why})");
+                return;
+            }
+        };
+        let run = launch.run_dir();
+        let status = launch.wait();
+        assert!(status.success(), "{mib} MiB: {}", launch.log());
+        let s = summary(&run);
+        assert_eq!(s.samplers.len(), samplers.parse::<usize>().unwrap());
+        assert_eq!(s.tuples_sent, 10_000, "the default job's tuples");
+        assert_eq!(s.learner.tuples_accepted, s.tuples_sent);
+        assert!(s.evaluator.versions_scored >= 1);
+        let log = launch.log();
+        let reserved: f64 = log
+            .split("the run reserves ")
+            .nth(1)
+            .and_then(|r| r.split(' ').next()?.parse().ok())
+            .unwrap_or_else(|| panic!("no reservation in the start-up lines: {log}"));
+        assert!(
+            reserved <= f64::from(mib),
+            "{reserved} MiB reserved in {mib} MiB"
+        );
+    }
+}
+
 #[test]
 fn invalid_config_exits_2_naming_the_field() {
     let base = scratch("badconfig");

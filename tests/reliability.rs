@@ -197,7 +197,7 @@ fn garbage_from_a_foreign_publisher_is_counted_by_kind_and_source() {
     let (mut launch, run) = start_heavy("garbage", "[run]\nrefit_every = 100000", 3000);
     flowing(&run);
     let intruder = Bus::join(run.run_id(), "intruder").unwrap();
-    let tx = intruder.tuple_sender().unwrap();
+    let tx = intruder.tuple_sender(512).unwrap();
     let good = wire::encode_tuple(&nav2d_tuple(99, 0));
     let mut nan = wire::decode_tuple(&good).unwrap();
     nan.reward = f64::NAN;

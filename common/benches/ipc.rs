@@ -1,11 +1,12 @@
 //! IPC throughput between two nodes over iceoryx2 (the samplers → learner path: encode,
-//! publish, receive, decode) and a 10 MB model to one and to four subscribers. See
+//! publish, receive, decode) and a 10 MB model to one and to four subscribers (a notice over
+//! shared memory, the bytes from the run folder's file, as the processes do). See
 //! BENCHMARKS.md.
 
 use criterion::{criterion_group, criterion_main, Criterion, Throughput};
 use metastep_common::ipc::{self, Bus};
 use metastep_common::tuple::{MetaTuple, Provenance};
-use metastep_common::wire;
+use metastep_common::wire::{self, Message};
 use std::time::Duration;
 
 fn tuple(seq: u64) -> MetaTuple {
@@ -32,7 +33,7 @@ fn tuples(c: &mut Criterion) {
     let _services = learner.create_services().unwrap();
     let rx = learner.tuple_receiver().unwrap();
     let sampler = Bus::join(&run_id, "bench-sampler").unwrap();
-    let tx = sampler.tuple_sender().unwrap();
+    let tx = sampler.tuple_sender(wire::max_tuple_bytes(14)).unwrap();
     // Connect: the first samples of a new publisher are dropped until the subscriber sees it.
     while tx.send(&wire::encode_tuple(&tuple(0))).unwrap() == 0 {
         rx.update_connections();
@@ -58,11 +59,19 @@ fn tuples(c: &mut Criterion) {
         })
     });
     // The learner's model to every subscriber: one (a lone sampler) and four (samplers and
-    // the evaluator of a bigger job). The subscribers drain one after another on this thread,
-    // so the time is until the last of them holds the model.
+    // the evaluator of a bigger job). The learner has written the file; the notice travels
+    // over shared memory and each subscriber reads the file, one after another on this
+    // thread, so the time is until the last of them holds the model's bytes.
     let models = learner.model_sender().unwrap();
-    let blob = vec![7u8; 10 << 20];
-    g.throughput(Throughput::Bytes(blob.len() as u64));
+    let folder = std::env::temp_dir().join(format!("metastep-bench-model-{}", std::process::id()));
+    std::fs::create_dir_all(&folder).unwrap();
+    let file = folder.join("v1.bin");
+    metastep_common::run::write_atomic(&file, &vec![7u8; 10 << 20]).unwrap();
+    let notice = wire::encode_message(&Message::ModelReady {
+        version: 1,
+        dataset_size: 10_000,
+    });
+    g.throughput(Throughput::Bytes(10 << 20));
     g.sample_size(20);
     let mut nodes = Vec::new();
     for subscribers in [1usize, 4] {
@@ -76,7 +85,7 @@ fn tuples(c: &mut Criterion) {
             .collect();
         let mut connected = vec![false; subscribers];
         while !connected.iter().all(|&c| c) {
-            models.send(&blob).unwrap();
+            models.send(&notice).unwrap();
             for (rx, c) in receivers.iter().zip(&mut connected) {
                 rx.update_connections();
                 *c |= rx.drain(|_, _| {}).unwrap() > 0;
@@ -91,12 +100,16 @@ fn tuples(c: &mut Criterion) {
             format!("model_10MB_to_{subscribers}_subscriber{plural}"),
             |b| {
                 b.iter(|| {
-                    models.send(&blob).unwrap();
+                    models.send(&notice).unwrap();
                     for rx in &receivers {
                         let mut got = 0;
                         while got == 0 {
                             got = rx
-                                .drain(|bytes, _| assert_eq!(bytes.len(), 10 << 20))
+                                .drain(|bytes, _| {
+                                    assert!(wire::decode_message(bytes).is_ok());
+                                    let model = std::fs::read(&file).unwrap();
+                                    assert_eq!(model.len(), 10 << 20);
+                                })
                                 .unwrap();
                         }
                     }
@@ -107,6 +120,7 @@ fn tuples(c: &mut Criterion) {
     g.finish();
     drop((tx, rx, models, nodes, sampler, _services, learner));
     ipc::remove_run_files(&run_id);
+    let _ = std::fs::remove_dir_all(&folder);
 }
 
 criterion_group!(benches, tuples);

@@ -82,6 +82,45 @@ pub fn encode_tuple(t: &MetaTuple) -> Vec<u8> {
     out
 }
 
+/// The most bytes a tuple with a meta state of `dim` features encodes to (every integer at
+/// its widest): what a tuple slot of shared memory must hold.
+pub fn max_tuple_bytes(dim: usize) -> usize {
+    use crate::tuple::Provenance;
+    encode_tuple(&MetaTuple {
+        x: vec![0.0; dim],
+        h: 0.0,
+        x_next: vec![0.0; dim],
+        reward: 0.0,
+        j_next: 0.0,
+        guarded: false,
+        provenance: Provenance {
+            sampler_id: u32::MAX,
+            meta_episode: u64::MAX,
+            step: u32::MAX,
+            seq: u64::MAX,
+            model_version: Some(u64::MAX),
+        },
+    })
+    .len()
+}
+
+/// The most bytes an acknowledgement table of `samplers` entries encodes to.
+pub fn max_ack_bytes(samplers: usize) -> usize {
+    let entry = SamplerAck {
+        sampler_id: u32::MAX,
+        contiguous: u64::MAX,
+        accepted: u64::MAX,
+        next_seq: u64::MAX,
+        next_episode: u64::MAX,
+    };
+    encode_message(&Message::Acks(AckTable {
+        entries: vec![entry; samplers],
+        dataset_size: u64::MAX,
+        model_version: Some(u64::MAX),
+    }))
+    .len()
+}
+
 /// Decodes and validates a tuple.
 pub fn decode_tuple(bytes: &[u8]) -> Result<MetaTuple, WireError> {
     if bytes.len() > MAX_TUPLE_BYTES {
@@ -238,6 +277,15 @@ pub enum Message {
         sampler_id: u32,
         /// Its next sequence number.
         from_seq: u64,
+    },
+    /// Model `version`, fit on `dataset_size` tuples, is in the run folder (`models/`,
+    /// written atomically before this is sent): models travel as files, so that shared
+    /// memory holds only small messages whatever the model size.
+    ModelReady {
+        /// The model version.
+        version: u64,
+        /// Tuples it was fit on.
+        dataset_size: u64,
     },
     /// A sampler has made every meta-episode of round `round` (collection in rounds): its
     /// tuples of that round are the sequence numbers below `next_seq`. Sent again while the

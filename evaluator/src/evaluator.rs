@@ -6,7 +6,7 @@ use metastep_common::config::Config;
 use metastep_common::ipc::{Bus, Listener, Receiver, Role, Sender};
 use metastep_common::pipeline::{self, Curve};
 use metastep_common::run::{
-    read_json, read_model, write_json, EvaluatorStats, RunDir, ScoreRow, ScoresCsv, Who,
+    read_json, write_json, EvaluatorStats, RunDir, ScoreRow, ScoresCsv, Who,
 };
 use metastep_common::schedule::{Decreasing, Fixed, Greedy, StepSizeRule};
 use metastep_common::wire::{self, Control, Message, ModelBlob, ScoreReport};
@@ -135,16 +135,24 @@ impl Evaluator<'_> {
                 .models
                 .newest_model(self.last_version, &mut self.stats.rejected)?;
             self.stats.versions_skipped += newest.skipped;
-            if let Some(blob) = newest.model {
-                self.score(blob)?;
+            if let Some(version) = newest.version {
+                match self.run.load_model(version) {
+                    Ok(blob) => self.score(blob)?,
+                    // A forged notice, or a file damaged since: counted, not scored.
+                    Err(e) => {
+                        let source = "the models/ folder";
+                        self.stats
+                            .rejected
+                            .record("models", "unreadable_model", &source, &e);
+                    }
+                }
             }
             if let Finish::After(final_version) = finish {
                 if let Some(version) = final_version.filter(|&v| Some(v) > self.last_version) {
-                    // The learner has exited, and iceoryx2 loses a sample whose publisher
-                    // reallocated its segment and ended before we mapped it: the final
-                    // model is read from the run folder instead (written before it was sent).
-                    tracing::info!(version, "final model read from the run folder");
-                    self.score(read_model(&self.run.model_path(version))?)?;
+                    // The launcher names the final version: scored even if its notice was
+                    // lost (the learner has exited).
+                    tracing::info!(version, "final model named by the launcher");
+                    self.score(self.run.load_model(version)?)?;
                 }
                 return Ok(());
             }

@@ -391,7 +391,11 @@ impl Learner<'_> {
             model,
         });
         write_atomic(&self.run.model_path(version), &bytes)?;
-        self.models.send(&bytes)?;
+        self.models
+            .send(&wire::encode_message(&Message::ModelReady {
+                version,
+                dataset_size: dataset_size as u64,
+            }))?;
         self.models.wake();
         self.stats.model_versions = version;
         self.stats.model_bytes = bytes.len() as u64;

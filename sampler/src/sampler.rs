@@ -11,7 +11,7 @@ use metastep_common::config::{Config, Explore};
 use metastep_common::ipc::{Bus, Listener, Receiver, Role, Sender};
 use metastep_common::npg::MetaEpisode;
 use metastep_common::pipeline::EpisodeStreams;
-use metastep_common::run::{read_json, read_model, write_json, RunDir, SamplerStats, Who};
+use metastep_common::run::{read_json, write_json, RunDir, SamplerStats, Who};
 use metastep_common::schedule::{EpsilonGreedy, Greedy, MetaStateRule, Uniform};
 use metastep_common::tuple::Provenance;
 use metastep_common::wire::{self, Message, SamplerAck, MAX_OUTBOX};
@@ -132,7 +132,7 @@ pub fn run(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStats> {
     let mut s = Sampler {
         run,
         config: &config,
-        tuples: bus.tuple_sender()?,
+        tuples: bus.tuple_sender(wire::max_tuple_bytes(config.meta_state_dim()))?,
         acks: bus.ack_receiver()?,
         models: bus.model_receiver()?,
         listener: bus.listener(Role::Samplers)?,
@@ -294,7 +294,7 @@ impl Sampler<'_> {
                 )));
             }
         }
-        let blob = read_model(&path)?;
+        let blob = self.run.load_model(version)?;
         tracing::info!(version, round = version + 1, "round model loaded");
         if let Rule::EpsilonGreedy(eg) = &mut self.rule {
             let mut g = Greedy::last(Arc::new(blob.model));
@@ -425,15 +425,32 @@ impl Sampler<'_> {
         let newest = self
             .models
             .newest_model(self.stats.latest_model_version, &mut self.stats.rejected)?;
-        if let Some(blob) = newest.model {
-            tracing::info!(version = blob.version, "model received");
-            self.stats.latest_model_version = Some(blob.version);
-            // Under rounds the rule changes model only at a round's start (`enter_round`).
-            let rounds = self.config.run.rounds > 0;
-            if let (Rule::EpsilonGreedy(eg), false) = (&mut self.rule, rounds) {
+        let Some(version) = newest.version else {
+            return Ok(());
+        };
+        // Only ε-greedy without rounds acts with the newest model (under rounds the rule
+        // changes model at a round's start, in `enter_round`).
+        let eg = match &mut self.rule {
+            Rule::EpsilonGreedy(eg) if self.config.run.rounds == 0 => eg,
+            _ => {
+                self.stats.latest_model_version = Some(version);
+                return Ok(());
+            }
+        };
+        match self.run.load_model(version) {
+            Ok(blob) => {
+                tracing::info!(version, "model received");
                 let mut g = Greedy::last(Arc::new(blob.model));
-                g.version = Some(blob.version);
+                g.version = Some(version);
                 eg.greedy = Some(g);
+                self.stats.latest_model_version = Some(version);
+            }
+            // A forged notice, or a file damaged since: the sampler carries on without it.
+            Err(e) => {
+                let source = "the models/ folder";
+                self.stats
+                    .rejected
+                    .record("models", "unreadable_model", &source, &e);
             }
         }
         Ok(())

@@ -108,9 +108,42 @@ pub struct Launch {
 
 impl Launch {
     pub fn start(base: &Path, args: &[&str]) -> Launch {
-        let child = metastep()
-            .arg("run")
-            .args(args)
+        let mut command = metastep();
+        command.arg("run").args(args);
+        Launch::spawn(base, command)
+    }
+
+    /// `metastep run ARGS` inside a mount namespace of its own whose /dev/shm is a fresh
+    /// tmpfs of `mib` MiB; `None` (with the reason) where no such namespace can be made
+    /// (it needs root or unprivileged user namespaces).
+    pub fn in_small_shm(base: &Path, mib: u32, args: &[&str]) -> Result<Launch, String> {
+        let unshare = ["--mount", "--propagation", "private"];
+        let probe = Command::new("unshare").args(unshare).arg("true").output();
+        match probe {
+            Ok(out) if out.status.success() => {}
+            Ok(out) => return Err(String::from_utf8_lossy(&out.stderr).trim().to_string()),
+            Err(e) => return Err(format!("unshare: {e}")),
+        }
+        let script =
+            format!("mount -t tmpfs -o size={mib}m,mode=1777 tmpfs /dev/shm && exec \"$@\"");
+        let mut command = Command::new("unshare");
+        command
+            .args(unshare)
+            .args([
+                "--",
+                "sh",
+                "-c",
+                &script,
+                "sh",
+                env!("CARGO_BIN_EXE_metastep"),
+                "run",
+            ])
+            .args(args);
+        Ok(Launch::spawn(base, command))
+    }
+
+    fn spawn(base: &Path, mut command: Command) -> Launch {
+        let child = command
             .arg("--out")
             .arg(base.join("runs"))
             .stdin(Stdio::null())

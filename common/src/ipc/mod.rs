@@ -12,15 +12,15 @@
 //! | --- | --- | --- |
 //! | `tuples` | pub/sub bytes | samplers → learner |
 //! | `acks` | pub/sub bytes, history 1 | learner → samplers, launcher |
-//! | `models` | pub/sub bytes, history 1 | learner → evaluator, samplers |
+//! | `models` | pub/sub bytes, history 1: which version is in `models/` | learner → evaluator, samplers |
 //! | `control` | pub/sub bytes, history 4 | launcher → learner, evaluator |
 //! | `scores` | pub/sub bytes | evaluator → launcher |
 //! | `wake/<role>` | event | anyone → the processes of a role |
 //!
 //! No service overwrites: a message either lands in a reader's buffer, where the reader will
 //! see (and, if bad, count) it, or is refused at send when that buffer is full, which the
-//! sender sees. Acknowledgement tables are cumulative and republished, and the final model is
-//! also on disk, so a refused one costs only latency.
+//! sender sees. Acknowledgement tables are cumulative and republished, and a model notice names a
+//! file of the run folder, where every version stays, so a refused one costs only latency.
 //!
 //! Delivery is made reliable above this module (sequence numbers, acknowledgements, an
 //! outbox, dedup): iceoryx2 drops a new publisher's samples until the subscriber has
@@ -32,7 +32,7 @@ mod rejects;
 pub use rejects::Rejects;
 
 use crate::error::IpcError;
-use crate::wire::{self, Message, ModelBlob};
+use crate::wire::{self, Message};
 use crate::{Error, Result};
 use iceoryx2::port::listener::Listener as IoxListener;
 use iceoryx2::port::notifier::Notifier;
@@ -174,17 +174,73 @@ struct Shape {
     overflow: bool,
 }
 
-/// Shared memory a run may touch: the learner's tuple buffer per sampler (4096 × 512 B
-/// samples, plus reallocation headroom), a few copies of the largest model, and control
-/// traffic. Segments are created sparse; this is what a run can actually write.
-pub fn shm_needed(samplers: usize) -> u64 {
-    (64 << 20) + (8 << 20) * samplers as u64
+/// iceoryx2 0.10's defaults, which metastep does not change: samples a subscriber may hold
+/// while it reads them, and a publisher while it writes them.
+const BORROWED: usize = 2;
+const LOANED: usize = 2;
+/// iceoryx2's header in front of each sample's bytes, rounded up (the sample header is a few
+/// ids and a length).
+const SAMPLE_HEADER: usize = 64;
+/// Slot size of the small-message services (model notices, control, scores).
+const SMALL_SLICE: usize = 256;
+
+impl Shape {
+    /// Samples each publisher of the service preallocates: iceoryx2 sizes a publisher's data
+    /// segment for the service's limits, max subscribers × (buffer + borrowed) + history +
+    /// loaned, whatever subscribers are really there.
+    fn samples(&self) -> u64 {
+        (self.subscribers * (self.buffer + BORROWED) + self.history + LOANED) as u64
+    }
+
+    /// Bytes of one publisher's data segment with `slice`-byte payloads.
+    fn segment_bytes(&self, slice: usize) -> u64 {
+        self.samples() * (slice + SAMPLE_HEADER).next_multiple_of(8) as u64
+    }
 }
 
-/// Fails, before anything is allocated, when `/dev/shm` has less room than a run of
-/// `samplers` samplers may write: iceoryx2 would otherwise die of SIGBUS on a page it
-/// cannot back.
-pub fn check_shm_space(samplers: usize) -> Result<(), IpcError> {
+/// Bytes of one publisher–subscriber connection of a publisher with `samples` samples:
+/// iceoryx2 keeps a record per sample of the publisher's segment in each connection
+/// (measured: 264–267 bytes a sample for the large ones, plus up to 37 KiB).
+fn connection_bytes(samples: u64) -> u64 {
+    272 * samples + (40 << 10)
+}
+
+/// The shared memory a run reserves: every publisher's data segment at its full size and
+/// every connection to a subscriber, for `samplers` samplers whose tuples encode to at most
+/// `tuple_bytes`, one learner, evaluator and launcher (and room for a restarted learner's
+/// subscription). Segments are sparse files, so this is the most the run can write, not what
+/// it writes (a default job touches a few MiB); models travel as files of the run folder
+/// and take none of it.
+pub fn shm_reserved(samplers: usize, tuple_bytes: usize) -> u64 {
+    let l = Limits::default();
+    let n = samplers as u64;
+    // (service, slot bytes, publishers, subscribers each publisher connects to)
+    let services = [
+        (TUPLES, tuple_bytes, n, 2),
+        (ACKS, ack_slice(), 1, n + 2),
+        (MODELS, SMALL_SLICE, 1, n + 2),
+        (CONTROL, SMALL_SLICE, 1, 3),
+        (SCORES, SMALL_SLICE, 1, 2),
+    ];
+    let ports: u64 = services
+        .iter()
+        .map(|&(name, slice, publishers, subscribers)| {
+            let shape = shape(name, l);
+            let one = shape.segment_bytes(slice) + subscribers * connection_bytes(shape.samples());
+            publishers * one
+        })
+        .sum();
+    // Event services and iceoryx2's management files (measured: about 200 KiB).
+    ports + (256 << 10)
+}
+
+/// The slot an acknowledgement table needs: one entry for every sampler a run admits.
+fn ack_slice() -> usize {
+    wire::max_ack_bytes(crate::config::MAX_SAMPLERS as usize)
+}
+
+/// Free bytes of `/dev/shm`.
+pub fn shm_free() -> Result<u64, IpcError> {
     let path = std::ffi::CString::new("/dev/shm").expect("no NUL");
     let mut st: libc::statvfs = unsafe { std::mem::zeroed() };
     // SAFETY: statvfs writes into the struct we own; the path is NUL-terminated.
@@ -194,22 +250,55 @@ pub fn check_shm_space(samplers: usize) -> Result<(), IpcError> {
             detail: std::io::Error::last_os_error().to_string(),
         });
     }
-    enough_shm(st.f_bavail as u64 * st.f_frsize as u64, samplers)
+    Ok(st.f_bavail as u64 * st.f_frsize as u64)
 }
 
-fn enough_shm(free: u64, samplers: usize) -> Result<(), IpcError> {
-    let need = shm_needed(samplers);
+/// Fails, before anything is allocated, when `/dev/shm` has less room than the run may
+/// write (iceoryx2 would otherwise die of SIGBUS on a page it cannot back); returns what the
+/// run reserves and what is free.
+pub fn check_shm_space(samplers: usize, tuple_bytes: usize) -> Result<(u64, u64), IpcError> {
+    let need = shm_reserved(samplers, tuple_bytes);
+    let free = shm_free()?;
+    enough_shm(free, need, samplers)?;
+    Ok((need, free))
+}
+
+fn enough_shm(free: u64, need: u64, samplers: usize) -> Result<(), IpcError> {
     if free < need {
         return Err(IpcError {
             action: "check /dev/shm".into(),
             detail: format!(
-                "{} MiB free, a run with {samplers} samplers needs {} MiB: enlarge /dev/shm (mount -o remount,size=…) or run fewer samplers",
+                "{} MiB free, a run with {samplers} samplers reserves {} MiB: enlarge /dev/shm (mount -o remount,size=…, or docker run --shm-size) or run fewer samplers",
                 free >> 20,
-                need >> 20
+                need.div_ceil(1 << 20)
             ),
         });
     }
     Ok(())
+}
+
+/// The limits of each byte service. A publisher preallocates subscribers × (buffer +
+/// borrowed) samples, so headroom on the wrong side costs shared memory (and, on a small
+/// /dev/shm, a SIGBUS): each service admits the ports it really has.
+fn shape(service: &str, l: Limits) -> Shape {
+    let n = l.max_samplers;
+    let (publishers, subscribers, buffer, history) = match service {
+        // Samplers (and tools) publish; the learner, and a restarted one beside the old.
+        TUPLES => (n + 4, 2, TUPLE_BUFFER, 0),
+        // The learner (and a restarted one) to samplers, the launcher and tools.
+        ACKS => (2, n + 8, 8, 1),
+        MODELS => (2, n + 8, 2, 1),
+        CONTROL => (4, 8, 16, 4),
+        SCORES => (2, 4, 64, 0),
+        other => unreachable!("no service {other}"),
+    };
+    Shape {
+        publishers,
+        subscribers,
+        buffer,
+        history,
+        overflow: false,
+    }
 }
 
 /// Where launchers register their live runs: one file per run id holding the launcher's
@@ -368,71 +457,21 @@ impl Bus {
         ))
     }
 
-    // Each service admits the ports it really has: a publisher preallocates
-    // subscribers × (buffer + borrowed) samples, so headroom on the wrong side costs shared
-    // memory (and, on a small /dev/shm, a SIGBUS).
+    // Each service admits the ports it really has (see `shape`).
     fn tuples(&self) -> Result<PubSub, IpcError> {
-        let n = self.limits.max_samplers;
-        self.bytes_service(
-            TUPLES,
-            Shape {
-                publishers: n + 4,
-                subscribers: 2,
-                buffer: TUPLE_BUFFER,
-                history: 0,
-                overflow: false,
-            },
-        )
+        self.bytes_service(TUPLES, shape(TUPLES, self.limits))
     }
     fn acks(&self) -> Result<PubSub, IpcError> {
-        let n = self.limits.max_samplers;
-        self.bytes_service(
-            ACKS,
-            Shape {
-                publishers: 2,
-                subscribers: n + 8,
-                buffer: 8,
-                history: 1,
-                overflow: false,
-            },
-        )
+        self.bytes_service(ACKS, shape(ACKS, self.limits))
     }
     fn models(&self) -> Result<PubSub, IpcError> {
-        let n = self.limits.max_samplers;
-        self.bytes_service(
-            MODELS,
-            Shape {
-                publishers: 2,
-                subscribers: n + 8,
-                buffer: 2,
-                history: 1,
-                overflow: false,
-            },
-        )
+        self.bytes_service(MODELS, shape(MODELS, self.limits))
     }
     fn control(&self) -> Result<PubSub, IpcError> {
-        self.bytes_service(
-            CONTROL,
-            Shape {
-                publishers: 4,
-                subscribers: 8,
-                buffer: 16,
-                history: 4,
-                overflow: false,
-            },
-        )
+        self.bytes_service(CONTROL, shape(CONTROL, self.limits))
     }
     fn scores(&self) -> Result<PubSub, IpcError> {
-        self.bytes_service(
-            SCORES,
-            Shape {
-                publishers: 2,
-                subscribers: 4,
-                buffer: 64,
-                history: 0,
-                overflow: false,
-            },
-        )
+        self.bytes_service(SCORES, shape(SCORES, self.limits))
     }
 
     /// Creates every service of the run with its limits; the launcher holds the result for
@@ -481,10 +520,12 @@ impl Bus {
         ))
     }
 
-    /// A sender of byte messages on the `tuples` service.
-    pub fn tuple_sender(&self) -> Result<Sender, IpcError> {
+    /// A sender of byte messages on the `tuples` service, in slots of `tuple_bytes` (the
+    /// run's [`wire::max_tuple_bytes`]: a larger message makes iceoryx2 allocate a new,
+    /// larger segment beside the first).
+    pub fn tuple_sender(&self, tuple_bytes: usize) -> Result<Sender, IpcError> {
         Sender::new(
-            self.publisher(&self.tuples()?, 512)?,
+            self.publisher(&self.tuples()?, tuple_bytes)?,
             self.notifier(Role::Learner)?,
         )
     }
@@ -495,7 +536,7 @@ impl Bus {
     /// The learner's sender of acknowledgement tables (wakes samplers and the launcher).
     pub fn ack_sender(&self) -> Result<Sender, IpcError> {
         Sender::with_extra(
-            self.publisher(&self.acks()?, 1024)?,
+            self.publisher(&self.acks()?, ack_slice())?,
             vec![
                 self.notifier(Role::Samplers)?,
                 self.notifier(Role::Launcher)?,
@@ -506,10 +547,11 @@ impl Bus {
     pub fn ack_receiver(&self) -> Result<Receiver, IpcError> {
         Ok(Receiver(Self::subscriber(&self.acks()?, 8)?))
     }
-    /// The learner's sender of model blobs (wakes the evaluator, samplers and the launcher).
+    /// The learner's sender of model notices (wakes the evaluator, samplers and the
+    /// launcher).
     pub fn model_sender(&self) -> Result<Sender, IpcError> {
         Sender::with_extra(
-            self.publisher(&self.models()?, 1 << 20)?,
+            self.publisher(&self.models()?, SMALL_SLICE)?,
             vec![
                 self.notifier(Role::Evaluator)?,
                 self.notifier(Role::Samplers)?,
@@ -517,14 +559,14 @@ impl Bus {
             ],
         )
     }
-    /// A receiver of model blobs; a late subscriber gets the latest one (history 1).
+    /// A receiver of model notices; a late subscriber gets the latest one (history 1).
     pub fn model_receiver(&self) -> Result<Receiver, IpcError> {
         Ok(Receiver(Self::subscriber(&self.models()?, 2)?))
     }
     /// The launcher's sender of control messages (wakes the learner and the evaluator).
     pub fn control_sender(&self) -> Result<Sender, IpcError> {
         Sender::with_extra(
-            self.publisher(&self.control()?, 256)?,
+            self.publisher(&self.control()?, SMALL_SLICE)?,
             vec![
                 self.notifier(Role::Learner)?,
                 self.notifier(Role::Evaluator)?,
@@ -538,7 +580,7 @@ impl Bus {
     /// The evaluator's sender of score reports (wakes the launcher).
     pub fn score_sender(&self) -> Result<Sender, IpcError> {
         Sender::new(
-            self.publisher(&self.scores()?, 256)?,
+            self.publisher(&self.scores()?, SMALL_SLICE)?,
             self.notifier(Role::Launcher)?,
         )
     }
@@ -639,8 +681,9 @@ impl std::fmt::Display for Source {
 /// What [`Receiver::newest_model`] found.
 #[derive(Debug, Default)]
 pub struct NewestModel {
-    /// The newest model above the version asked about, if any arrived.
-    pub model: Option<ModelBlob>,
+    /// The newest model version above the one asked about, if any was announced (the model
+    /// itself is in the run folder).
+    pub version: Option<u64>,
     /// Newer models than that version which it overtook.
     pub skipped: u64,
 }
@@ -687,7 +730,7 @@ impl Receiver {
         })
     }
 
-    /// Takes every waiting model message and keeps the newest version above `after`; the
+    /// Takes every waiting model notice and keeps the newest version above `after`; the
     /// older ones it overtook are counted as skipped, undecodable ones in `rejects`. A reader
     /// acts only on the newest model, so a slow one never works through a backlog.
     pub fn newest_model(
@@ -696,16 +739,15 @@ impl Receiver {
         rejects: &mut Rejects,
     ) -> Result<NewestModel, IpcError> {
         let mut out = NewestModel::default();
-        self.drain(|bytes, source| match wire::decode_model(bytes) {
-            Ok(blob) if Some(blob.version) > after => {
-                let newer = out.model.as_ref().is_none_or(|m| blob.version > m.version);
-                out.skipped += 1;
-                if newer {
-                    out.model = Some(blob);
+        self.drain_messages("models", rejects, |m| match m {
+            Message::ModelReady { version, .. } => {
+                if Some(version) > after {
+                    out.skipped += 1;
+                    out.version = out.version.max(Some(version));
                 }
+                true
             }
-            Ok(_) => {}
-            Err(e) => rejects.record("models", e.kind(), &source, &e),
+            _ => false,
         })?;
         out.skipped = out.skipped.saturating_sub(1);
         Ok(out)
@@ -744,13 +786,79 @@ mod tests {
 
     #[test]
     fn shm_check_names_the_shortfall() {
-        assert!(enough_shm(1 << 30, 2).is_ok());
-        let e = enough_shm(10 << 20, 2).unwrap_err().to_string();
+        assert!(enough_shm(1 << 30, 80 << 20, 2).is_ok());
+        let e = enough_shm(10 << 20, 80 << 20, 2).unwrap_err().to_string();
         assert!(
             e.contains("/dev/shm") && e.contains("10 MiB free") && e.contains("80 MiB"),
             "{e}"
         );
         // This machine's /dev/shm holds the default job.
-        check_shm_space(2).unwrap();
+        check_shm_space(2, wire::max_tuple_bytes(14)).unwrap();
+    }
+
+    /// The reservation against what iceoryx2 really makes: the apparent size of every file
+    /// a run's processes put in /dev/shm, for one publisher of each kind and two samplers.
+    #[test]
+    fn the_reservation_covers_every_segment_a_run_makes() {
+        let run_id = format!("shmsize{:x}", std::process::id());
+        let tuple_bytes = wire::max_tuple_bytes(30);
+        let launcher = Bus::join(&run_id, "launcher").unwrap();
+        let services = launcher.create_services().unwrap();
+        // Two samplers' ports, and the subscribers `shm_reserved` allows for: a learner and
+        // a restarted one on tuples; samplers, launcher and a spare on acks and models; a
+        // learner, an evaluator and a spare on control; a launcher and a spare on scores.
+        let senders = (
+            launcher.tuple_sender(tuple_bytes).unwrap(),
+            launcher.tuple_sender(tuple_bytes).unwrap(),
+            launcher.ack_sender().unwrap(),
+            launcher.model_sender().unwrap(),
+            launcher.control_sender().unwrap(),
+            launcher.score_sender().unwrap(),
+        );
+        let mut receivers = Vec::new();
+        for (count, make) in [
+            (
+                2,
+                Bus::tuple_receiver as fn(&Bus) -> Result<Receiver, IpcError>,
+            ),
+            (4, Bus::ack_receiver),
+            (4, Bus::model_receiver),
+            (3, Bus::control_receiver),
+            (2, Bus::score_receiver),
+        ] {
+            for _ in 0..count {
+                let r = make(&launcher).unwrap();
+                r.update_connections();
+                receivers.push(r);
+            }
+        }
+        let made: u64 = leftover_files(&run_id)
+            .iter()
+            .filter(|f| f.starts_with("/dev/shm"))
+            .filter_map(|f| std::fs::metadata(f).ok())
+            .map(|m| m.len())
+            .sum();
+        drop(receivers);
+        drop(senders);
+        drop(services);
+        drop(launcher);
+        remove_run_files(&run_id);
+        let reserved = shm_reserved(2, tuple_bytes);
+        assert!(made > 0, "no segment found");
+        assert!(reserved >= made, "reserved {reserved}, made {made}");
+        assert!(
+            reserved <= made + made / 10 + (1 << 20),
+            "reserved {reserved} for {made}: more than 10% + 1 MiB of headroom"
+        );
+    }
+
+    #[test]
+    fn the_reservation_grows_with_samplers_and_tuple_size_only() {
+        let two = shm_reserved(2, 512);
+        assert_eq!(shm_reserved(4, 512) - two, two - shm_reserved(0, 512));
+        assert!(shm_reserved(2, 1024) > two);
+        // A sampler's tuple publisher alone: 2 subscribers × (4096 + 2) + 2 loaned slots of
+        // 576 bytes, then its connections.
+        assert!(shm_reserved(1, 512) - shm_reserved(0, 512) > 8198 * 576);
     }
 }

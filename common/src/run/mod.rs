@@ -120,6 +120,21 @@ impl RunDir {
         self.root.join("models").join(format!("v{version}.bin"))
     }
 
+    /// Model `version` from `models/`, as a notice of the models service names it (the
+    /// learner writes the file atomically before it sends the notice).
+    pub fn load_model(&self, version: u64) -> Result<ModelBlob> {
+        let path = self.model_path(version);
+        let blob = read_model(&path)?;
+        if blob.version != version {
+            return Err(Error::corrupt(
+                &path,
+                None,
+                format!("holds model version {}, not {version}", blob.version),
+            ));
+        }
+        Ok(blob)
+    }
+
     /// The newest model version in `models/` (the files are the record: a learner may die
     /// between publishing a version and counting it in its stats).
     pub fn latest_model_version(&self) -> Option<u64> {
