@@ -710,3 +710,42 @@ fn a_torn_last_record_is_cut_off_and_counted_when_the_learner_starts() {
     assert_eq!(read_tuple_log(&run.tuple_log()).unwrap().tuples.len(), 2);
     metastep_common::ipc::remove_run_files(run.run_id());
 }
+
+/// A forged model notice names a version the learner never wrote: the evaluator and the
+/// ε-greedy samplers count it and carry on, nothing acts with it, and the run completes.
+#[test]
+fn a_forged_model_notice_is_counted_and_acts_on_nothing() {
+    let (mut launch, run) = start_heavy(
+        "forged-notice",
+        "[run]\nrefit_every = 400\nexplore = \"epsilon-greedy:0.5\"",
+        600,
+    );
+    flowing(&run);
+    let intruder = Bus::join(run.run_id(), "intruder").unwrap();
+    let models = intruder.model_sender().unwrap();
+    let notice = wire::encode_message(&wire::Message::ModelReady {
+        version: 999,
+        dataset_size: 1,
+    });
+    // A new publisher's first samples are lost until its subscribers have connected.
+    wait_until("the forged notice to reach a reader", || {
+        models.wake();
+        (models.send(&notice).unwrap() > 0).then_some(())
+    });
+    models.wake();
+    assert!(launch.wait().success(), "{}", launch.log());
+    drop(models);
+    drop(intruder);
+    let s = summary(&run);
+    assert_exact_accounting(&s);
+    let unreadable = s.rejected.by_kind.get("unreadable_model").copied();
+    assert!(unreadable >= Some(1), "{:?}", s.rejected);
+    let last = s.learner.model_versions;
+    assert_eq!(s.evaluator.latest.as_ref().unwrap().version, last);
+    let logged = read_tuple_log(&run.tuple_log()).unwrap();
+    assert!(logged
+        .tuples
+        .iter()
+        .all(|t| t.provenance.model_version.is_none_or(|v| v <= last)));
+    assert_no_leftovers(&run);
+}
