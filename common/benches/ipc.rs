@@ -3,7 +3,8 @@
 //! shared memory, the bytes from the run folder's file, as the processes do). See
 //! BENCHMARKS.md.
 
-use criterion::{criterion_group, criterion_main, Criterion, Throughput};
+use criterion::measurement::WallTime;
+use criterion::{criterion_group, criterion_main, BenchmarkGroup, Criterion, Throughput};
 use metastep_common::ipc::{self, Bus};
 use metastep_common::tuple::{MetaTuple, Provenance};
 use metastep_common::wire::{self, Message};
@@ -58,10 +59,17 @@ fn tuples(c: &mut Criterion) {
             }
         })
     });
-    // The learner's model to every subscriber: one (a lone sampler) and four (samplers and
-    // the evaluator of a bigger job). The learner has written the file; the notice travels
-    // over shared memory and each subscriber reads the file, one after another on this
-    // thread, so the time is until the last of them holds the model's bytes.
+    models(&mut g, &run_id, &learner);
+    g.finish();
+    drop((tx, rx, sampler, _services, learner));
+    ipc::remove_run_files(&run_id);
+}
+
+/// The learner's model to every subscriber: one (a lone sampler) and four (samplers and the
+/// evaluator of a bigger job). The learner has written the file; the notice travels over
+/// shared memory and each subscriber reads the file, one after another on this thread, so
+/// the time is until the last of them holds the model's bytes.
+fn models(g: &mut BenchmarkGroup<'_, WallTime>, run_id: &str, learner: &Bus) {
     let models = learner.model_sender().unwrap();
     let folder = std::env::temp_dir().join(format!("metastep-bench-model-{}", std::process::id()));
     std::fs::create_dir_all(&folder).unwrap();
@@ -77,7 +85,7 @@ fn tuples(c: &mut Criterion) {
     for subscribers in [1usize, 4] {
         let receivers: Vec<_> = (0..subscribers)
             .map(|k| {
-                let node = Bus::join(&run_id, &format!("bench-models-{subscribers}-{k}")).unwrap();
+                let node = Bus::join(run_id, &format!("bench-models-{subscribers}-{k}")).unwrap();
                 let rx = node.model_receiver().unwrap();
                 nodes.push(node);
                 rx
@@ -117,9 +125,6 @@ fn tuples(c: &mut Criterion) {
             },
         );
     }
-    g.finish();
-    drop((tx, rx, models, nodes, sampler, _services, learner));
-    ipc::remove_run_files(&run_id);
     let _ = std::fs::remove_dir_all(&folder);
 }
 

@@ -247,27 +247,8 @@ impl Learner<'_> {
             if failure.is_some() {
                 return;
             }
-            match wire::decode_message(bytes) {
-                Ok(Message::Resume {
-                    sampler_id,
-                    from_seq,
-                }) => {
-                    tracing::info!(sampler_id, from_seq, "sampler resumed");
-                    seqs.entry(sampler_id).or_default().resume_at(from_seq);
-                    return;
-                }
-                Ok(Message::RoundDone {
-                    sampler_id,
-                    round,
-                    next_seq,
-                }) => {
-                    let latest = rounds_done.entry(sampler_id).or_insert((round, next_seq));
-                    if round >= latest.0 {
-                        *latest = (round, next_seq);
-                    }
-                    return;
-                }
-                _ => {}
+            if take_sampler_message(bytes, seqs, rounds_done) {
+                return;
             }
             let tuple = match wire::decode_tuple(bytes) {
                 Ok(t) if t.x.len() == dim => t,
@@ -413,6 +394,37 @@ impl Learner<'_> {
         self.stats.tuples_per_s = self.stats.tuples_accepted as f64 / self.stats.seconds.max(1e-9);
         self.stats.peak_rss_bytes = peak_rss_bytes();
         write_json(&self.run.stats_path(Who::Learner), &self.stats)
+    }
+}
+
+/// A sampler's message on the tuples service (a resume, the end of a round), taken into
+/// the learner's state; false when `bytes` are not one (a tuple, or garbage).
+fn take_sampler_message(
+    bytes: &[u8],
+    seqs: &mut BTreeMap<u32, SeqState>,
+    rounds_done: &mut BTreeMap<u32, (u64, u64)>,
+) -> bool {
+    match wire::decode_message(bytes) {
+        Ok(Message::Resume {
+            sampler_id,
+            from_seq,
+        }) => {
+            tracing::info!(sampler_id, from_seq, "sampler resumed");
+            seqs.entry(sampler_id).or_default().resume_at(from_seq);
+            true
+        }
+        Ok(Message::RoundDone {
+            sampler_id,
+            round,
+            next_seq,
+        }) => {
+            let latest = rounds_done.entry(sampler_id).or_insert((round, next_seq));
+            if round >= latest.0 {
+                *latest = (round, next_seq);
+            }
+            true
+        }
+        _ => false,
     }
 }
 
