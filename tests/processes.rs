@@ -53,6 +53,18 @@ fn end_to_end_accounting_adds_up_and_the_processes_carry_the_method() {
     ] {
         assert!(run.root().join(f).exists(), "{f} missing");
     }
+    // The processes' logs are plain text: colours only on a terminal.
+    for entry in std::fs::read_dir(run.root().join("logs"))
+        .unwrap()
+        .flatten()
+    {
+        let text = std::fs::read_to_string(entry.path()).unwrap();
+        assert!(
+            !text.contains('\u{1b}'),
+            "{} has escape codes",
+            entry.path().display()
+        );
+    }
     let config: Config = run.config().unwrap();
 
     // Every sampler's tuples are exactly those of the in-process Phase 1 for that sampler.
@@ -393,6 +405,28 @@ fn the_default_job_fits_a_64_mib_dev_shm_and_eight_samplers_256_mib() {
             "{reserved} MiB reserved in {mib} MiB"
         );
     }
+}
+
+/// Under `run.durability = "fsync"` the learner fsyncs the log before it acknowledges: the
+/// run completes with every tuple acknowledged and in the log.
+#[test]
+fn a_run_with_fsync_durability_acknowledges_every_tuple_it_logged() {
+    let base = scratch("fsync");
+    let config = write_config(&base, 10, "[run]\ndurability = \"fsync\"");
+    let mut launch = Launch::with_config(&base, &config, 60, &[]);
+    let run = launch.run_dir();
+    assert!(launch.wait().success(), "{}", launch.log());
+    let s = summary(&run);
+    assert_eq!(s.tuples_sent, 300);
+    assert_eq!(s.tuples_acked, s.tuples_sent);
+    assert_eq!(s.learner.tuples_accepted, s.tuples_sent);
+    let config: Config = run.config().unwrap();
+    assert_eq!(
+        config.run.durability,
+        metastep_common::config::Durability::Fsync
+    );
+    assert_eq!(read_tuple_log(&run.tuple_log()).unwrap().tuples.len(), 300);
+    assert_no_leftovers(&run);
 }
 
 #[test]

@@ -3,6 +3,7 @@
 
 mod support;
 
+use metastep_common::config::Durability;
 use metastep_common::ipc::Bus;
 use metastep_common::run::read_tuple_log;
 use metastep_common::wire;
@@ -539,7 +540,7 @@ fn corrupt_files_and_bad_config_are_errors_that_name_them() {
     let config = Config::for_env(EnvKind::Nav2d);
     let run = RunDir::create(&base, "t", &config).unwrap();
 
-    let mut log = TupleLog::open(&run.tuple_log()).unwrap();
+    let mut log = TupleLog::open(&run.tuple_log(), Durability::Os).unwrap();
     for seq in 0..3 {
         log.append(&wire::encode_tuple(&nav2d_tuple(0, seq)))
             .unwrap();
@@ -677,7 +678,7 @@ fn a_torn_last_record_is_cut_off_and_counted_when_the_learner_starts() {
     use metastep_common::run::{LearnerStats, RunDir, TupleLog, Who};
     let base = scratch("torn");
     let run = RunDir::create(&base, "t", &Config::for_env(EnvKind::Nav2d)).unwrap();
-    let mut log = TupleLog::open(&run.tuple_log()).unwrap();
+    let mut log = TupleLog::open(&run.tuple_log(), Durability::Os).unwrap();
     for seq in 0..3 {
         log.append(&wire::encode_tuple(&nav2d_tuple(0, seq)))
             .unwrap();

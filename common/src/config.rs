@@ -415,6 +415,20 @@ impl<'de> Deserialize<'de> for Explore {
     }
 }
 
+/// When the learner acknowledges a tuple: once the tuple log has handed it to the operating
+/// system (it survives the learner's crash), or once the log is fsynced (it survives a power
+/// loss or a kernel crash too). Either way one flush or fsync covers every tuple the learner
+/// took since the last (group commit).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Durability {
+    /// Flushed to the operating system.
+    #[default]
+    Os,
+    /// fsynced to the disk.
+    Fsync,
+}
+
 /// The process system: how many samplers, when the learner refits, how samplers explore.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -437,6 +451,8 @@ pub struct RunSettings {
     pub rounds: usize,
     /// How long a sampler waits for acknowledgements without progress before it gives up.
     pub ack_timeout_s: f64,
+    /// When a tuple is acknowledged: `os` (flushed to the operating system) or `fsync`.
+    pub durability: Durability,
     /// Times the launcher restarts a sampler killed by a signal, with the same id and its
     /// sequence continued; 0 leaves it ended.
     pub sampler_restarts: u32,
@@ -450,6 +466,7 @@ impl Default for RunSettings {
             explore: Explore::Uniform,
             rounds: 0,
             ack_timeout_s: 60.0,
+            durability: Durability::Os,
             sampler_restarts: 3,
         }
     }
@@ -1082,6 +1099,21 @@ mod tests {
         assert_eq!(field_of(&c), "run.rounds");
         c.run.rounds = 10;
         c.validate().unwrap();
+    }
+
+    #[test]
+    fn durability_parses_from_toml_and_names_its_field_when_wrong() {
+        let layer = |text: &str| {
+            let table: toml::Table = toml::from_str(text).unwrap();
+            Config::for_env(EnvKind::Nav2d).layered(table, "test.toml")
+        };
+        let c = layer("[run]\ndurability = \"fsync\"").unwrap();
+        assert_eq!(c.run.durability, Durability::Fsync);
+        assert_eq!(RunSettings::default().durability, Durability::Os);
+        let e = layer("[run]\ndurability = \"sometimes\"")
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("test.toml") && e.contains("sometimes"), "{e}");
     }
 
     #[test]

@@ -22,11 +22,28 @@ pub fn private_files() {
 }
 
 /// Logs to standard error, filtered by `RUST_LOG` (default `info`), for the processes.
+///
+/// iceoryx2's own messages arrive through `tracing` too (its `tracing` logger; the target is
+/// `iceoryx2_bb_loggers`): by default its warnings go where a process's log goes when that is
+/// a file (the children's `logs/*.log`), and only its errors reach a terminal; `RUST_LOG`
+/// sets any level, e.g. `RUST_LOG=info,iceoryx2_bb_loggers=debug`. Colours only on a
+/// terminal, so that log files stay plain text.
 pub fn init_logging() {
+    use std::io::IsTerminal;
+    let terminal = std::io::stderr().is_terminal();
+    let default = if terminal {
+        "info,iceoryx2_bb_loggers=error"
+    } else {
+        "info,iceoryx2_bb_loggers=warn"
+    };
     let filter =
-        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into());
+        tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| default.into());
+    // iceoryx2 drops messages below its own level before they reach `tracing`: let through
+    // what the filter may want, warnings at least.
+    crate::ipc::set_transport_log_level(filter.max_level_hint());
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
+        .with_ansi(terminal)
         .with_writer(std::io::stderr)
         .try_init();
 }

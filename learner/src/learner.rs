@@ -11,7 +11,7 @@ use metastep_common::fqi::FqiModel;
 use metastep_common::ipc::{Bus, Listener, Receiver, Role, Sender};
 use metastep_common::rng;
 use metastep_common::run::{
-    read_json, read_tuple_log, write_atomic, write_json, LearnerStats, RunDir, TupleLog, Who,
+    read_json, read_tuple_log, write_durable, write_json, LearnerStats, RunDir, TupleLog, Who,
 };
 use metastep_common::tuple::Dataset;
 use metastep_common::wire::{self, AckTable, Control, DecodedLog, Message, ModelBlob, MAX_OUTBOX};
@@ -88,7 +88,7 @@ pub fn run(run: &RunDir) -> Result<LearnerStats> {
         control: bus.control_receiver()?,
         listener: bus.listener(Role::Learner)?,
         bus,
-        log: TupleLog::open(&run.tuple_log())?,
+        log: TupleLog::open(&run.tuple_log(), config.run.durability)?,
         dataset: Dataset::new(meta_state_dim),
         meta_state_dim,
         seqs: BTreeMap::new(),
@@ -371,7 +371,7 @@ impl Learner<'_> {
             dataset_size: dataset_size as u64,
             model,
         });
-        write_atomic(&self.run.model_path(version), &bytes)?;
+        write_durable(&self.run.model_path(version), &bytes)?;
         self.models
             .send(&wire::encode_message(&Message::ModelReady {
                 version,

@@ -239,6 +239,19 @@ fn ack_slice() -> usize {
     wire::max_ack_bytes(crate::config::MAX_SAMPLERS as usize)
 }
 
+/// Sets iceoryx2's own log level to the most verbose level `hint` asks for (warnings at
+/// least): iceoryx2 drops messages below its level before they reach `tracing`.
+pub fn set_transport_log_level(hint: Option<tracing::level_filters::LevelFilter>) {
+    use tracing::level_filters::LevelFilter;
+    let level = match hint.unwrap_or(LevelFilter::WARN) {
+        LevelFilter::TRACE => LogLevel::Trace,
+        LevelFilter::DEBUG => LogLevel::Debug,
+        LevelFilter::INFO => LogLevel::Info,
+        _ => LogLevel::Warn,
+    };
+    iceoryx2::prelude::set_log_level(level);
+}
+
 /// Free bytes of `/dev/shm`.
 pub fn shm_free() -> Result<u64, IpcError> {
     let path = std::ffi::CString::new("/dev/shm").expect("no NUL");
@@ -850,6 +863,49 @@ mod tests {
             reserved <= made + made / 10 + (1 << 20),
             "reserved {reserved} for {made}: more than 10% + 1 MiB of headroom"
         );
+    }
+
+    /// iceoryx2's own messages reach our `tracing` subscriber (its `tracing` logger), not
+    /// the terminal: an open that asks for more publishers than the service admits is
+    /// refused, and iceoryx2 says why (at debug level) through `tracing`.
+    #[test]
+    fn iceoryx2_reports_through_tracing() {
+        #[derive(Clone, Default)]
+        struct Captured(std::sync::Arc<std::sync::Mutex<Vec<u8>>>);
+        impl std::io::Write for Captured {
+            fn write(&mut self, b: &[u8]) -> std::io::Result<usize> {
+                self.0.lock().unwrap().extend_from_slice(b);
+                Ok(b.len())
+            }
+            fn flush(&mut self) -> std::io::Result<()> {
+                Ok(())
+            }
+        }
+        let captured = Captured::default();
+        let writer = captured.clone();
+        let subscriber = tracing_subscriber::fmt()
+            .with_writer(move || writer.clone())
+            .with_ansi(false)
+            .with_max_level(tracing::Level::TRACE)
+            .finish();
+        let run_id = format!("logs{:x}", std::process::id());
+        tracing::subscriber::with_default(subscriber, || {
+            iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Trace);
+            let bus = Bus::join(&run_id, "launcher").unwrap();
+            let services = bus.create_services().unwrap();
+            let refused = bus
+                .node
+                .service_builder(&Bus::service_name(TUPLES).unwrap())
+                .publish_subscribe::<[u8]>()
+                .max_publishers(100_000)
+                .open();
+            assert!(refused.is_err());
+            drop(services);
+            iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Info);
+        });
+        remove_run_files(&run_id);
+        let text = String::from_utf8(captured.0.lock().unwrap().clone()).unwrap();
+        assert!(text.contains("iceoryx2_bb_loggers"), "{text}");
     }
 
     #[test]

@@ -321,12 +321,24 @@ pub fn private_file(path: &Path, options: &mut OpenOptions) -> Result<std::fs::F
 pub fn write_config(path: &Path, config: &Config) -> Result<()> {
     let text =
         toml::to_string_pretty(config).map_err(|e| Error::config("config", e.to_string()))?;
-    write_atomic(path, text.as_bytes())
+    write_durable(path, text.as_bytes())
 }
 
 /// Writes `bytes` to `path` atomically (a temporary file renamed over it), private to its
-/// user.
+/// user: a reader sees the old file or the new one, never a part. For files rewritten often
+/// (stats); what must survive a power loss too goes through [`write_durable`].
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    replace_file(path, bytes, false)
+}
+
+/// As [`write_atomic`], and durable: the temporary file is fsynced before the rename and the
+/// folder after it, so that after a crash of the machine the file is there whole or the old
+/// one is (models, configurations).
+pub fn write_durable(path: &Path, bytes: &[u8]) -> Result<()> {
+    replace_file(path, bytes, true)
+}
+
+fn replace_file(path: &Path, bytes: &[u8], sync: bool) -> Result<()> {
     use std::io::Write;
     let tmp = path.with_extension(format!("tmp{}", std::process::id()));
     let mut f = private_file(
@@ -334,8 +346,22 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         OpenOptions::new().write(true).create(true).truncate(true),
     )?;
     f.write_all(bytes).map_err(Error::io(&tmp))?;
+    if sync {
+        f.sync_all().map_err(Error::io(&tmp))?;
+    }
     drop(f);
-    std::fs::rename(&tmp, path).map_err(Error::io(path))
+    if let Err(e) = std::fs::rename(&tmp, path) {
+        let _ = std::fs::remove_file(&tmp);
+        return Err(Error::io(path)(e));
+    }
+    if sync {
+        let folder = path.parent().filter(|p| !p.as_os_str().is_empty());
+        let folder = folder.unwrap_or(Path::new("."));
+        std::fs::File::open(folder)
+            .and_then(|d| d.sync_all())
+            .map_err(Error::io(folder))?;
+    }
+    Ok(())
 }
 
 /// Writes `value` as pretty JSON, atomically.

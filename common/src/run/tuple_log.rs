@@ -1,5 +1,6 @@
 //! The learner's tuple log file (`tuples.log`); its record layout is [`crate::wire`]'s.
 
+use crate::config::Durability;
 use crate::wire;
 use crate::{Error, Result};
 use std::fs::{File, OpenOptions};
@@ -11,15 +12,18 @@ use std::path::{Path, PathBuf};
 pub struct TupleLog {
     file: BufWriter<File>,
     path: PathBuf,
+    durability: Durability,
 }
 
 impl TupleLog {
-    /// Opens `path` for appending (creating it).
-    pub fn open(path: &Path) -> Result<TupleLog> {
+    /// Opens `path` for appending (creating it); [`TupleLog::flush`] makes the records as
+    /// durable as `durability` says.
+    pub fn open(path: &Path, durability: Durability) -> Result<TupleLog> {
         let file = super::private_file(path, OpenOptions::new().create(true).append(true))?;
         Ok(TupleLog {
             file: BufWriter::with_capacity(1 << 16, file),
             path: path.to_path_buf(),
+            durability,
         })
     }
 
@@ -32,9 +36,17 @@ impl TupleLog {
             .map_err(Error::io(&self.path))
     }
 
-    /// Hands everything appended to the operating system (it survives the process).
+    /// Hands everything appended to the operating system (it survives the process) and,
+    /// under [`Durability::Fsync`], to the disk (it survives the machine).
     pub fn flush(&mut self) -> Result<()> {
-        self.file.flush().map_err(Error::io(&self.path))
+        self.file.flush().map_err(Error::io(&self.path))?;
+        if self.durability == Durability::Fsync {
+            self.file
+                .get_ref()
+                .sync_data()
+                .map_err(Error::io(&self.path))?;
+        }
+        Ok(())
     }
 }
 
@@ -82,7 +94,7 @@ mod tests {
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("tuples.log");
         let _ = std::fs::remove_file(&path);
-        let mut log = TupleLog::open(&path).unwrap();
+        let mut log = TupleLog::open(&path, Durability::Fsync).unwrap();
         for s in 0..5 {
             log.append(&wire::encode_tuple(&tuple(s))).unwrap();
         }
