@@ -29,6 +29,13 @@ pub fn summarize(
                             .unwrap_or_default()
                     ));
                 }
+                if s.steps_not_made > 0 {
+                    problems.push(format!(
+                        "sampler {id}: {} meta-steps of an interrupted meta-episode were not made \
+                         again (an ε-greedy sampler without rounds cannot replay one)",
+                        s.steps_not_made
+                    ));
+                }
                 samplers.push(s);
             }
             Err(e) => problems.push(format!("sampler {id}: no stats ({e})")),

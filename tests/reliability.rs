@@ -469,6 +469,62 @@ fn a_run_whose_launcher_was_killed_resumes() {
     assert!(logged.tuples.len() >= before);
     assert_eq!(logged.tuples.len() as u64, s.learner.tuples_accepted);
     assert!(s.evaluator.finished);
+    assert_the_budget_holds_exactly(&logged.tuples, 3000 * 5);
+    assert_no_leftovers(&run);
+}
+
+/// The run made exactly `budget` tuples (3000 meta-episodes of 5 meta-steps in the heavy
+/// config), each (sampler, meta-episode, meta-step) once, and each sampler's sequence numbers
+/// dense from 0: an interrupted meta-episode was made again without sending a step twice.
+fn assert_the_budget_holds_exactly(tuples: &[metastep_common::tuple::MetaTuple], budget: usize) {
+    assert_eq!(tuples.len(), budget, "tuples in the log");
+    let steps: std::collections::BTreeSet<_> = tuples
+        .iter()
+        .map(|t| {
+            (
+                t.provenance.sampler_id,
+                t.provenance.meta_episode,
+                t.provenance.step,
+            )
+        })
+        .collect();
+    assert_eq!(steps.len(), budget, "a meta-step was sent twice");
+    let mut seqs: std::collections::BTreeMap<u32, Vec<u64>> = Default::default();
+    for t in tuples {
+        seqs.entry(t.provenance.sampler_id)
+            .or_default()
+            .push(t.provenance.seq);
+    }
+    for (id, mut s) in seqs {
+        s.sort_unstable();
+        assert!(
+            s.iter().copied().eq(0..s.len() as u64),
+            "sampler {id}: gaps in its sequence"
+        );
+    }
+}
+
+/// Ctrl-C in the middle of a job, then `--resume`: the run ends with exactly the configured
+/// number of tuples, and nothing is listed under `problems`.
+#[test]
+fn ctrl_c_then_resume_ends_with_exactly_the_configured_tuples() {
+    let (mut launch, run) = start_heavy("sigint-resume", "[run]\nrefit_every = 100000", 3000);
+    flowing(&run);
+    signal(launch.pid(), libc::SIGINT);
+    assert_eq!(launch.wait().code(), Some(130), "{}", launch.log());
+    let stopped = read_tuple_log(&run.tuple_log()).unwrap().tuples.len();
+    assert!(stopped < 15_000, "the job had ended before Ctrl-C");
+    let base = scratch("sigint-resume-again");
+    let mut resumed = Launch::start(&base, &["--resume", run.root().to_str().unwrap()]);
+    assert!(resumed.wait().success(), "{}", resumed.log());
+    let s = summary(&run);
+    assert!(s.problems.is_empty(), "{:?}", s.problems);
+    assert_eq!(s.tuples_sent, 15_000);
+    assert_eq!(
+        s.samplers.iter().map(|x| x.meta_episodes).sum::<u64>(),
+        3000
+    );
+    assert_the_budget_holds_exactly(&read_tuple_log(&run.tuple_log()).unwrap().tuples, 15_000);
     assert_no_leftovers(&run);
 }
 

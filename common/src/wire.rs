@@ -112,6 +112,7 @@ pub fn max_ack_bytes(samplers: usize) -> usize {
         accepted: u64::MAX,
         next_seq: u64::MAX,
         next_episode: u64::MAX,
+        last_step: u32::MAX,
     };
     encode_message(&Message::Acks(AckTable {
         entries: vec![entry; samplers],
@@ -234,6 +235,9 @@ pub struct SamplerAck {
     pub next_seq: u64,
     /// One past the meta-episode of that tuple: where a restarted sampler continues.
     pub next_episode: u64,
+    /// The meta-step of that tuple within its meta-episode: a restarted sampler that can
+    /// replay the meta-episode continues it after this step.
+    pub last_step: u32,
 }
 
 /// A score of one model version on the held-out contexts.

@@ -138,6 +138,7 @@ fn message_round_trips() {
                 accepted: 12,
                 next_seq: 14,
                 next_episode: 2,
+                last_step: 4,
             }],
             dataset_size: 40,
             model_version: Some(2),

@@ -142,7 +142,7 @@ impl Learner<'_> {
                     .seqs
                     .entry(p.sampler_id)
                     .or_default()
-                    .accept(p.seq, p.meta_episode)
+                    .accept(p.seq, p.meta_episode, p.step)
             {
                 return Err(Error::corrupt(
                     &path,
@@ -274,7 +274,7 @@ impl Learner<'_> {
             if !seqs
                 .entry(p.sampler_id)
                 .or_default()
-                .accept(p.seq, p.meta_episode)
+                .accept(p.seq, p.meta_episode, p.step)
             {
                 stats.duplicates += 1;
                 return;

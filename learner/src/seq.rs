@@ -13,13 +13,14 @@ pub struct SeqState {
     above: BTreeSet<u64>,
     /// Tuples accepted.
     accepted: u64,
-    /// The highest sequence number accepted, with its meta-episode.
-    last: Option<(u64, u64)>,
+    /// The highest sequence number accepted, with its meta-episode and meta-step.
+    last: Option<(u64, u64, u32)>,
 }
 
 impl SeqState {
-    /// Records tuple `seq` of meta-episode `episode`; false when it is not new.
-    pub fn accept(&mut self, seq: u64, episode: u64) -> bool {
+    /// Records tuple `seq`, meta-step `step` of meta-episode `episode`; false when it is not
+    /// new.
+    pub fn accept(&mut self, seq: u64, episode: u64, step: u32) -> bool {
         if seq < self.contiguous || !self.above.insert(seq) {
             return false;
         }
@@ -27,8 +28,8 @@ impl SeqState {
             self.contiguous += 1;
         }
         self.accepted += 1;
-        if self.last.is_none_or(|(s, _)| seq > s) {
-            self.last = Some((seq, episode));
+        if self.last.is_none_or(|(s, _, _)| seq > s) {
+            self.last = Some((seq, episode, step));
         }
         true
     }
@@ -49,8 +50,9 @@ impl SeqState {
             sampler_id,
             contiguous: self.contiguous,
             accepted: self.accepted,
-            next_seq: self.last.map_or(0, |(s, _)| s + 1).max(self.contiguous),
-            next_episode: self.last.map_or(0, |(_, e)| e + 1),
+            next_seq: self.last.map_or(0, |(s, _, _)| s + 1).max(self.contiguous),
+            next_episode: self.last.map_or(0, |(_, e, _)| e + 1),
+            last_step: self.last.map_or(0, |(_, _, t)| t),
         }
     }
 }
@@ -62,12 +64,12 @@ mod tests {
     #[test]
     fn sequence_state_dedups_and_tracks_the_contiguous_prefix() {
         let mut s = SeqState::default();
-        assert!(s.accept(0, 0));
-        assert!(s.accept(2, 0));
+        assert!(s.accept(0, 0, 0));
+        assert!(s.accept(2, 0, 2));
         assert_eq!(s.contiguous, 1);
-        assert!(!s.accept(2, 0), "duplicate above the prefix");
-        assert!(!s.accept(0, 0), "duplicate below the prefix");
-        assert!(s.accept(1, 0));
+        assert!(!s.accept(2, 0, 2), "duplicate above the prefix");
+        assert!(!s.accept(0, 0, 0), "duplicate below the prefix");
+        assert!(s.accept(1, 0, 1));
         assert_eq!(s.contiguous, 3);
         assert!(s.above.is_empty());
         assert_eq!(s.accepted, 3);
@@ -76,19 +78,25 @@ mod tests {
     #[test]
     fn a_resumed_sampler_gives_up_its_gaps() {
         let mut s = SeqState::default();
-        for (seq, ep) in [(0, 0), (1, 0), (4, 1), (5, 1)] {
-            assert!(s.accept(seq, ep));
+        for (seq, ep, step) in [(0, 0, 0), (1, 0, 1), (4, 1, 0), (5, 1, 1)] {
+            assert!(s.accept(seq, ep, step));
         }
         let a = s.ack(7);
         assert_eq!(
-            (a.contiguous, a.accepted, a.next_seq, a.next_episode),
-            (2, 4, 6, 2)
+            (
+                a.contiguous,
+                a.accepted,
+                a.next_seq,
+                a.next_episode,
+                a.last_step
+            ),
+            (2, 4, 6, 2, 1)
         );
         s.resume_at(6);
         assert_eq!(s.contiguous, 6);
-        assert!(s.accept(6, 2));
+        assert!(s.accept(6, 1, 2));
         assert_eq!(s.ack(7).contiguous, 7);
         assert_eq!(s.ack(7).accepted, 5);
-        assert!(!s.accept(3, 0), "a given-up gap stays closed");
+        assert!(!s.accept(3, 0, 3), "a given-up gap stays closed");
     }
 }

@@ -60,6 +60,14 @@ impl Heard {
     }
 }
 
+/// Where a sampler starts: a meta-episode, and how many of its steps an earlier sampler of
+/// this id already sent.
+#[derive(Debug, Default, Clone, Copy)]
+struct Start {
+    episode: u64,
+    replayed_steps: u32,
+}
+
 struct Pending {
     seq: u64,
     bytes: Vec<u8>,
@@ -157,8 +165,14 @@ pub fn run(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStats> {
     let episodes = options
         .meta_episodes
         .unwrap_or_else(|| config.run.episodes_per_sampler(config.data.meta_episodes));
-    let first_episode = if options.resume { s.resume()? } else { 0 };
-    let outcome = s.produce(first_episode..episodes).and_then(|()| s.drain());
+    let start = if options.resume {
+        s.resume()?
+    } else {
+        Start::default()
+    };
+    let outcome = s
+        .produce(start.episode..episodes, start.replayed_steps)
+        .and_then(|()| s.drain());
     if let Err(e) = &outcome {
         tracing::error!(%e, "sampler stopped");
         s.stats.error = Some(e.to_string());
@@ -175,8 +189,12 @@ pub fn run(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStats> {
 
 impl Sampler<'_> {
     /// Learns from the learner where this sampler's sequence stands, announces that it
-    /// continues from there, and returns the meta-episode to start with.
-    fn resume(&mut self) -> Result<u64> {
+    /// continues from there, and returns where to start: a meta-episode the previous sampler
+    /// left unfinished is made again from its start, its steps up to the last one the
+    /// learner holds replayed without sending, so that the run's budget holds exactly.
+    /// Only an ε-greedy sampler without rounds cannot replay (its model is whichever has
+    /// reached it): it starts the next meta-episode and counts the steps not made.
+    fn resume(&mut self) -> Result<Start> {
         let previous: Option<SamplerStats> =
             read_json(&self.run.stats_path(Who::Sampler(self.stats.id))).ok();
         if let Some(p) = previous {
@@ -190,13 +208,46 @@ impl Sampler<'_> {
             self.wait_for_acks()?;
         }
         let entry = self.heard.entry();
-        let (next_seq, next_episode) = entry.map_or((0, 0), |a| (a.next_seq, a.next_episode));
-        tracing::info!(next_seq, next_episode, "resuming");
+        let next_seq = entry.map_or(0, |a| a.next_seq);
+        let horizon = self.config.data.meta_horizon as u64;
+        let start = match entry {
+            // The last tuple held ends its meta-episode, or there is none.
+            None => Start::default(),
+            Some(a) if u64::from(a.last_step) + 1 >= horizon => Start {
+                episode: a.next_episode,
+                replayed_steps: 0,
+            },
+            Some(a) if self.can_replay() => Start {
+                episode: a.next_episode - 1,
+                replayed_steps: a.last_step + 1,
+            },
+            Some(a) => {
+                self.stats.steps_not_made += horizon - u64::from(a.last_step) - 1;
+                Start {
+                    episode: a.next_episode,
+                    replayed_steps: 0,
+                }
+            }
+        };
+        tracing::info!(
+            next_seq,
+            episode = start.episode,
+            replayed = start.replayed_steps,
+            "resuming"
+        );
         self.next_seq = next_seq;
         self.stats.tuples_sent = next_seq;
+        self.stats.meta_episodes = start.episode;
         self.contiguous = entry.map_or(0, |a| a.contiguous);
         self.announce_resume(next_seq)?;
-        Ok(next_episode)
+        Ok(start)
+    }
+
+    /// Whether a meta-episode made again takes the same steps: its streams are fixed by
+    /// (sampler, meta-episode), and so is its rule unless it acts with whichever model
+    /// reached the sampler.
+    fn can_replay(&self) -> bool {
+        matches!(self.rule, Rule::Uniform(_)) || self.config.run.rounds > 0
     }
 
     fn announce_resume(&mut self, from_seq: u64) -> Result<()> {
@@ -210,9 +261,12 @@ impl Sampler<'_> {
         Ok(())
     }
 
-    fn produce(&mut self, episodes: std::ops::Range<u64>) -> Result<()> {
+    /// Makes meta-episodes `episodes`, sending each tuple; the first `replayed` steps of the
+    /// first one were sent by the sampler before this one and are made again, not sent.
+    fn produce(&mut self, episodes: std::ops::Range<u64>, mut replayed: u32) -> Result<()> {
         let id = self.stats.id;
         for e in episodes {
+            let skip = std::mem::take(&mut replayed) as usize;
             if let Some(version) = self
                 .config
                 .run
@@ -243,6 +297,9 @@ impl Sampler<'_> {
                         break;
                     }
                 };
+                if t <= skip {
+                    continue; // sent before the restart: the learner holds it
+                }
                 self.stats.guarded += u64::from(step.guarded);
                 let tuple = step.into_tuple(Provenance {
                     sampler_id: id,

@@ -23,6 +23,10 @@ pub struct SamplerStats {
     pub guarded: u64,
     /// Meta-episodes cut short by a non-finite estimate.
     pub failed_episodes: u64,
+    /// Meta-steps of a meta-episode interrupted by a crash or a stop that a restarted
+    /// sampler could not make again (ε-greedy without rounds), so short of the budget.
+    #[serde(default)]
+    pub steps_not_made: u64,
     /// Model versions received (the latest).
     pub latest_model_version: Option<u64>,
     /// Payloads rejected on the acks and models services.

@@ -88,6 +88,44 @@ mod tests {
         }
     }
 
+    /// A crash can cut the log at any byte: cut at every offset of its last three records,
+    /// the log reads back as every whole record before the cut, the torn one reported at its
+    /// start (none at a record boundary), never as an error.
+    #[test]
+    fn a_log_cut_at_any_byte_of_its_last_records_reloads_what_was_whole() {
+        let dir = std::env::temp_dir().join(format!("metastep-cut-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("tuples.log");
+        let _ = std::fs::remove_file(&path);
+        let mut log = TupleLog::open(&path, Durability::Os).unwrap();
+        let mut ends = vec![0u64];
+        for s in 0..8 {
+            log.append(&wire::encode_tuple(&tuple(s))).unwrap();
+            log.flush().unwrap();
+            ends.push(std::fs::metadata(&path).unwrap().len());
+        }
+        drop(log);
+        let full = std::fs::read(&path).unwrap();
+        let cut_path = dir.join("cut.log");
+        for cut in ends[5]..=ends[8] {
+            std::fs::write(&cut_path, &full[..cut as usize]).unwrap();
+            let read = read_tuple_log(&cut_path).unwrap_or_else(|e| panic!("cut at {cut}: {e}"));
+            let whole = ends.iter().filter(|&&end| end > 0 && end <= cut).count();
+            assert_eq!(
+                read.tuples,
+                (0..whole as u64).map(tuple).collect::<Vec<_>>(),
+                "cut at {cut}"
+            );
+            let boundary = ends.contains(&cut);
+            assert_eq!(
+                read.torn_tail_at,
+                (!boundary).then_some(ends[whole]),
+                "cut at {cut}"
+            );
+        }
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
     #[test]
     fn log_round_trip_and_torn_tail() {
         let dir = std::env::temp_dir().join(format!("metastep-log-{}", std::process::id()));
