@@ -93,6 +93,7 @@ pub fn run_job(run: &RunDir, config: &Config, resume: bool) -> anyhow::Result<Su
     ipc::register_run(run.run_id()).context("registering the run")?;
     eprintln!("metastep: run folder {}", run.root().display());
     let started = Instant::now();
+    let clock = SegmentClock::start(run, if resume { "resume" } else { "start" })?;
     let per_sampler = config.run.episodes_per_sampler(config.data.meta_episodes);
     let mut progress =
         Progress::new(per_sampler * config.data.meta_horizon as u64 * config.run.samplers as u64);
@@ -101,12 +102,13 @@ pub fn run_job(run: &RunDir, config: &Config, resume: bool) -> anyhow::Result<Su
     let removed = ipc::remove_run_files(run.run_id());
     ipc::unregister_run(run.run_id());
     tracing::debug!(removed, "shared-memory files of the run removed");
-    let summary = summarize(
-        run,
-        config,
-        started.elapsed().as_secs_f64(),
-        progress.rejected,
-    );
+    let ended = match &result {
+        Ok(()) => "completed",
+        Err(e) if matches!(e.downcast_ref::<Error>(), Some(Error::Stopped)) => "stopped",
+        Err(_) => "failed",
+    };
+    clock.end(started.elapsed().as_secs_f64(), ended)?;
+    let summary = summarize(run, config, progress.rejected);
     write_json(&run.summary_path(), &summary)?;
     result?;
     crate::run_report::write_report(run)?;
@@ -347,5 +349,47 @@ fn check_rounds_can_go_on(run: &RunDir, config: &Config, p: &mut OwnSampler) -> 
             run.log_path(&format!("sampler-{}", p.id)).display()
         ),
         None => Ok(()),
+    }
+}
+
+/// The launch of a run in `segments.json`: its wall time written every few seconds from a
+/// thread of its own (so a killed launcher leaves a figure close to the truth), and how it
+/// ended at the end.
+struct SegmentClock {
+    run: RunDir,
+    index: usize,
+    stop: std::sync::mpsc::Sender<()>,
+    ticker: std::thread::JoinHandle<()>,
+}
+
+impl SegmentClock {
+    const EVERY: Duration = Duration::from_secs(2);
+
+    fn start(run: &RunDir, how: &str) -> anyhow::Result<SegmentClock> {
+        let index = run.begin_segment(how)?;
+        let (stop, stopped) = std::sync::mpsc::channel::<()>();
+        let (dir, started) = (run.clone(), Instant::now());
+        let ticker = std::thread::spawn(move || {
+            while let Err(std::sync::mpsc::RecvTimeoutError::Timeout) =
+                stopped.recv_timeout(Self::EVERY)
+            {
+                let seconds = started.elapsed().as_secs_f64();
+                if let Err(e) = dir.update_segment(index, seconds, None) {
+                    tracing::warn!(%e, "could not record the run's wall time");
+                }
+            }
+        });
+        Ok(SegmentClock {
+            run: run.clone(),
+            index,
+            stop,
+            ticker,
+        })
+    }
+
+    fn end(self, seconds: f64, ended: &str) -> anyhow::Result<()> {
+        drop(self.stop);
+        let _ = self.ticker.join();
+        Ok(self.run.update_segment(self.index, seconds, Some(ended))?)
     }
 }

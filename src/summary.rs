@@ -9,12 +9,7 @@ use metastep_common::run::{
 
 /// The accounting of `run` from its processes' stats files; what is missing or unfinished
 /// is listed under `problems`.
-pub fn summarize(
-    run: &RunDir,
-    config: &Config,
-    wall_seconds: f64,
-    launcher_rejected: Rejects,
-) -> Summary {
+pub fn summarize(run: &RunDir, config: &Config, launcher_rejected: Rejects) -> Summary {
     let mut problems = Vec::new();
     let mut samplers = Vec::new();
     for (id, _) in run.claimed_samplers().unwrap_or_default() {
@@ -56,6 +51,7 @@ pub fn summarize(
     if !evaluator.finished {
         problems.push("the evaluator did not finish".into());
     }
+    let segments = run.segments();
     let mut rejected = launcher_rejected.clone();
     rejected.add(&learner.rejected);
     rejected.add(&evaluator.rejected);
@@ -72,7 +68,8 @@ pub fn summarize(
         samplers,
         learner,
         evaluator,
-        wall_seconds,
+        wall_seconds: segments.iter().map(|s| s.seconds).sum(),
+        segments,
         problems,
     }
 }

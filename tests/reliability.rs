@@ -524,6 +524,19 @@ fn ctrl_c_then_resume_ends_with_exactly_the_configured_tuples() {
         s.samplers.iter().map(|x| x.meta_episodes).sum::<u64>(),
         3000
     );
+    // Both launches are accounted for, in order, and the wall time is theirs together.
+    let how: Vec<_> = s
+        .segments
+        .iter()
+        .map(|g| (g.how.as_str(), g.ended.as_deref()))
+        .collect();
+    assert_eq!(
+        how,
+        [("start", Some("stopped")), ("resume", Some("completed"))]
+    );
+    assert!(s.segments.iter().all(|g| g.seconds > 0.0));
+    let total: f64 = s.segments.iter().map(|g| g.seconds).sum();
+    assert!((s.wall_seconds - total).abs() < 1e-9);
     assert_the_budget_holds_exactly(&read_tuple_log(&run.tuple_log()).unwrap().tuples, 15_000);
     assert_no_leftovers(&run);
 }

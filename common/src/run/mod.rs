@@ -15,7 +15,7 @@ mod stats;
 mod tuple_log;
 
 pub use scores::{read_scores, ScoreRow, ScoresCsv};
-pub use stats::{EvaluatorStats, LearnerStats, SamplerStats, Summary};
+pub use stats::{EvaluatorStats, LearnerStats, SamplerStats, Segment, Summary};
 pub use tuple_log::{read_tuple_log, TupleLog};
 
 use crate::config::Config;
@@ -187,6 +187,42 @@ impl RunDir {
     /// `summary.json`.
     pub fn summary_path(&self) -> PathBuf {
         self.root.join("summary.json")
+    }
+
+    /// Where each launch of the run is recorded ([`Segment`]).
+    pub fn segments_path(&self) -> PathBuf {
+        self.root.join("segments.json")
+    }
+
+    /// The run's launches so far (none before the first).
+    pub fn segments(&self) -> Vec<Segment> {
+        read_json(&self.segments_path()).unwrap_or_default()
+    }
+
+    /// Records a new launch of the run (`how`: `start` or `resume`); returns its index.
+    pub fn begin_segment(&self, how: &str) -> Result<usize> {
+        let mut all = self.segments();
+        let started = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0.0, |d| d.as_secs_f64());
+        all.push(Segment {
+            how: how.to_string(),
+            started_unix_s: started,
+            seconds: 0.0,
+            ended: None,
+        });
+        write_json(&self.segments_path(), &all)?;
+        Ok(all.len() - 1)
+    }
+
+    /// Updates launch `index`: its wall time so far and, once it is over, how it ended.
+    pub fn update_segment(&self, index: usize, seconds: f64, ended: Option<&str>) -> Result<()> {
+        let mut all = self.segments();
+        if let Some(s) = all.get_mut(index) {
+            s.seconds = seconds;
+            s.ended = ended.map(str::to_string);
+        }
+        write_json(&self.segments_path(), &all)
     }
 
     /// The log file of process `name`.

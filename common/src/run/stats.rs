@@ -94,6 +94,21 @@ pub struct EvaluatorStats {
     pub seconds: f64,
 }
 
+/// One launch of a run (`segments.json`): started by `metastep run`, or by `--resume`
+/// after an interruption.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Segment {
+    /// `start` or `resume`.
+    pub how: String,
+    /// When it began, in seconds since the Unix epoch.
+    pub started_unix_s: f64,
+    /// Its wall time (as of its last update, for a launcher that was killed).
+    pub seconds: f64,
+    /// How it ended: `completed`, `failed`, `stopped` (a signal); none if its launcher was
+    /// killed.
+    pub ended: Option<String>,
+}
+
 /// The accounting of a whole run.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct Summary {
@@ -115,8 +130,11 @@ pub struct Summary {
     pub launcher_rejected: Rejects,
     /// Every rejected payload of the run: all processes' counts added up.
     pub rejected: Rejects,
-    /// Wall time of the run.
+    /// Wall time of the run: every segment's added up.
     pub wall_seconds: f64,
+    /// Each launch of the run, in order: the first, then every `--resume`.
+    #[serde(default)]
+    pub segments: Vec<Segment>,
     /// What went wrong, if anything (a process that did not finish, a missing stats file).
     pub problems: Vec<String>,
 }
