@@ -819,3 +819,42 @@ fn a_forged_model_notice_is_counted_and_acts_on_nothing() {
         .all(|t| t.provenance.model_version.is_none_or(|v| v <= last)));
     assert_no_leftovers(&run);
 }
+
+/// The learner's writes start to fail (its file-size limit is lowered to just past the
+/// tuple log's current size, `prlimit --pid`): it stops acknowledging, says which file and
+/// why, and ends; the launcher restarts it (without the limit) and the run completes with
+/// every acknowledged tuple in the log and exactly the configured budget.
+#[test]
+fn a_learner_whose_writes_fail_reports_it_and_the_run_completes_with_nothing_lost() {
+    let (mut launch, run) = start_heavy("fsize", "[run]\nrefit_every = 100000", 3000);
+    flowing(&run);
+    let learner = wait_until("the learner's pid", || pid_of("learner", &run));
+    let size = std::fs::metadata(run.tuple_log()).unwrap().len();
+    let limit = format!("--fsize={}", size + 16 * 1024);
+    let out = std::process::Command::new("prlimit")
+        .args(["--pid", &learner.to_string(), &limit])
+        .output();
+    match out {
+        Ok(o) if o.status.success() => {}
+        other => {
+            eprintln!("skipped: prlimit could not lower the learner's file-size limit ({other:?})");
+            return;
+        }
+    }
+    assert!(launch.wait().success(), "{}", launch.log());
+    let s = summary(&run);
+    assert_eq!(
+        s.learner.restarts, 1,
+        "the learner ended once and was restarted"
+    );
+    let log = std::fs::read_to_string(run.log_path("learner")).unwrap();
+    assert!(
+        log.contains("tuples.log") && log.contains("File too large"),
+        "the learner's log names the file and the error"
+    );
+    assert_exact_accounting(&s);
+    let logged = read_tuple_log(&run.tuple_log()).unwrap();
+    assert_eq!(logged.tuples.len() as u64, s.learner.tuples_accepted);
+    assert_the_budget_holds_exactly(&logged.tuples, 3000 * 5);
+    assert_no_leftovers(&run);
+}

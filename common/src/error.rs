@@ -62,13 +62,14 @@ pub enum Error {
         /// What was wrong.
         message: String,
     },
-    /// An I/O error with the file it happened on.
-    #[error("{path}: {source}")]
+    /// An I/O error with the file it happened on. The message carries the OS error, so it
+    /// is not also the error's `source` (a chain printed with `{:#}` would say it twice).
+    #[error("{path}: {error}")]
     Io {
         /// The file.
         path: PathBuf,
         /// The underlying error.
-        source: std::io::Error,
+        error: std::io::Error,
     },
     /// A worker thread panicked (a bug, not bad input): what it was doing.
     #[error("{0} panicked")]
@@ -94,9 +95,9 @@ impl Error {
 
     /// Wraps an I/O error on `path`: `.map_err(Error::io(&path))`.
     pub fn io(path: &Path) -> impl FnOnce(std::io::Error) -> Error + '_ {
-        move |source| Error::Io {
+        move |error| Error::Io {
             path: path.to_path_buf(),
-            source,
+            error,
         }
     }
 

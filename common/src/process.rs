@@ -7,8 +7,19 @@ use std::process::ExitCode;
 /// from here on stops it in order), make its files private, and log.
 pub fn start() {
     crate::ipc::handle_termination_signals();
+    file_size_limit_is_an_error();
     private_files();
     init_logging();
+}
+
+/// A write past the file-size limit (`RLIMIT_FSIZE`) fails with `EFBIG`, an error naming the
+/// file, instead of the default `SIGXFSZ`, which would kill the process before it could
+/// say which file or flush what it holds.
+pub fn file_size_limit_is_an_error() {
+    // SAFETY: setting a signal's disposition to "ignore" has no handler to run.
+    unsafe {
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+    }
 }
 
 /// Makes every file and folder this process (and every child it starts) creates private to

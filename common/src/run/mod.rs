@@ -246,8 +246,8 @@ impl RunDir {
             let path = self.root.join("samplers").join(format!("{id}.claim"));
             match private_file(&path, OpenOptions::new().write(true).create_new(true)) {
                 Ok(_) => return Ok(id),
-                Err(Error::Io { source, .. })
-                    if source.kind() == std::io::ErrorKind::AlreadyExists =>
+                Err(Error::Io { error, .. })
+                    if error.kind() == std::io::ErrorKind::AlreadyExists =>
                 {
                     continue
                 }
