@@ -338,6 +338,11 @@ const ATTACHED: u32 = 2;
 /// `metastep attach` of one sampler (600 meta-episodes) to the running job `run`, once that
 /// sampler's tuples are acknowledged: the attach process and the sampler's pid.
 fn attach_one(run: &metastep_common::run::RunDir) -> (Reaped, u32) {
+    attach_one_as(run, ATTACHED)
+}
+
+/// As [`attach_one`], for the sampler that will claim id `id`.
+fn attach_one_as(run: &metastep_common::run::RunDir, id: u32) -> (Reaped, u32) {
     let attach = Reaped(
         attach_one_sampler(run, 600)
             .stderr(std::process::Stdio::null())
@@ -345,9 +350,9 @@ fn attach_one(run: &metastep_common::run::RunDir) -> (Reaped, u32) {
             .unwrap(),
     );
     wait_until("the attached sampler to be acknowledged", || {
-        sampler_stats(run, ATTACHED).filter(|s| s.tuples_acked > 0)
+        sampler_stats(run, id).filter(|s| s.tuples_acked > 0)
     });
-    let pid = wait_until("the attached sampler's pid", || sampler_pid(run, ATTACHED));
+    let pid = wait_until("the attached sampler's pid", || sampler_pid(run, id));
     (attach, pid)
 }
 
@@ -856,5 +861,61 @@ fn a_learner_whose_writes_fail_reports_it_and_the_run_completes_with_nothing_los
     let logged = read_tuple_log(&run.tuple_log()).unwrap();
     assert_eq!(logged.tuples.len() as u64, s.learner.tuples_accepted);
     assert_the_budget_holds_exactly(&logged.tuples, 3000 * 5);
+    assert_no_leftovers(&run);
+}
+
+/// Eight samplers on two cores, and twenty cycles of a sampler attached and killed (first
+/// the sampler, which `attach` restarts, then `attach` itself, which takes its sampler with
+/// it): the job completes, its own samplers make exactly their budget, and no sampler has a
+/// tuple acknowledged that the learner's log does not hold.
+#[test]
+fn eight_samplers_and_twenty_attach_kill_cycles_keep_the_accounting_exact() {
+    let base = scratch("attach-cycles");
+    let config = write_config(&base, 150, "[run]\nrefit_every = 100000\nsamplers = 8");
+    let mut launch = Launch::with_config(&base, &config, 48_000, &[]);
+    let run = launch.run_dir();
+    flowing(&run);
+    for k in 0..20 {
+        let id = 8 + k;
+        let (attach, pid) = attach_one_as(&run, id);
+        signal(pid, libc::SIGKILL);
+        wait_until("attach to restart its sampler", || {
+            sampler_pid(&run, id).filter(|&p| p != pid).map(|_| ())
+        });
+        drop(attach);
+    }
+    let own_done = (0..8).all(|i| sampler_stats(&run, i).is_some_and(|s| s.finished));
+    assert!(
+        !own_done,
+        "the job's samplers finished before the cycles did: make it longer"
+    );
+    assert!(launch.wait().success(), "{}", launch.log());
+    let s = summary(&run);
+    let logged = read_tuple_log(&run.tuple_log()).unwrap();
+    assert_eq!(logged.tuples.len() as u64, s.learner.tuples_accepted);
+    for x in &s.samplers {
+        let held = s
+            .learner
+            .accepted_by_sampler
+            .get(&x.id)
+            .copied()
+            .unwrap_or(0);
+        assert!(
+            x.tuples_acked <= held,
+            "sampler {}: {} acknowledged, {held} held",
+            x.id,
+            x.tuples_acked
+        );
+        if x.id < 8 {
+            assert!(x.finished, "sampler {}", x.id);
+            assert_eq!(
+                (x.tuples_sent, x.tuples_acked, held),
+                (30_000, 30_000, 30_000),
+                "sampler {}",
+                x.id
+            );
+        }
+    }
+    assert_eq!(s.samplers.len(), 28);
     assert_no_leftovers(&run);
 }
