@@ -73,7 +73,15 @@ fn a_learner_killed_during_the_final_refit_is_restarted_and_the_run_completes() 
         let log = std::fs::read_to_string(run.log_path("learner")).ok()?;
         log.contains("finish requested").then_some(())
     });
+    // What a learner killed while writing a model leaves: the start of a model in a
+    // temporary file beside the published ones (the rename never happened).
+    let torn = run.model_path(9).with_extension("tmp999999");
+    std::fs::write(&torn, b"MSTM\x03\x00 half a model").unwrap();
     let s = kill_the_learner_once(&mut launch, &run);
+    assert!(
+        !torn.exists(),
+        "the restarted learner removed the torn temporary model"
+    );
     // Every version was published once: models/v1..vK, each file its own version, each
     // fit on more tuples than the one before, the last on all of them.
     let k = s.learner.model_versions;

@@ -125,6 +125,9 @@ impl Learner<'_> {
                 .map_err(Error::io(&path))?;
             f.set_len(at).map_err(Error::io(&path))?;
         }
+        for torn in self.run.remove_torn_models() {
+            tracing::warn!(file = %torn.display(), "removed a model a killed learner had half written");
+        }
         let previous: Option<LearnerStats> = read_json(&self.run.stats_path(Who::Learner)).ok();
         if previous.is_none() && contents.tuples.is_empty() {
             return Ok(());

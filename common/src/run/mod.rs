@@ -135,6 +135,27 @@ impl RunDir {
         Ok(blob)
     }
 
+    /// Removes the temporary files of model writes that never completed (a learner killed
+    /// between writing and renaming); returns them. Published models are never touched.
+    pub fn remove_torn_models(&self) -> Vec<PathBuf> {
+        let Ok(entries) = std::fs::read_dir(self.root.join("models")) else {
+            return Vec::new();
+        };
+        let torn: Vec<PathBuf> = entries
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| {
+                p.extension()
+                    .and_then(|x| x.to_str())
+                    .is_some_and(|x| x.starts_with("tmp"))
+            })
+            .collect();
+        for p in &torn {
+            let _ = std::fs::remove_file(p);
+        }
+        torn
+    }
+
     /// The newest model version in `models/` (the files are the record: a learner may die
     /// between publishing a version and counting it in its stats).
     pub fn latest_model_version(&self) -> Option<u64> {
