@@ -3,29 +3,13 @@
 //! One fsync covers the batch (group commit), so the cost per tuple falls with the batch.
 //! See BENCHMARKS.md.
 
+mod support;
+
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
 use metastep_common::config::Durability;
 use metastep_common::run::TupleLog;
-use metastep_common::tuple::{MetaTuple, Provenance};
 use metastep_common::wire;
-
-fn tuple(seq: u64) -> MetaTuple {
-    MetaTuple {
-        x: vec![0.25; 14],
-        h: 3.0,
-        x_next: vec![0.5; 14],
-        reward: -0.5,
-        j_next: -3.0,
-        guarded: false,
-        provenance: Provenance {
-            sampler_id: 0,
-            meta_episode: seq / 10,
-            step: (seq % 10) as u32,
-            seq,
-            model_version: None,
-        },
-    }
-}
+use support::tuple;
 
 fn durability(c: &mut Criterion) {
     // Beside the project's run folders (the disk a run writes to), not in a tmpfs.

@@ -3,30 +3,14 @@
 //! shared memory, the bytes from the run folder's file, as the processes do). See
 //! BENCHMARKS.md.
 
+mod support;
+
 use criterion::measurement::WallTime;
 use criterion::{criterion_group, criterion_main, BenchmarkGroup, Criterion, Throughput};
 use metastep_common::ipc::{self, Bus};
-use metastep_common::tuple::{MetaTuple, Provenance};
 use metastep_common::wire::{self, Message};
 use std::time::Duration;
-
-fn tuple(seq: u64) -> MetaTuple {
-    MetaTuple {
-        x: vec![0.25; 14],
-        h: 3.0,
-        x_next: vec![0.5; 14],
-        reward: -0.5,
-        j_next: -3.0,
-        guarded: false,
-        provenance: Provenance {
-            sampler_id: 0,
-            meta_episode: seq / 10,
-            step: (seq % 10) as u32,
-            seq,
-            model_version: None,
-        },
-    }
-}
+use support::tuple;
 
 fn tuples(c: &mut Criterion) {
     let run_id = format!("bench{:x}", std::process::id());
