@@ -88,16 +88,23 @@ mod tests {
         }
     }
 
+    /// An empty tuple log in a folder of its own for test `name`: the folder, the log's path
+    /// and the log.
+    fn fresh_log(name: &str, durability: Durability) -> (PathBuf, PathBuf, TupleLog) {
+        let dir = std::env::temp_dir().join(format!("metastep-{name}-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("tuples.log");
+        let _ = std::fs::remove_file(&path);
+        let log = TupleLog::open(&path, durability).unwrap();
+        (dir, path, log)
+    }
+
     /// A crash can cut the log at any byte: cut at every offset of its last three records,
     /// the log reads back as every whole record before the cut, the torn one reported at its
     /// start (none at a record boundary), never as an error.
     #[test]
     fn a_log_cut_at_any_byte_of_its_last_records_reloads_what_was_whole() {
-        let dir = std::env::temp_dir().join(format!("metastep-cut-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("tuples.log");
-        let _ = std::fs::remove_file(&path);
-        let mut log = TupleLog::open(&path, Durability::Os).unwrap();
+        let (dir, path, mut log) = fresh_log("cut", Durability::Os);
         let mut ends = vec![0u64];
         for s in 0..8 {
             log.append(&wire::encode_tuple(&tuple(s))).unwrap();
@@ -128,11 +135,7 @@ mod tests {
 
     #[test]
     fn log_round_trip_and_torn_tail() {
-        let dir = std::env::temp_dir().join(format!("metastep-log-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join("tuples.log");
-        let _ = std::fs::remove_file(&path);
-        let mut log = TupleLog::open(&path, Durability::Fsync).unwrap();
+        let (dir, path, mut log) = fresh_log("log", Durability::Fsync);
         for s in 0..5 {
             log.append(&wire::encode_tuple(&tuple(s))).unwrap();
         }
