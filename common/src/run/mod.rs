@@ -8,12 +8,17 @@
 //! - `scores.csv` — the evaluator's scores per version and the baselines,
 //! - `samplers/{id}.claim`, `samplers/{id}.json`, `learner.json`, `evaluator.json` — who took
 //!   part and what each process counted,
+//! - `metrics.csv`, `tb/{process}/` — every process's scalars over time, as CSV and as
+//!   TensorBoard event files,
 //! - `summary.json` — the run's accounting, `logs/` — each process's log.
 
+mod metrics;
 mod scores;
 mod stats;
+pub mod tfevents;
 mod tuple_log;
 
+pub use metrics::{read_metrics, unix_now, MetricRow, Metrics, METRICS_HEADER};
 pub use scores::{read_scores, ScoreRow, ScoresCsv};
 pub use stats::{EvaluatorStats, LearnerStats, SamplerStats, Segment, Summary};
 pub use tuple_log::{read_tuple_log, TupleLog};
@@ -113,6 +118,16 @@ impl RunDir {
     /// The append-only tuple log.
     pub fn tuple_log(&self) -> PathBuf {
         self.root.join("tuples.log")
+    }
+
+    /// `metrics.csv`: every process's scalars over time, in long format.
+    pub fn metrics_path(&self) -> PathBuf {
+        self.root.join("metrics.csv")
+    }
+
+    /// The TensorBoard folder of `process` (`sampler/3` writes to `tb/sampler-3/`).
+    pub fn tb_dir(&self, process: &str) -> PathBuf {
+        self.root.join("tb").join(process.replace('/', "-"))
     }
 
     /// The file of model version `version`.

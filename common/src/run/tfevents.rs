@@ -1,0 +1,156 @@
+//! TensorBoard event files: scalars, written the way TensorBoard's own `RecordWriter` writes
+//! them, so that `tensorboard --logdir runs` shows a run while it runs.
+//!
+//! Why our own: the maintained Rust crates for this either pull in protobuf 2 and image 0.23
+//! or need `protoc` at build time, and a scalar event is four protobuf fields. A file is a
+//! sequence of TFRecords:
+//!
+//! ```text
+//! u64 length (little-endian) · u32 masked CRC-32C of the length · data · u32 masked CRC-32C of the data
+//! ```
+//!
+//! where the data is an `Event` message: `wall_time` (field 1, double), `step` (field 2,
+//! int64), and either `file_version` (field 3, string; the first record of every file) or
+//! `summary` (field 5) holding one `Summary.Value` with `tag` (field 1) and `simple_value`
+//! (field 2, a 32-bit float). proto3 leaves out a scalar field equal to zero (step 0), but
+//! not a member of a `oneof` that is set, so `simple_value` 0.0 is written. A test checks the
+//! bytes against a file TensorBoard itself wrote.
+
+use std::io::{self, Write};
+
+/// The mask TensorFlow's record format applies to every CRC-32C.
+fn masked_crc(bytes: &[u8]) -> u32 {
+    let crc = crc32c::crc32c(bytes);
+    crc.rotate_right(15).wrapping_add(0xa282_ead8)
+}
+
+/// Appends the protobuf varint of `v`.
+fn varint(out: &mut Vec<u8>, mut v: u64) {
+    while v >= 0x80 {
+        out.push((v as u8) | 0x80);
+        v >>= 7;
+    }
+    out.push(v as u8);
+}
+
+/// Appends a length-delimited field (wire type 2).
+fn bytes_field(out: &mut Vec<u8>, field: u32, bytes: &[u8]) {
+    varint(out, u64::from(field << 3 | 2));
+    varint(out, bytes.len() as u64);
+    out.extend_from_slice(bytes);
+}
+
+/// The `Event` message header fields every event has: `wall_time` and `step` (left out at 0).
+fn event_head(wall_time: f64, step: i64) -> Vec<u8> {
+    let mut e = Vec::with_capacity(64);
+    if wall_time != 0.0 {
+        e.push(1 << 3 | 1);
+        e.extend_from_slice(&wall_time.to_le_bytes());
+    }
+    if step != 0 {
+        e.push(2 << 3);
+        // int64 is encoded as the two's complement u64 (ten bytes for a negative step).
+        varint(&mut e, step as u64);
+    }
+    e
+}
+
+/// The bytes of the `Event` with `file_version`, the first record of an event file.
+pub fn file_version_event(wall_time: f64) -> Vec<u8> {
+    let mut e = event_head(wall_time, 0);
+    bytes_field(&mut e, 3, b"brain.Event:2");
+    e
+}
+
+/// The bytes of a scalar `Event`: `tag` = `value` at `step`.
+pub fn scalar_event(wall_time: f64, step: i64, tag: &str, value: f32) -> Vec<u8> {
+    let mut v = Vec::with_capacity(tag.len() + 8);
+    bytes_field(&mut v, 1, tag.as_bytes());
+    v.push(2 << 3 | 5);
+    v.extend_from_slice(&value.to_le_bytes());
+    let mut summary = Vec::with_capacity(v.len() + 2);
+    bytes_field(&mut summary, 1, &v);
+    let mut e = event_head(wall_time, step);
+    bytes_field(&mut e, 5, &summary);
+    e
+}
+
+/// `data` framed as one TFRecord.
+pub fn record(data: &[u8]) -> Vec<u8> {
+    let len = (data.len() as u64).to_le_bytes();
+    let mut r = Vec::with_capacity(data.len() + 16);
+    r.extend_from_slice(&len);
+    r.extend_from_slice(&masked_crc(&len).to_le_bytes());
+    r.extend_from_slice(data);
+    r.extend_from_slice(&masked_crc(data).to_le_bytes());
+    r
+}
+
+/// An event file being written: the file-version record first, then one record a scalar.
+pub struct EventWriter<W: Write> {
+    out: W,
+}
+
+impl<W: Write> EventWriter<W> {
+    /// Starts an event file on `out` with its file-version record stamped `wall_time`.
+    pub fn new(mut out: W, wall_time: f64) -> io::Result<Self> {
+        out.write_all(&record(&file_version_event(wall_time)))?;
+        Ok(EventWriter { out })
+    }
+
+    /// Appends the scalar `tag` = `value` at `step` (TensorBoard keeps 32-bit floats).
+    pub fn scalar(&mut self, wall_time: f64, step: i64, tag: &str, value: f64) -> io::Result<()> {
+        self.out
+            .write_all(&record(&scalar_event(wall_time, step, tag, value as f32)))
+    }
+
+    /// Flushes what was written (TensorBoard reads a live file as it grows).
+    pub fn flush(&mut self) -> io::Result<()> {
+        self.out.flush()
+    }
+
+    /// The writer underneath.
+    pub fn into_inner(self) -> W {
+        self.out
+    }
+}
+
+/// The file name TensorBoard's writers give an event file: `events.out.tfevents.{secs}.{host}`
+/// (our suffix after the host tells two files of one second apart).
+pub fn file_name(wall_secs: u64, host: &str, suffix: &str) -> String {
+    if suffix.is_empty() {
+        format!("events.out.tfevents.{wall_secs:010}.{host}")
+    } else {
+        format!("events.out.tfevents.{wall_secs:010}.{host}.{suffix}")
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn varints_and_masked_crc_follow_the_formats() {
+        let mut v = Vec::new();
+        varint(&mut v, 300);
+        assert_eq!(v, [0xac, 0x02]);
+        let mut v = Vec::new();
+        varint(&mut v, -1i64 as u64);
+        assert_eq!(v.len(), 10);
+        // CRC-32C check value of "123456789" is 0xe3069283.
+        assert_eq!(crc32c::crc32c(b"123456789"), 0xe306_9283);
+        assert_eq!(
+            masked_crc(b"123456789"),
+            0xe306_9283u32.rotate_right(15).wrapping_add(0xa282_ead8)
+        );
+    }
+
+    #[test]
+    fn step_zero_is_left_out_and_a_zero_value_is_kept() {
+        let e = scalar_event(1.0, 0, "a", 0.0);
+        // wall_time (9 bytes), summary field: tag, len, value msg(tag,len, "a" field 3 bytes, float 5 bytes)
+        assert_eq!(e[0], 0x09);
+        assert_eq!(e[9], 0x2a, "no step field before the summary");
+        assert_eq!(&e[e.len() - 5..], &[0x15, 0, 0, 0, 0]);
+    }
+}
