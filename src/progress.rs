@@ -1,9 +1,12 @@
 //! What the launcher shows while a run goes on: a progress bar fed by the learner's
-//! acknowledgements and the evaluator's scores.
+//! acknowledgements and the evaluator's scores; when standard output is not a terminal
+//! (a log file, a pipe, CI), a plain line every [`LINE_EVERY`] instead of nothing.
 
 use indicatif::{ProgressBar, ProgressStyle};
 use metastep_common::ipc::{self, Rejects};
 use metastep_common::wire::{self, Message};
+use std::io::IsTerminal;
+use std::time::{Duration, Instant};
 
 /// What the launcher shows while a run goes on.
 pub struct Progress {
@@ -15,6 +18,25 @@ pub struct Progress {
     score: Option<wire::ScoreReport>,
     /// Payloads the launcher refused on the acks and scores services.
     pub rejected: Rejects,
+    /// When the last plain line was printed; none on a terminal.
+    last_line: Option<Instant>,
+    started: Instant,
+}
+
+/// A plain progress line is printed this often when standard output is not a terminal.
+pub const LINE_EVERY: Duration = Duration::from_secs(10);
+
+/// `seconds` as `1h02m`, `3m05s` or `42s`.
+pub fn clock(seconds: f64) -> String {
+    if !seconds.is_finite() {
+        return "unknown".into();
+    }
+    let s = seconds.round().max(0.0) as u64;
+    match (s / 3600, s % 3600 / 60, s % 60) {
+        (0, 0, s) => format!("{s}s"),
+        (0, m, s) => format!("{m}m{s:02}s"),
+        (h, m, _) => format!("{h}h{m:02}m"),
+    }
 }
 
 impl Progress {
@@ -23,7 +45,7 @@ impl Progress {
         let bar = ProgressBar::new(expected);
         bar.set_style(
             ProgressStyle::with_template(
-                "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} tuples ({per_sec}) {msg}",
+                "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} tuples ({per_sec}, ETA {eta}) {msg}",
             )
             .expect("template")
             .progress_chars("=> "),
@@ -35,7 +57,31 @@ impl Progress {
             model: None,
             score: None,
             rejected: Rejects::default(),
+            last_line: (!std::io::stdout().is_terminal()).then(Instant::now),
+            started: Instant::now(),
         }
+    }
+
+    /// The plain line: tuples, rate, dataset, model, latest score and ETA.
+    pub fn line(&self) -> String {
+        let seconds = self.started.elapsed().as_secs_f64();
+        let total = self.bar.length().unwrap_or(0);
+        let rate = self.acked as f64 / seconds.max(1e-9);
+        let eta = total.saturating_sub(self.acked) as f64 / rate;
+        let score = self
+            .score
+            .as_ref()
+            .map(|s| format!(", v{} mean J {:.3}", s.version, s.mean_j))
+            .unwrap_or_default();
+        format!(
+            "progress: {}/{total} tuples ({:.0}%), {rate:.0} tuples/s, dataset {}, models {}{score}, elapsed {}, ETA {}",
+            self.acked,
+            100.0 * self.acked as f64 / total.max(1) as f64,
+            self.dataset,
+            self.model.unwrap_or(0),
+            clock(seconds),
+            if self.acked == 0 { "unknown".into() } else { clock(eta) },
+        )
     }
 
     /// Reads what arrived and updates the bar.
@@ -67,6 +113,10 @@ impl Progress {
             self.dataset,
             self.model.unwrap_or(0)
         ));
+        if self.last_line.is_some_and(|at| at.elapsed() >= LINE_EVERY) {
+            println!("{}", self.line());
+            self.last_line = Some(Instant::now());
+        }
         Ok(())
     }
 }

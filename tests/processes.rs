@@ -7,12 +7,17 @@ use metastep_common::config::{Config, Explore};
 use metastep_common::fqi::FqiModel;
 use metastep_common::pipeline::{self, EpisodeStreams};
 use metastep_common::rng::{self, purpose};
-use metastep_common::run::{read_tuple_log, RunDir};
+use metastep_common::run::tfevents::read_event_file;
+use metastep_common::run::{read_metrics, read_scores, read_tuple_log, RunDir};
 use metastep_common::schedule::{EpsilonGreedy, Greedy, Uniform};
 use metastep_common::tuple::Dataset;
 use metastep_common::wire;
+use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
 use support::*;
+
+/// One metric's `(step, value)` points, in the order written.
+type Series = Vec<(u64, f64)>;
 
 fn models_published(run: &RunDir) -> u64 {
     summary(run).learner.model_versions
@@ -120,6 +125,103 @@ fn end_to_end_accounting_adds_up_and_the_processes_carry_the_method() {
         report.contains(&format!("FQI greedy, model v{last}")) && report.contains("(best fixed)"),
         "{report}"
     );
+    assert_no_leftovers(&run);
+}
+
+#[test]
+fn a_finished_run_has_every_processs_series_in_metrics_csv_and_tensorboard() {
+    let base = scratch("metrics");
+    let config = write_config(
+        &base,
+        10,
+        "[run]\nrefit_every = 100\nrounds = 2\nexplore = \"epsilon-greedy:0.5\"",
+    );
+    // Under rounds the second half of each sampler's meta-episodes acts with model v1,
+    // whatever the timing.
+    let mut launch = Launch::with_config(&base, &config, 40, &[]);
+    let run = launch.run_dir();
+    assert!(launch.wait().success(), "launcher failed: {}", launch.log());
+    let s = summary(&run);
+    let config = run.config().unwrap();
+    let (rows, skipped) = read_metrics(&run.metrics_path()).unwrap();
+    assert_eq!(skipped, 0);
+    let mut series: BTreeMap<&str, BTreeMap<&str, Series>> = BTreeMap::new();
+    for r in &rows {
+        let by_name = series.entry(r.process.as_str()).or_default();
+        by_name
+            .entry(r.name.as_str())
+            .or_default()
+            .push((r.step, r.value));
+    }
+    let names = |p: &str| -> BTreeSet<&str> { series[p].keys().copied().collect() };
+    assert_eq!(
+        series.keys().copied().collect::<Vec<_>>(),
+        ["evaluator", "learner", "sampler/0", "sampler/1"]
+    );
+    // The learner: every refit's duration and every FQI iteration's residual, per version.
+    let versions: Vec<u64> = (1..=s.learner.model_versions).collect();
+    assert!(versions.len() >= 2, "{s:?}");
+    for k in 1..=config.fqi.iterations {
+        let residual = &series["learner"][format!("fqi/bellman_residual/it{k}").as_str()];
+        assert_eq!(residual.iter().map(|r| r.0).collect::<Vec<_>>(), versions);
+        assert!(residual.iter().all(|r| r.1.is_finite() && r.1 >= 0.0));
+    }
+    let refits = &series["learner"]["refit_seconds"];
+    assert_eq!(refits.iter().map(|r| r.0).collect::<Vec<_>>(), versions);
+    let size = series["learner"]["dataset_size"].last().unwrap();
+    assert_eq!(
+        *size,
+        (s.learner.tuples_accepted, s.learner.tuples_accepted as f64)
+    );
+    // The evaluator: the score of every version it scored, as in scores.csv.
+    let scored: Vec<(u64, f64)> = read_scores(&run.scores_csv())
+        .unwrap()
+        .iter()
+        .filter_map(|r| Some((r.version?, r.mean_j)))
+        .collect();
+    assert_eq!(series["evaluator"]["mean_j"], scored);
+    let baselines = names("evaluator")
+        .iter()
+        .filter(|n| n.starts_with("baseline/"))
+        .count();
+    assert_eq!(baselines, config.eval.fixed_alphas.len() + 1);
+    // Each sampler: throughput, its meta-episodes (the last value is its count), and the
+    // model its ε-greedy rule acts with with the lag behind the newest.
+    for stats in &s.samplers {
+        let p = format!("sampler/{}", stats.id);
+        let last = series[p.as_str()]["meta_episodes"].last().unwrap();
+        assert_eq!(*last, (stats.tuples_sent, stats.meta_episodes as f64));
+        for n in ["tuples_per_s", "model_version", "policy_lag"] {
+            assert!(names(&p).contains(n), "{p} has no {n}: {:?}", names(&p));
+        }
+    }
+    // tb/: one event file a process, holding the same series under `{process}/{name}`.
+    for (process, by_name) in &series {
+        let dir = run.tb_dir(process);
+        let files: Vec<_> = std::fs::read_dir(&dir).unwrap().flatten().collect();
+        assert_eq!(files.len(), 1, "{}", dir.display());
+        let scalars = read_event_file(&files[0].path()).unwrap();
+        let tags: BTreeSet<String> = scalars.iter().map(|x| x.tag.clone()).collect();
+        let expected: BTreeSet<String> = by_name.keys().map(|n| format!("{process}/{n}")).collect();
+        assert_eq!(tags, expected);
+        let csv_points: usize = by_name.values().map(Vec::len).sum();
+        assert_eq!(scalars.len(), csv_points, "{process}");
+    }
+    let mean_j = read_event_file(
+        &std::fs::read_dir(run.tb_dir("evaluator"))
+            .unwrap()
+            .flatten()
+            .next()
+            .unwrap()
+            .path(),
+    )
+    .unwrap()
+    .into_iter()
+    .filter(|x| x.tag == "evaluator/mean_j")
+    .map(|x| (x.step as u64, x.value))
+    .collect::<Vec<_>>();
+    let as_f32: Vec<(u64, f32)> = scored.iter().map(|&(v, j)| (v, j as f32)).collect();
+    assert_eq!(mean_j, as_f32);
     assert_no_leftovers(&run);
 }
 

@@ -49,7 +49,56 @@ fn clip(lambda: f64, a: f64, b: f64) -> f64 {
     lambda * a.min(b) + (1.0 - lambda) * a.max(b)
 }
 
+/// What one FQI iteration saw.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct IterationStats {
+    /// The empirical Bellman residual of the previous iterate,
+    /// √mean((L + γ̃·V_{n−1}(x′) − Q_{n−1}(x, h))²) over the tuples (Q₀ = V₀ = 0): how much
+    /// this iteration's backup still moved Q; it shrinks as the iterations converge.
+    pub bellman_residual: f64,
+    /// Mean of the target the iteration fit.
+    pub target_mean: f64,
+    /// Its standard deviation.
+    pub target_std: f64,
+    /// Its smallest value.
+    pub target_min: f64,
+    /// Its largest value.
+    pub target_max: f64,
+}
+
+impl IterationStats {
+    fn of(target: &[f64], reward: &[f64], gamma: f64, v_next: &[f64], q_prev: &[f64]) -> Self {
+        let n = target.len().max(1) as f64;
+        let mean = target.iter().sum::<f64>() / n;
+        let var = target.iter().map(|t| (t - mean).powi(2)).sum::<f64>() / n;
+        let sq: f64 = reward
+            .iter()
+            .zip(v_next.iter().zip(q_prev))
+            .map(|(l, (vn, q))| (l + gamma * vn - q).powi(2))
+            .sum();
+        IterationStats {
+            bellman_residual: (sq / n).sqrt(),
+            target_mean: mean,
+            target_std: var.sqrt(),
+            target_min: target.iter().copied().fold(f64::INFINITY, f64::min),
+            target_max: target.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+        }
+    }
+}
+
 impl DoubleQ {
+    /// Q(x, h) at every row `[x, h]` of `inputs`.
+    fn q_many(&self, lambda: f64, inputs: &Matrix) -> Vec<f64> {
+        let (a, b) = rayon::join(
+            || self.q1.predict_many(inputs),
+            || self.q2.predict_many(inputs),
+        );
+        a.iter()
+            .zip(&b)
+            .map(|(a, b)| clip(lambda, *a, *b))
+            .collect()
+    }
+
     /// Q(x, h) = λ·min(Q₁, Q₂) + (1 − λ)·max(Q₁, Q₂) at one h, by the trees' own predict.
     pub fn q(&self, lambda: f64, x: &[f64], h: f64) -> f64 {
         let mut row = Vec::with_capacity(x.len() + 1);
@@ -98,6 +147,17 @@ impl FqiModel {
     /// Runs `config.iterations` iterations of double-clipped FQI on `data`, keeping each
     /// iteration's model. Needs at least two meta-episodes (one per ensemble).
     pub fn fit(data: &Dataset, config: &FqiConfig, h_range: (f64, f64), seed: u64) -> Result<Self> {
+        Self::fit_reporting(data, config, h_range, seed).map(|(model, _)| model)
+    }
+
+    /// [`FqiModel::fit`], with what each iteration saw: its Bellman residual and the
+    /// statistics of the target it fit (the learner writes them to the run's metrics).
+    pub fn fit_reporting(
+        data: &Dataset,
+        config: &FqiConfig,
+        h_range: (f64, f64),
+        seed: u64,
+    ) -> Result<(Self, Vec<IterationStats>)> {
         let _span = tracing::info_span!("fqi", tuples = data.len(), iterations = config.iterations)
             .entered();
         config.validate()?;
@@ -132,28 +192,29 @@ impl FqiModel {
         // V_{n−1} at every row's next state and (for the residual target) its state.
         let mut v_next = vec![0.0; data.len()];
         let mut v_here = vec![0.0; data.len()];
+        let mut report = Vec::with_capacity(config.iterations);
         for it in 0..config.iterations {
             let _span = tracing::info_span!("iteration", it = it + 1).entered();
+            // Q_{n−1}(x, h) at every tuple (0 before the first iteration).
+            let mut q_prev = vec![0.0; data.len()];
             if let Some(prev) = model.iterations.last() {
+                q_prev = prev.q_many(config.lambda, &inputs);
                 let compiled = model.compile(prev);
                 let max_next = values(&compiled, &data.x_next);
                 match config.target {
                     FqiTarget::Thesis => v_next = max_next,
                     FqiTarget::Residual => {
+                        // Q_{n−1} = γ̃·V_{n−2}(x) + R_{n−1}(x, h), with V_{n−2} before it grows.
+                        q_prev
+                            .iter_mut()
+                            .zip(&v_here)
+                            .for_each(|(q, v)| *q += config.gamma * v);
                         let max_here = values(&compiled, &data.x);
                         accumulate(&mut v_next, config.gamma, &max_next);
                         accumulate(&mut v_here, config.gamma, &max_here);
                     }
                 }
-                target = data
-                    .reward
-                    .iter()
-                    .zip(v_next.iter().zip(&v_here))
-                    .map(|(l, (vn, vh))| match config.target {
-                        FqiTarget::Thesis => l + config.gamma * vn,
-                        FqiTarget::Residual => l + config.gamma * vn - config.gamma * vh,
-                    })
-                    .collect();
+                target = backup(config, &data.reward, &v_next, &v_here);
             }
             let fit_half = |j: usize| {
                 let y: Vec<f64> = halves[j].iter().map(|&r| target[r]).collect();
@@ -162,9 +223,16 @@ impl FqiModel {
             };
             let (q1, q2) = rayon::join(|| fit_half(0), || fit_half(1));
             model.iterations.push(DoubleQ { q1: q1?, q2: q2? });
-            tracing::debug!(it = it + 1, "fitted");
+            let stats = IterationStats::of(&target, &data.reward, config.gamma, &v_next, &q_prev);
+            tracing::debug!(
+                it = it + 1,
+                bellman_residual = stats.bellman_residual,
+                target_mean = stats.target_mean,
+                "fitted"
+            );
+            report.push(stats);
         }
-        Ok(model)
+        Ok((model, report))
     }
 
     /// Checks a model that came from outside (see [`ExtraTrees::check`]) and its settings.
@@ -267,6 +335,19 @@ impl FqiModel {
             .map(|(a, b)| 0.5 * (a + b))
             .collect()
     }
+}
+
+/// The target of an iteration: `L + γ̃·V_{n−1}(x′)`, less `γ̃·V_{n−1}(x)` for the residual.
+fn backup(config: &FqiConfig, reward: &[f64], v_next: &[f64], v_here: &[f64]) -> Vec<f64> {
+    let g = config.gamma;
+    reward
+        .iter()
+        .zip(v_next.iter().zip(v_here))
+        .map(|(l, (vn, vh))| match config.target {
+            FqiTarget::Thesis => l + g * vn,
+            FqiTarget::Residual => l + g * vn - g * vh,
+        })
+        .collect()
 }
 
 /// `v ← γ̃·v + max`: one iteration more of a residual model's value.

@@ -272,3 +272,30 @@ fn the_residual_target_keeps_q_steep_in_h_where_the_thesis_target_goes_flat() {
         assert!((vt - vr).abs() < 0.2, "{vt} {vr}");
     }
 }
+
+#[test]
+fn the_bellman_residual_starts_at_the_rewards_and_shrinks_as_the_iterations_converge() {
+    let data = stationary_meta_mdp(60, 20);
+    let cfg = config(8, 0.75, 0.5);
+    let (model, report) = FqiModel::fit_reporting(&data, &cfg, (0.0, 1.0), 7).unwrap();
+    assert_eq!(model, FqiModel::fit(&data, &cfg, (0.0, 1.0), 7).unwrap());
+    assert_eq!(report.len(), 8);
+    // Iteration 1 backs up Q₀ = 0: its target is L and its residual √mean(L²).
+    let n = data.reward.len() as f64;
+    let rms = (data.reward.iter().map(|l| l * l).sum::<f64>() / n).sqrt();
+    let mean = data.reward.iter().sum::<f64>() / n;
+    assert!((report[0].bellman_residual - rms).abs() < 1e-12);
+    assert!((report[0].target_mean - mean).abs() < 1e-12);
+    let min = data.reward.iter().copied().fold(f64::INFINITY, f64::min);
+    assert_eq!(report[0].target_min, min);
+    // Each backup moves Q by about γ̃ⁿ⁻¹·x: by iteration 8 little is left but the fit's noise.
+    let last = report[7].bellman_residual;
+    assert!(
+        last < report[0].bellman_residual / 4.0 && last < report[1].bellman_residual,
+        "residuals {:?}",
+        report
+            .iter()
+            .map(|r| r.bellman_residual)
+            .collect::<Vec<_>>()
+    );
+}

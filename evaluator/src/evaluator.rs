@@ -6,7 +6,7 @@ use metastep_common::config::Config;
 use metastep_common::ipc::{Bus, Listener, Receiver, Role, Sender};
 use metastep_common::pipeline::{self, Curve};
 use metastep_common::run::{
-    read_json, write_json, EvaluatorStats, RunDir, ScoreRow, ScoresCsv, Who,
+    read_json, write_json, EvaluatorStats, Metrics, RunDir, ScoreRow, ScoresCsv, Who,
 };
 use metastep_common::schedule::{Decreasing, Fixed, Greedy, StepSizeRule};
 use metastep_common::wire::{self, Control, Message, ModelBlob, ScoreReport};
@@ -35,6 +35,7 @@ struct Evaluator<'a> {
     stats: EvaluatorStats,
     last_version: Option<u64>,
     started: Instant,
+    metrics: Metrics,
 }
 
 /// The `scores.csv` row of `curve`: mean Ĵ over contexts at each meta-step, its mean over
@@ -86,6 +87,7 @@ pub fn run(run: &RunDir) -> Result<EvaluatorStats> {
         stats,
         last_version,
         started: Instant::now(),
+        metrics: Metrics::open(run, "evaluator"),
     };
     let outcome = if fresh { e.baselines() } else { Ok(()) }.and_then(|()| e.serve());
     if let Err(err) = &outcome {
@@ -112,8 +114,13 @@ impl Evaluator<'_> {
         rules.push(&decreasing);
         let eval = pipeline::evaluate(self.config, &rules);
         for c in &eval.curves {
-            self.csv.append(&score_row(&c.method, None, None, c))?;
+            let row = score_row(&c.method, None, None, c);
+            self.csv.append(&row)?;
+            // `α/t` is named `10/t`: its slash would split a TensorBoard tag.
+            let name = format!("baseline/{}/mean_j", c.method.replace('/', " over "));
+            self.metrics.scalar(&name, 0, row.mean_j);
         }
+        self.metrics.flush();
         tracing::info!(rules = rules.len(), "baselines scored");
         Ok(())
     }
@@ -160,6 +167,7 @@ impl Evaluator<'_> {
     }
 
     fn score(&mut self, blob: ModelBlob) -> Result<()> {
+        let started = Instant::now();
         let greedy = Greedy {
             model: Arc::new(blob.model),
             iteration: self.config.fqi.iterations - 1,
@@ -189,6 +197,13 @@ impl Evaluator<'_> {
             .send(&wire::encode_message(&Message::Score(report.clone())))?;
         self.scores.wake();
         self.stats.versions_scored += 1;
+        let (m, v) = (&mut self.metrics, blob.version);
+        m.scalar("mean_j", v, row.mean_j);
+        m.scalar("final_j", v, row.final_j);
+        m.scalar("dataset_size", v, blob.dataset_size as f64);
+        m.scalar("score_seconds", v, started.elapsed().as_secs_f64());
+        m.scalar("versions_skipped", v, self.stats.versions_skipped as f64);
+        m.flush();
         if self
             .stats
             .best

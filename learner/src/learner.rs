@@ -7,11 +7,12 @@
 
 use crate::seq::SeqState;
 use metastep_common::config::Config;
-use metastep_common::fqi::FqiModel;
+use metastep_common::fqi::{FqiModel, IterationStats};
 use metastep_common::ipc::{Bus, Listener, Receiver, Role, Sender};
 use metastep_common::rng;
 use metastep_common::run::{
-    read_json, read_tuple_log, write_durable, write_json, LearnerStats, RunDir, TupleLog, Who,
+    read_json, read_tuple_log, write_durable, write_json, LearnerStats, Metrics, RateMeter, RunDir,
+    TupleLog, Who,
 };
 use metastep_common::tuple::Dataset;
 use metastep_common::wire::{self, AckTable, Control, DecodedLog, Message, ModelBlob, MAX_OUTBOX};
@@ -27,19 +28,22 @@ const ACK_EVERY: Duration = Duration::from_millis(250);
 const SEQ_WINDOW: u64 = 2 * MAX_OUTBOX as u64;
 /// Dead nodes of the run are cleaned this often.
 const CLEANUP_EVERY: Duration = Duration::from_secs(2);
+/// Bytes in a MiB.
+const MIB: f64 = 1024.0 * 1024.0;
 /// Stats are written at least this often.
 const STATS_EVERY: Duration = Duration::from_secs(1);
 
 /// A refit running on its worker thread, while the loop keeps receiving and acknowledging.
 struct Fit {
-    handle: JoinHandle<Result<FqiModel>>,
+    handle: JoinHandle<Result<(FqiModel, Vec<IterationStats>)>>,
     dataset_size: usize,
+    started: Instant,
 }
 
 impl Fit {
     /// Waits for the worker: the fit's own outcome (a fit can fail for want of data), or an
     /// error if the worker panicked (a bug, reported as such).
-    fn join(self) -> Result<Result<FqiModel>> {
+    fn join(self) -> Result<Result<(FqiModel, Vec<IterationStats>)>> {
         self.handle
             .join()
             .map_err(|_| Error::Panicked("the refit worker"))
@@ -67,6 +71,8 @@ struct Learner<'a> {
     last_fit_size: usize,
     finishing: bool,
     started: Instant,
+    metrics: Metrics,
+    rate: RateMeter,
 }
 
 /// Runs the learner of `run` until the launcher asks it to finish (then it refits once more
@@ -99,8 +105,11 @@ pub fn run(run: &RunDir) -> Result<LearnerStats> {
         // Set again by a learner restarted while the run finishes.
         finishing: run.is_finishing(),
         started: Instant::now(),
+        metrics: Metrics::open(run, "learner"),
+        rate: RateMeter::new(0),
     };
     l.resume(contents)?;
+    l.rate = RateMeter::new(l.stats.tuples_accepted);
     let outcome = l.serve();
     if let Err(e) = &outcome {
         tracing::error!(%e, "learner stopped");
@@ -197,8 +206,7 @@ impl Learner<'_> {
                 if self.dataset.len() > self.last_fit_size {
                     self.start_fit();
                     let fit = self.fit.take().expect("just started");
-                    let size = fit.dataset_size;
-                    self.publish_model(fit.join()?, size)?;
+                    self.finish_fit(fit)?;
                 }
                 self.receive()?;
                 self.publish_acks()?;
@@ -338,8 +346,9 @@ impl Learner<'_> {
         tracing::info!(tuples = dataset_size, "refit started");
         self.last_fit_size = dataset_size;
         self.fit = Some(Fit {
-            handle: std::thread::spawn(move || FqiModel::fit(&data, &fqi, range, seed)),
+            handle: std::thread::spawn(move || FqiModel::fit_reporting(&data, &fqi, range, seed)),
             dataset_size,
+            started: Instant::now(),
         });
     }
 
@@ -348,8 +357,37 @@ impl Learner<'_> {
             return Ok(());
         }
         let fit = self.fit.take().expect("checked");
-        let size = fit.dataset_size;
-        self.publish_model(fit.join()?, size)
+        self.finish_fit(fit)
+    }
+
+    /// Waits for `fit`, records it and publishes its model.
+    fn finish_fit(&mut self, fit: Fit) -> Result<()> {
+        let (size, seconds) = (fit.dataset_size, fit.started.elapsed().as_secs_f64());
+        let fitted = fit.join()?;
+        if let Ok((_, report)) = &fitted {
+            self.record_fit(self.stats.model_versions + 1, size, seconds, report);
+        }
+        self.publish_model(fitted.map(|(model, _)| model), size)
+    }
+
+    /// The metrics of refit `version`: how long it took, and each FQI iteration's Bellman
+    /// residual and target statistics (TensorBoard shows one series per iteration).
+    fn record_fit(&mut self, version: u64, size: usize, seconds: f64, report: &[IterationStats]) {
+        let m = &mut self.metrics;
+        m.scalar("refit_seconds", version, seconds);
+        m.scalar("refit_dataset_size", version, size as f64);
+        for (k, it) in report.iter().enumerate() {
+            let k = k + 1;
+            m.scalar(
+                &format!("fqi/bellman_residual/it{k}"),
+                version,
+                it.bellman_residual,
+            );
+            m.scalar(&format!("fqi/target_mean/it{k}"), version, it.target_mean);
+            m.scalar(&format!("fqi/target_std/it{k}"), version, it.target_std);
+            m.scalar(&format!("fqi/target_min/it{k}"), version, it.target_min);
+            m.scalar(&format!("fqi/target_max/it{k}"), version, it.target_max);
+        }
     }
 
     fn publish_model(&mut self, model: Result<FqiModel>, dataset_size: usize) -> Result<()> {
@@ -383,6 +421,9 @@ impl Learner<'_> {
         self.models.wake();
         self.stats.model_versions = version;
         self.stats.model_bytes = bytes.len() as u64;
+        self.metrics
+            .scalar("model_version", dataset_size as u64, version as f64);
+        self.metrics.flush();
         tracing::info!(
             version,
             tuples = dataset_size,
@@ -396,6 +437,17 @@ impl Learner<'_> {
         self.stats.seconds = self.started.elapsed().as_secs_f64();
         self.stats.tuples_per_s = self.stats.tuples_accepted as f64 / self.stats.seconds.max(1e-9);
         self.stats.peak_rss_bytes = peak_rss_bytes();
+        let accepted = self.stats.tuples_accepted;
+        let rate = self.rate.per_s(accepted);
+        self.metrics
+            .scalar("dataset_size", accepted, self.dataset.len() as f64);
+        self.metrics.scalar("tuples_per_s", accepted, rate);
+        self.metrics.scalar(
+            "peak_rss_mib",
+            accepted,
+            self.stats.peak_rss_bytes as f64 / MIB,
+        );
+        self.metrics.flush();
         write_json(&self.run.stats_path(Who::Learner), &self.stats)
     }
 }

@@ -11,7 +11,7 @@ use metastep_common::config::{Config, Explore};
 use metastep_common::ipc::{Bus, Listener, Receiver, Role, Sender};
 use metastep_common::npg::MetaEpisode;
 use metastep_common::pipeline::EpisodeStreams;
-use metastep_common::run::{read_json, write_json, RunDir, SamplerStats, Who};
+use metastep_common::run::{read_json, write_json, Metrics, RateMeter, RunDir, SamplerStats, Who};
 use metastep_common::schedule::{EpsilonGreedy, Greedy, MetaStateRule, Uniform};
 use metastep_common::tuple::Provenance;
 use metastep_common::wire::{self, Message, SamplerAck, MAX_OUTBOX};
@@ -116,6 +116,8 @@ struct Sampler<'a> {
     heard: Heard,
     /// A resume announcement not yet taken into account by the learner.
     resume_pending: Option<(u64, Instant)>,
+    metrics: Metrics,
+    rate: RateMeter,
 }
 
 /// Runs a sampler of the run in `run` until its meta-episodes are done and acknowledged,
@@ -161,6 +163,8 @@ pub fn run(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStats> {
         contiguous: 0,
         heard: Heard::Nothing,
         resume_pending: None,
+        metrics: Metrics::open(run, &format!("sampler/{}", options.id)),
+        rate: RateMeter::new(0),
     };
     let episodes = options
         .meta_episodes
@@ -170,6 +174,7 @@ pub fn run(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStats> {
     } else {
         Start::default()
     };
+    s.rate = RateMeter::new(s.stats.tuples_sent);
     let outcome = s
         .produce(start.episode..episodes, start.replayed_steps)
         .and_then(|()| s.drain());
@@ -317,6 +322,25 @@ impl Sampler<'_> {
             self.stats.meta_episodes += 1;
         }
         Ok(())
+    }
+
+    /// The metrics, with the stats: throughput since they were last written, and which
+    /// model the rule acts with against the newest there is (the policy lag).
+    fn record_metrics(&mut self) {
+        let (episodes, sent) = (self.stats.meta_episodes, self.stats.tuples_sent);
+        let rate = self.rate.per_s(sent);
+        let m = &mut self.metrics;
+        m.scalar("tuples_per_s", sent, rate);
+        m.scalar("meta_episodes", sent, episodes as f64);
+        self.stats.acting_model_version = match &self.rule {
+            Rule::EpsilonGreedy(eg) => eg.greedy.as_ref().and_then(|g| g.version),
+            Rule::Uniform(_) => None,
+        };
+        if let Some(acting) = self.stats.acting_model_version {
+            let latest = self.stats.latest_model_version.unwrap_or(acting);
+            m.scalar("model_version", sent, acting as f64);
+            m.scalar("policy_lag", sent, latest.saturating_sub(acting) as f64);
+        }
     }
 
     /// Under rounds: makes the rule act with model `version`, the one fit on the rounds
@@ -515,6 +539,8 @@ impl Sampler<'_> {
 
     fn write_stats(&mut self) -> Result<()> {
         self.last_stats = Instant::now();
+        self.record_metrics();
+        self.metrics.flush();
         self.stats.seconds = self.started.elapsed().as_secs_f64();
         self.stats.tuples_per_s = self.stats.tuples_sent as f64 / self.stats.seconds.max(1e-9);
         write_json(

@@ -135,7 +135,8 @@ fn score_every_seed(
     let seeds = info.seeds;
     let other = other_exploration(config.run.explore);
     let todo: Vec<usize> = (0..seeds).filter(|s| !info.scored.contains(s)).collect();
-    for s in todo {
+    let (total, seeds_started) = (todo.len(), Instant::now());
+    for (done, s) in todo.into_iter().enumerate() {
         let mut cfg = config.clone();
         cfg.seed = config.seed + s as u64;
         // Every seed is scored on the same held-out contexts (its batches are its own).
@@ -174,10 +175,13 @@ fn score_every_seed(
         dir.append(&scored)?;
         info.scored.push(s);
         dir.write_info(&info)?;
+        let per_seed = seeds_started.elapsed().as_secs_f64() / (done + 1) as f64;
         eprintln!(
-            "metastep: seed {}/{seeds} scored ({:.0} s so far)",
+            "metastep: seed {}/{seeds} scored ({:.0} s so far; {} left, ETA {})",
             s + 1,
-            started.elapsed().as_secs_f64()
+            started.elapsed().as_secs_f64(),
+            total - done - 1,
+            crate::progress::clock(per_seed * (total - done - 1) as f64)
         );
     }
     eprintln!(

@@ -69,6 +69,32 @@ fn host_name() -> String {
     }
 }
 
+/// A rate over the interval since it was last read: tuples per second *now*, where a
+/// process's stats give the average since it started.
+#[derive(Debug, Clone, Copy)]
+pub struct RateMeter {
+    at: Instant,
+    count: u64,
+}
+
+impl RateMeter {
+    /// A meter starting now at `count`.
+    pub fn new(count: u64) -> Self {
+        RateMeter {
+            at: Instant::now(),
+            count,
+        }
+    }
+
+    /// `(count − last count) / seconds since last read`, and restarts from here.
+    pub fn per_s(&mut self, count: u64) -> f64 {
+        let seconds = self.at.elapsed().as_secs_f64().max(1e-9);
+        let rate = count.saturating_sub(self.count) as f64 / seconds;
+        *self = RateMeter::new(count);
+        rate
+    }
+}
+
 /// One process's metrics writer.
 pub struct Metrics {
     process: String,

@@ -18,7 +18,7 @@ mod stats;
 pub mod tfevents;
 mod tuple_log;
 
-pub use metrics::{read_metrics, unix_now, MetricRow, Metrics, METRICS_HEADER};
+pub use metrics::{read_metrics, unix_now, MetricRow, Metrics, RateMeter, METRICS_HEADER};
 pub use scores::{read_scores, ScoreRow, ScoresCsv};
 pub use stats::{EvaluatorStats, LearnerStats, SamplerStats, Segment, Summary};
 pub use tuple_log::{read_tuple_log, TupleLog};

@@ -29,6 +29,10 @@ pub struct SamplerStats {
     pub steps_not_made: u64,
     /// Model versions received (the latest).
     pub latest_model_version: Option<u64>,
+    /// The model version the rule acts with now (none for the uniform rule, or before
+    /// the first model); the policy lag is the latest version less this one.
+    #[serde(default)]
+    pub acting_model_version: Option<u64>,
     /// Payloads rejected on the acks and models services.
     pub rejected: Rejects,
     /// Whether the sampler ended on its own (false in a file written mid-run).

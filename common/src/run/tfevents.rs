@@ -125,6 +125,122 @@ pub fn file_name(wall_secs: u64, host: &str, suffix: &str) -> String {
     }
 }
 
+/// A scalar read back from an event file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scalar {
+    /// Seconds since the Unix epoch.
+    pub wall_time: f64,
+    /// The step.
+    pub step: i64,
+    /// The tag.
+    pub tag: String,
+    /// The value (TensorBoard keeps 32 bits).
+    pub value: f32,
+}
+
+/// Reads a varint at `*at`.
+fn read_varint(b: &[u8], at: &mut usize) -> Option<u64> {
+    let mut v = 0u64;
+    for shift in (0..64).step_by(7) {
+        let byte = *b.get(*at)?;
+        *at += 1;
+        v |= u64::from(byte & 0x7f) << shift;
+        if byte & 0x80 == 0 {
+            return Some(v);
+        }
+    }
+    None
+}
+
+/// The fields of one protobuf message: `(field, wire type, bytes or value)`; `None` if it
+/// is not well formed.
+fn fields(b: &[u8]) -> Option<Vec<(u64, &[u8], u64)>> {
+    let (mut at, mut out) = (0, Vec::new());
+    while at < b.len() {
+        let key = read_varint(b, &mut at)?;
+        let (field, kind) = (key >> 3, key & 7);
+        let width = match kind {
+            0 => {
+                let v = read_varint(b, &mut at)?;
+                out.push((field, &b[at..at], v));
+                continue;
+            }
+            1 => 8,
+            5 => 4,
+            2 => usize::try_from(read_varint(b, &mut at)?).ok()?,
+            _ => return None,
+        };
+        let bytes = b.get(at..at.checked_add(width)?)?;
+        at += width;
+        out.push((field, bytes, 0));
+    }
+    Some(out)
+}
+
+/// The scalar of one `Event`'s bytes, if it holds one (the file-version event does not).
+fn decode_scalar(event: &[u8]) -> Option<Option<Scalar>> {
+    let (mut wall_time, mut step, mut value) = (0.0, 0i64, None);
+    for (field, bytes, v) in fields(event)? {
+        match field {
+            1 => wall_time = f64::from_le_bytes(bytes.try_into().ok()?),
+            2 => step = v as i64,
+            5 => {
+                for (f, value_msg, _) in fields(bytes)? {
+                    if f == 1 {
+                        let (mut tag, mut x) = (None, None);
+                        for (g, b, _) in fields(value_msg)? {
+                            match g {
+                                1 => tag = Some(String::from_utf8(b.to_vec()).ok()?),
+                                2 => x = Some(f32::from_le_bytes(b.try_into().ok()?)),
+                                _ => {}
+                            }
+                        }
+                        value = tag.zip(x);
+                    }
+                }
+            }
+            _ => {}
+        }
+    }
+    Some(value.map(|(tag, value)| Scalar {
+        wall_time,
+        step,
+        tag,
+        value,
+    }))
+}
+
+/// Every scalar of an event file, in order; an error naming the offset of the first record
+/// whose framing or checksums are wrong. A record cut off at the end (a writer still
+/// writing, or killed) ends the list without an error.
+pub fn read_event_file(path: &std::path::Path) -> crate::Result<Vec<Scalar>> {
+    let b = std::fs::read(path).map_err(crate::Error::io(path))?;
+    let bad = |at: usize, what: &str| crate::Error::corrupt(path, Some(at as u64), what);
+    let (mut at, mut out) = (0usize, Vec::new());
+    while at + 12 <= b.len() {
+        let len_bytes = &b[at..at + 8];
+        let crc = u32::from_le_bytes(b[at + 8..at + 12].try_into().expect("4 bytes"));
+        if masked_crc(len_bytes) != crc {
+            return Err(bad(at, "length checksum mismatch"));
+        }
+        let len = u64::from_le_bytes(len_bytes.try_into().expect("8 bytes")) as usize;
+        let Some(end) = (at + 12).checked_add(len).filter(|e| e + 4 <= b.len()) else {
+            break; // cut off
+        };
+        let data = &b[at + 12..end];
+        if masked_crc(data) != u32::from_le_bytes(b[end..end + 4].try_into().expect("4 bytes")) {
+            return Err(bad(at, "data checksum mismatch"));
+        }
+        match decode_scalar(data) {
+            Some(Some(s)) => out.push(s),
+            Some(None) => {}
+            None => return Err(bad(at, "not an Event message")),
+        }
+        at = end + 4;
+    }
+    Ok(out)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -143,6 +259,42 @@ mod tests {
             masked_crc(b"123456789"),
             0xe306_9283u32.rotate_right(15).wrapping_add(0xa282_ead8)
         );
+    }
+
+    #[test]
+    fn scalars_read_back_as_written_and_a_flipped_byte_is_named() {
+        let dir = std::env::temp_dir().join(format!("tfevents-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let path = dir.join("events");
+        let mut w = EventWriter::new(Vec::new(), 5.0).unwrap();
+        w.scalar(5.5, 0, "a/b", 0.0).unwrap();
+        w.scalar(6.0, 42, "c", -1.25).unwrap();
+        w.scalar(6.5, -3, "d", 3.0).unwrap();
+        let bytes = w.into_inner();
+        std::fs::write(&path, &bytes).unwrap();
+        let read = read_event_file(&path).unwrap();
+        let got: Vec<_> = read
+            .iter()
+            .map(|s| (s.wall_time, s.step, s.tag.as_str(), s.value))
+            .collect();
+        assert_eq!(
+            got,
+            [
+                (5.5, 0, "a/b", 0.0),
+                (6.0, 42, "c", -1.25),
+                (6.5, -3, "d", 3.0)
+            ]
+        );
+        // A record cut off at the end is a writer still writing: the rest reads.
+        std::fs::write(&path, &bytes[..bytes.len() - 3]).unwrap();
+        assert_eq!(read_event_file(&path).unwrap().len(), 2);
+        let mut flipped = bytes.clone();
+        let at = flipped.len() - 6;
+        flipped[at] ^= 1;
+        std::fs::write(&path, &flipped).unwrap();
+        let e = read_event_file(&path).unwrap_err().to_string();
+        assert!(e.contains("checksum"), "{e}");
+        let _ = std::fs::remove_dir_all(&dir);
     }
 
     #[test]
