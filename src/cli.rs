@@ -3,9 +3,8 @@
 
 use crate::experiment::{self, ExperimentDir};
 use crate::{job, report, run_report};
-use anyhow::Context;
 use clap::Args;
-use metastep_common::config::{self, Config, Explore};
+use metastep_common::config::{self, Config, ConfigFile, Explore};
 use metastep_common::env::EnvKind;
 use metastep_common::run::RunDir;
 use metastep_common::Error;
@@ -69,24 +68,8 @@ pub struct RunArgs {
 /// The defaults of the environment (or a preset, itself laid over them), then the config
 /// file, then the flags.
 pub fn resolve_config(args: &RunArgs) -> anyhow::Result<Config> {
-    let file: Option<(toml::Table, String)> = match &args.config {
-        Some(path) => {
-            let text = std::fs::read_to_string(path)
-                .with_context(|| format!("reading {}", path.display()))?;
-            let source = format!("{} (config file)", path.display());
-            let table = toml::from_str(&text).map_err(|e| Error::config(&source, e.to_string()))?;
-            Some((table, source))
-        }
-        None => None,
-    };
-    let file_env = match file.as_ref().and_then(|(f, _)| f.get("env")) {
-        Some(v) => Some(
-            v.as_str()
-                .ok_or_else(|| Error::config("env", "must be a string"))?
-                .parse::<EnvKind>()?,
-        ),
-        None => None,
-    };
+    let file = args.config.as_deref().map(ConfigFile::read).transpose()?;
+    let file_env = file.as_ref().map(ConfigFile::env).transpose()?.flatten();
     let base = match &args.preset {
         Some(name) => {
             let preset = config::preset_config(name)?;
@@ -101,8 +84,8 @@ pub fn resolve_config(args: &RunArgs) -> anyhow::Result<Config> {
         }
         None => Config::for_env(args.env.or(file_env).unwrap_or(EnvKind::Nav2d)),
     };
-    let mut config = match file {
-        Some((table, source)) => base.layered(table, &source)?,
+    let mut config = match &file {
+        Some(file) => base.layered_file(file)?,
         None => base,
     };
     if let Some(s) = args.seed {
@@ -123,7 +106,11 @@ pub fn resolve_config(args: &RunArgs) -> anyhow::Result<Config> {
     if let Some(n) = args.rounds {
         config.run.rounds = n;
     }
-    config.validate()?;
+    // A field out of range that the file set is named with the file and its line.
+    config.validate().map_err(|e| match &file {
+        Some(f) => f.locate(e),
+        None => e,
+    })?;
     Ok(config)
 }
 

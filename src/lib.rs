@@ -10,6 +10,7 @@
 //! - [`job`]: one run of the process system: start, supervise, finish, resume;
 //! - [`attach`]: more samplers for a running job; [`children`]: the child processes;
 //! - [`progress`], [`summary`]: what the launcher shows and the run's accounting;
+//! - [`status`]: what a running (or finished) run or experiment is doing, from its folder;
 //! - [`experiment`]: K runs of a preset, every method scored on the same contexts;
 //! - [`run_report`], [`report`]: the reports of a run and of an experiment, with its plots.
 
@@ -21,4 +22,5 @@ pub mod job;
 pub mod progress;
 pub mod report;
 pub mod run_report;
+pub mod status;
 pub mod summary;

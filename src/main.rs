@@ -3,7 +3,7 @@
 //! (`metastep sampler|learner|evaluator …`), so that one built binary is all a run needs.
 
 use clap::{Parser, Subcommand};
-use metastep::{attach, cli};
+use metastep::{attach, cli, status};
 use metastep_common::process;
 use std::process::ExitCode;
 
@@ -24,6 +24,8 @@ enum Command {
     Run(cli::RunArgs),
     /// Launch extra samplers into a running job.
     Attach(attach::AttachArgs),
+    /// Show what a run or an experiment is doing, from its folder (from any shell).
+    Status(status::StatusArgs),
     /// Rebuild the report of a run (or of an experiment, with its plots) from its CSVs.
     Report(cli::ReportArgs),
     /// Be a sampler process of a run.
@@ -47,6 +49,7 @@ fn main() -> ExitCode {
         Command::Run(args) => ("metastep run", cli::run(args)),
         Command::Attach(args) => ("metastep attach", attach::run(args)),
         Command::Report(args) => ("metastep report", cli::report(args)),
+        Command::Status(args) => ("metastep status", status::status(args)),
         Command::Sampler(args) => ("metastep sampler", metastep_sampler::run(args)),
         Command::Learner(args) => ("metastep learner", metastep_learner::run(args)),
         Command::Evaluator(args) => ("metastep evaluator", metastep_evaluator::run(args)),

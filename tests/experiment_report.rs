@@ -42,6 +42,7 @@ fn nav2d_experiment(name: &str, seeds: usize) -> (PathBuf, ExperimentDir) {
         base_seed: 0,
         runs: Vec::new(),
         scored: Vec::new(),
+        seed_seconds: Vec::new(),
     };
     let dir = ExperimentDir::create(&root, &Config::for_env(EnvKind::Nav2d), &info).unwrap();
     (root, dir)
@@ -69,6 +70,7 @@ fn report_numbers_are_the_csv_numbers_and_rebuild_identically() {
         base_seed: 0,
         runs: Vec::new(),
         scored: Vec::new(),
+        seed_seconds: Vec::new(),
     };
     let dir = ExperimentDir::create(&root, &config, &info).unwrap();
     for seed in 0..2 {

@@ -13,6 +13,7 @@ use crate::trees::{ExtraTreesParams, MinSamplesSplit};
 use crate::{Error, Result};
 use serde::{Deserialize, Serialize};
 use std::fmt;
+use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
 /// Which quantities form the meta state x (thesis §4.2).
@@ -527,6 +528,85 @@ fn merge_tables(base: &mut toml::Table, over: toml::Table) {
     }
 }
 
+/// A configuration file a user wrote: its table, and its text to find a field's line in.
+#[derive(Debug, Clone)]
+pub struct ConfigFile {
+    /// Where it was read from.
+    pub path: PathBuf,
+    text: String,
+    table: toml::Table,
+}
+
+impl ConfigFile {
+    /// Reads and parses `path`: an error names the file (and the line of a TOML error).
+    pub fn read(path: &Path) -> Result<ConfigFile> {
+        let text = std::fs::read_to_string(path).map_err(Error::io(path))?;
+        // A TOML error is a configuration error too (exit code 2), named by file and line.
+        let table = toml::from_str(&text).map_err(|e: toml::de::Error| {
+            let line = e.span().map_or(0, |s| {
+                text[..s.start.min(text.len())].lines().count().max(1)
+            });
+            Error::config(
+                path.display().to_string(),
+                format!("line {line}: {}", e.message()),
+            )
+        })?;
+        Ok(ConfigFile {
+            path: path.to_path_buf(),
+            text,
+            table,
+        })
+    }
+
+    /// The environment the file names, if it names one.
+    pub fn env(&self) -> Result<Option<EnvKind>> {
+        match self.table.get("env") {
+            None => Ok(None),
+            Some(v) => v
+                .as_str()
+                .ok_or_else(|| self.locate(Error::config("env", "must be a string")))?
+                .parse::<EnvKind>()
+                .map(Some)
+                .map_err(|e| self.locate(e)),
+        }
+    }
+
+    /// The line that sets the dotted `field` (`npg.batch_size`: the key `batch_size` under
+    /// `[npg]`), if the file sets it.
+    pub fn line_of(&self, field: &str) -> Option<usize> {
+        let (section, key) = field.rsplit_once('.').unwrap_or(("", field));
+        let mut current = String::new();
+        for (n, line) in self.text.lines().enumerate() {
+            let line = line.split('#').next().unwrap_or("").trim();
+            if let Some(header) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) {
+                current = header.trim().to_string();
+            } else if current == section
+                && line
+                    .split_once('=')
+                    .is_some_and(|(k, _)| k.trim().trim_matches('"') == key)
+            {
+                return Some(n + 1);
+            }
+        }
+        None
+    }
+
+    /// A config error about a field this file sets, with the file and the line added.
+    pub fn locate(&self, error: Error) -> Error {
+        match error {
+            Error::Config { field, message } => match self.line_of(&field) {
+                Some(line) => {
+                    let message = message.replace(&format!(" (in {})", self.path.display()), "");
+                    let at = format!("{}, line {line}", self.path.display());
+                    Error::config(field, format!("{message} (set in {at})"))
+                }
+                None => Error::Config { field, message },
+            },
+            other => other,
+        }
+    }
+}
+
 /// The configuration of preset `name`: its TOML laid over the defaults of its environment.
 pub fn preset_config(name: &str) -> Result<Config> {
     let over: toml::Table = toml::from_str(preset(name)?)
@@ -914,9 +994,26 @@ impl Config {
         let mut table = toml::Table::try_from(self).expect("a config serializes");
         merge_tables(&mut table, over);
         table.insert("env".into(), toml::Value::String(env.name().into()));
-        table
-            .try_into()
-            .map_err(|e: toml::de::Error| Error::config(source, e.message().to_string()))
+        serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(
+            |e: serde_path_to_error::Error<toml::de::Error>| {
+                let field = e.path().to_string();
+                // serde says `expected usize`; a user wrote a number.
+                let said = e.inner().message().to_string();
+                let said = ["usize", "u64", "u32"].iter().fold(said, |m, t| {
+                    m.replace(&format!("expected {t}"), "expected a whole number ≥ 0")
+                });
+                let message = format!("{said} (in {source})");
+                Error::config(field, message)
+            },
+        )
+    }
+
+    /// Lays a configuration file onto this configuration: [`Config::layered`], with the
+    /// error of a field that does not fit naming the file and the field's line.
+    pub fn layered_file(self, file: &ConfigFile) -> Result<Config> {
+        let source = file.path.display().to_string();
+        self.layered(file.table.clone(), &source)
+            .map_err(|e| file.locate(e))
     }
 
     /// Checks every section; the error names the first field out of range.

@@ -71,6 +71,14 @@ pub enum Error {
         /// The underlying error.
         error: std::io::Error,
     },
+    /// A folder given as a run folder is not one.
+    #[error("{path} is not a run folder: {why}")]
+    NotARunFolder {
+        /// The folder.
+        path: PathBuf,
+        /// What is missing.
+        why: &'static str,
+    },
     /// A worker thread panicked (a bug, not bad input): what it was doing.
     #[error("{0} panicked")]
     Panicked(&'static str),

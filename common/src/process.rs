@@ -60,7 +60,7 @@ pub fn init_logging() {
 }
 
 /// The process exit code for an error: 2 for an invalid configuration (the message names the
-/// field), 130 for a stop by SIGINT or SIGTERM (as shells report Ctrl-C), 1 for everything
+/// field, or the config file and line of a TOML error), 130 for a stop by SIGINT or SIGTERM (as shells report Ctrl-C), 1 for everything
 /// else.
 pub fn exit_code(error: &anyhow::Error) -> u8 {
     match error.downcast_ref::<Error>() {

@@ -30,6 +30,23 @@ pub struct ExperimentInfo {
     /// rows of any other seed are what a crash left behind and go on resume.
     #[serde(default)]
     pub scored: Vec<usize>,
+    /// The wall seconds each seed took, runs and scoring, in the order scored (the ETA of
+    /// `metastep status` and of the launcher).
+    #[serde(default)]
+    pub seed_seconds: Vec<f64>,
+}
+
+impl ExperimentInfo {
+    /// Seeds not scored yet.
+    pub fn seeds_left(&self) -> usize {
+        self.seeds.saturating_sub(self.scored.len())
+    }
+
+    /// The seeds left times the mean time of the seeds scored so far (none before the first).
+    pub fn eta_seconds(&self) -> Option<f64> {
+        let n = self.seed_seconds.len();
+        (n > 0).then(|| self.seed_seconds.iter().sum::<f64>() / n as f64 * self.seeds_left() as f64)
+    }
 }
 
 /// The two runs of one seed.

@@ -76,6 +76,7 @@ pub fn create(
         base_seed: config.seed,
         runs: Vec::new(),
         scored: Vec::new(),
+        seed_seconds: Vec::new(),
     };
     let dir = ExperimentDir::create(&root, &config, &info)?;
     eprintln!(
@@ -135,8 +136,8 @@ fn score_every_seed(
     let seeds = info.seeds;
     let other = other_exploration(config.run.explore);
     let todo: Vec<usize> = (0..seeds).filter(|s| !info.scored.contains(s)).collect();
-    let (total, seeds_started) = (todo.len(), Instant::now());
-    for (done, s) in todo.into_iter().enumerate() {
+    for s in todo {
+        let seed_started = Instant::now();
         let mut cfg = config.clone();
         cfg.seed = config.seed + s as u64;
         // Every seed is scored on the same held-out contexts (its batches are its own).
@@ -174,14 +175,15 @@ fn score_every_seed(
         })?;
         dir.append(&scored)?;
         info.scored.push(s);
+        info.seed_seconds.push(seed_started.elapsed().as_secs_f64());
         dir.write_info(&info)?;
-        let per_seed = seeds_started.elapsed().as_secs_f64() / (done + 1) as f64;
         eprintln!(
             "metastep: seed {}/{seeds} scored ({:.0} s so far; {} left, ETA {})",
             s + 1,
             started.elapsed().as_secs_f64(),
-            total - done - 1,
-            crate::progress::clock(per_seed * (total - done - 1) as f64)
+            info.seeds_left(),
+            info.eta_seconds()
+                .map_or("unknown".into(), crate::progress::clock)
         );
     }
     eprintln!(

@@ -370,7 +370,9 @@ pub fn handle_termination_signals() {
     termination_requested();
 }
 
-fn termination_requested() -> bool {
+/// Whether SIGINT or SIGTERM arrived since [`handle_termination_signals`] (for a loop that
+/// holds no bus, such as a status display).
+pub fn termination_requested() -> bool {
     use std::sync::atomic::Ordering;
     if iceoryx2_bb_posix::signal::SignalHandler::termination_requested() {
         TERMINATION_SEEN.store(true, Ordering::Relaxed);

@@ -2,7 +2,8 @@
 //! `runs/{env}__{exp}__{seed}__{timestamp}/` with
 //!
 //! - `config.toml` — the fully resolved configuration,
-//! - `run.json` — the run id (which names its iceoryx2 prefix),
+//! - `run.json` — the run id (which names its iceoryx2 prefix) and its provenance: the
+//!   metastep version, the git commit it was built from, the launcher's command line,
 //! - `tuples.log` — every accepted meta-tuple, append-only, each record checksummed,
 //! - `models/v{N}.bin` — each model version as the `wire` blob,
 //! - `scores.csv` — the evaluator's scores per version and the baselines,
@@ -37,10 +38,35 @@ pub struct RunDir {
     run_id: String,
 }
 
-#[derive(Serialize, Deserialize)]
-struct RunInfo {
-    run_id: String,
-    created_unix: u64,
+/// `run.json`: the run id, and where the run came from.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RunInfo {
+    /// The run id (it names the run's iceoryx2 prefix).
+    pub run_id: String,
+    /// When the folder was made, in seconds since the Unix epoch.
+    pub created_unix: u64,
+    /// The metastep version that made it.
+    #[serde(default)]
+    pub metastep_version: String,
+    /// The git commit it was built from (`unknown` outside a checkout).
+    #[serde(default)]
+    pub git_commit: String,
+    /// The command line of the launcher that made it.
+    #[serde(default)]
+    pub command_line: Vec<String>,
+}
+
+impl RunInfo {
+    /// The provenance of a run made now by this process.
+    fn now(run_id: String, created_unix: u64) -> RunInfo {
+        RunInfo {
+            run_id,
+            created_unix,
+            metastep_version: env!("CARGO_PKG_VERSION").to_string(),
+            git_commit: env!("METASTEP_GIT_COMMIT").to_string(),
+            command_line: std::env::args().collect(),
+        }
+    }
 }
 
 impl RunDir {
@@ -77,10 +103,7 @@ impl RunDir {
         let dir = RunDir { root, run_id };
         write_json(
             &dir.root.join("run.json"),
-            &RunInfo {
-                run_id: dir.run_id.clone(),
-                created_unix: stamp,
-            },
+            &RunInfo::now(dir.run_id.clone(), stamp),
         )?;
         write_config(&dir.config_path(), config)?;
         Ok(dir)
@@ -88,6 +111,19 @@ impl RunDir {
 
     /// Opens an existing run folder.
     pub fn open(root: &Path) -> Result<RunDir> {
+        let why = if !root.is_dir() {
+            Some("it does not exist")
+        } else if !root.join("run.json").is_file() {
+            Some("it has no run.json (a run folder is the one `metastep run` names as it starts)")
+        } else {
+            None
+        };
+        if let Some(why) = why {
+            return Err(Error::NotARunFolder {
+                path: root.to_path_buf(),
+                why,
+            });
+        }
         let info: RunInfo = read_json(&root.join("run.json"))?;
         Ok(RunDir {
             root: root.to_path_buf(),
@@ -98,6 +134,11 @@ impl RunDir {
     /// The folder.
     pub fn root(&self) -> &Path {
         &self.root
+    }
+
+    /// `run.json`: the run id and the run's provenance.
+    pub fn info(&self) -> Result<RunInfo> {
+        read_json(&self.root.join("run.json"))
     }
 
     /// The run id (it names the run's iceoryx2 prefix).
