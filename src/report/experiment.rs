@@ -751,13 +751,20 @@ impl<'a> Report<'a> {
 
     /// Step sizes: FQI per context, and mean h of the adaptive rules.
     fn step_sizes(&self, plots: &Path) -> Result<Plot> {
+        // Twenty lines of one colour cannot be told apart: the spread over contexts as a
+        // band (median, 10th to 90th percentile), and three contexts as thin lines.
         let fqi_h: Vec<Series> = self
             .first_seed_episodes(self.fqi_name())
             .map(|contexts| {
-                contexts
-                    .values()
-                    .map(|e| Series::thin(points(&e.h, 1), Some(0)))
-                    .collect()
+                let per_context: Vec<&[f64]> = contexts.values().map(|e| e.h.as_slice()).collect();
+                let mut out = vec![spread_series("median, 10–90% of contexts", &per_context)];
+                out.extend(
+                    per_context
+                        .iter()
+                        .take(3)
+                        .map(|h| Series::thin(points(h, 1), None)),
+                );
+                out
             })
             .unwrap_or_default();
         let mut names = vec![self.fqi_name(), ORACLE];
@@ -1225,6 +1232,31 @@ fn paired_verdict(d: &Estimate) -> &'static str {
 const Y: &str = "J (independent scoring batch)";
 
 /// `(t, v)` points of a curve whose first value is at meta-step `first_t`.
+/// The median of `curves` by meta-step (from t = 1), with the 10th to 90th percentile as
+/// its band.
+fn spread_series(label: &str, curves: &[&[f64]]) -> Series {
+    let len = curves.iter().map(|c| c.len()).max().unwrap_or(0);
+    let quantile = |v: &[f64], q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+    let (mut line, mut band) = (Vec::new(), Vec::new());
+    for t in 0..len {
+        let mut v: Vec<f64> = curves
+            .iter()
+            .filter_map(|c| c.get(t).copied())
+            .filter(|x| x.is_finite())
+            .collect();
+        if v.is_empty() {
+            continue;
+        }
+        v.sort_by(f64::total_cmp);
+        let x = (t + 1) as f64;
+        line.push((x, quantile(&v, 0.5)));
+        band.push((x, quantile(&v, 0.1), quantile(&v, 0.9)));
+    }
+    let mut s = Series::line(label, line, 0);
+    s.band = band;
+    s
+}
+
 fn points(values: &[f64], first_t: usize) -> Vec<(f64, f64)> {
     values
         .iter()

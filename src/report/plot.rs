@@ -105,7 +105,13 @@ fn y_range(series: &[Series]) -> (f64, f64) {
     (lo - pad, hi + pad)
 }
 
-/// Panels side by side, each a line chart of its series over the same x axis.
+/// Legend rows below the charts: entries per row, and the height of one row.
+const LEGEND_PER_ROW: usize = 4;
+const LEGEND_ROW: u32 = 22;
+
+/// Panels side by side, each a line chart of its series over the same x axis, with its
+/// legend below the chart (where it covers no curve end or band). An x axis of whole
+/// numbers (meta-steps) is labelled with whole numbers.
 pub fn line_panels(
     path: &Path,
     panels: &[(String, Vec<Series>)],
@@ -114,66 +120,92 @@ pub fn line_panels(
 ) -> Result<()> {
     register_font();
     let err = plot_err(path);
+    let rows = |series: &[Series]| {
+        series.iter().filter(|s| !s.label.is_empty()).count().div_ceil(LEGEND_PER_ROW) as u32
+    };
+    let legend_rows = panels.iter().map(|(_, s)| rows(s)).max().unwrap_or(0);
+    let legend_h = if legend_rows == 0 { 0 } else { legend_rows * LEGEND_ROW + 12 };
     let width = 640 * panels.len().max(1) as u32;
-    let root = BitMapBackend::new(path, (width, 480)).into_drawing_area();
+    let root = BitMapBackend::new(path, (width, 480 + legend_h)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
     let areas = root.split_evenly((1, panels.len().max(1)));
     for ((title, series), area) in panels.iter().zip(&areas) {
-        let x_max = series
-            .iter()
-            .flat_map(|s| s.points.iter().map(|p| p.0))
-            .fold(1.0f64, f64::max);
-        let (y0, y1) = y_range(series);
-        let mut chart = ChartBuilder::on(area)
-            .caption(title, ("sans-serif", 20))
-            .margin(12)
-            .x_label_area_size(40)
-            .y_label_area_size(60)
-            .build_cartesian_2d(0.0..x_max, y0..y1)
-            .map_err(|e| err(e.to_string()))?;
-        chart
-            .configure_mesh()
-            .x_desc(x_desc)
-            .y_desc(y_desc)
-            .label_style(("sans-serif", 14))
-            .draw()
-            .map_err(|e| err(e.to_string()))?;
-        for s in series.iter().filter(|s| !s.band.is_empty()) {
-            let c = colour(s.colour);
-            let mut outline: Vec<(f64, f64)> = s.band.iter().map(|b| (b.0, b.2)).collect();
-            outline.extend(s.band.iter().rev().map(|b| (b.0, b.1)));
-            chart
-                .draw_series(std::iter::once(Polygon::new(outline, c.mix(0.18).filled())))
-                .map_err(|e| err(e.to_string()))?;
-        }
-        let mut labelled = false;
-        for s in series {
-            let c = colour(s.colour);
-            let drawn = chart
-                .draw_series(LineSeries::new(
-                    s.points.iter().copied(),
-                    c.stroke_width(s.width),
-                ))
-                .map_err(|e| err(e.to_string()))?;
-            if !s.label.is_empty() {
-                labelled = true;
-                drawn.label(s.label.clone()).legend(move |(x, y)| {
-                    PathElement::new(vec![(x, y), (x + 18, y)], c.stroke_width(3))
-                });
-            }
-        }
-        if labelled {
-            chart
-                .configure_series_labels()
-                .position(SeriesLabelPosition::LowerRight)
-                .label_font(("sans-serif", 14))
-                .background_style(WHITE.mix(0.85))
-                .border_style(BLACK)
-                .draw()
-                .map_err(|e| err(e.to_string()))?;
-        }
+        let (chart_area, legend_area) = area.split_vertically(480);
+        draw_panel(&chart_area, title, series, (x_desc, y_desc)).map_err(&err)?;
+        draw_legend(&legend_area, series).map_err(&err)?;
     }
     root.present().map_err(|e| err(e.to_string()))
+}
+
+type Area<'a> = DrawingArea<BitMapBackend<'a>, plotters::coord::Shift>;
+
+/// One chart: bands first, then the lines over them.
+fn draw_panel(
+    area: &Area,
+    title: &str,
+    series: &[Series],
+    (x_desc, y_desc): (&str, &str),
+) -> std::result::Result<(), String> {
+    let xs = || series.iter().flat_map(|s| s.points.iter().map(|p| p.0));
+    let x_max = xs().fold(1.0f64, f64::max);
+    let whole = xs().all(|x| x.fract() == 0.0);
+    let (y0, y1) = y_range(series);
+    let mut chart = ChartBuilder::on(area)
+        .caption(title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..x_max, y0..y1)
+        .map_err(|e| e.to_string())?;
+    let x_label = |x: &f64| {
+        if whole {
+            format!("{x:.0}")
+        } else {
+            format!("{x}")
+        }
+    };
+    chart
+        .configure_mesh()
+        .x_desc(x_desc)
+        .y_desc(y_desc)
+        // At most one label per whole number on a meta-step axis.
+        .x_labels(if whole { (x_max as usize + 1).min(11) } else { 11 })
+        .x_label_formatter(&x_label)
+        .label_style(("sans-serif", 14))
+        .draw()
+        .map_err(|e| e.to_string())?;
+    for s in series.iter().filter(|s| !s.band.is_empty()) {
+        let c = colour(s.colour);
+        let mut outline: Vec<(f64, f64)> = s.band.iter().map(|b| (b.0, b.2)).collect();
+        outline.extend(s.band.iter().rev().map(|b| (b.0, b.1)));
+        chart
+            .draw_series(std::iter::once(Polygon::new(outline, c.mix(0.18).filled())))
+            .map_err(|e| e.to_string())?;
+    }
+    for s in series {
+        let c = colour(s.colour);
+        chart
+            .draw_series(LineSeries::new(s.points.iter().copied(), c.stroke_width(s.width)))
+            .map_err(|e| e.to_string())?;
+    }
+    Ok(())
+}
+
+/// The labelled series' entries, [`LEGEND_PER_ROW`] a row, under the chart.
+fn draw_legend(area: &Area, series: &[Series]) -> std::result::Result<(), String> {
+    let (w, _) = area.dim_in_pixel();
+    let cell = (w as i32 - 80) / LEGEND_PER_ROW as i32;
+    let labelled = series.iter().filter(|s| !s.label.is_empty());
+    for (k, s) in labelled.enumerate() {
+        let (row, col) = ((k / LEGEND_PER_ROW) as i32, (k % LEGEND_PER_ROW) as i32);
+        let (x, y) = (72 + col * cell, 6 + row * LEGEND_ROW as i32 + LEGEND_ROW as i32 / 2);
+        let c = colour(s.colour);
+        area.draw(&PathElement::new(vec![(x, y), (x + 22, y)], c.stroke_width(3)))
+            .map_err(|e| e.to_string())?;
+        let text = Text::new(s.label.clone(), (x + 28, y - 8), ("sans-serif", 14));
+        area.draw(&text).map_err(|e| e.to_string())?;
+    }
+    Ok(())
 }
 
 /// A bar chart of `values` named by `labels`.
@@ -195,7 +227,8 @@ pub fn bars(
         .margin(12)
         .x_label_area_size(60)
         .y_label_area_size(60)
-        .build_cartesian_2d((0..labels.len()).into_segmented(), 0.0..top)
+        // A segmented range has a segment per value of `0..=end`: end at the last label.
+        .build_cartesian_2d((0..labels.len().saturating_sub(1)).into_segmented(), 0.0..top)
         .map_err(|e| err(e.to_string()))?;
     chart
         .configure_mesh()

@@ -1,11 +1,13 @@
 //! Means over seeds with 95% Student-t intervals.
 
-/// Two-sided 97.5% Student-t quantiles for 1..=30 degrees of freedom.
-const T975: [f64; 30] = [
-    12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
-    2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
-    2.052, 2.048, 2.045, 2.042,
-];
+/// The 97.5% quantile of Student's t with `df` degrees of freedom: the half-width factor of
+/// a two-sided 95% interval.
+pub fn t975(df: usize) -> f64 {
+    use statrs::distribution::{ContinuousCDF, StudentsT};
+    StudentsT::new(0.0, 1.0, df as f64)
+        .expect("df ≥ 1 is a valid Student-t")
+        .inverse_cdf(0.975)
+}
 
 /// A mean over seeds with the half-width of its 95% confidence interval (NaN with fewer
 /// than two seeds).
@@ -36,7 +38,7 @@ impl Estimate {
             };
         }
         let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
-        let t = T975.get(n - 2).copied().unwrap_or(1.96);
+        let t = t975(n - 1);
         Estimate {
             mean,
             half: t * (var / n as f64).sqrt(),
@@ -72,8 +74,12 @@ mod tests {
     fn student_t_interval() {
         let e = Estimate::of(&[1.0, 2.0, 3.0, 4.0, 5.0]);
         assert_eq!(e.mean, 3.0);
-        // s = √2.5, t(0.975, 4) = 2.776.
-        assert!((e.half - 2.776 * (2.5f64 / 5.0).sqrt()).abs() < 1e-12);
+        // s = √2.5, t(0.975, 4) = 2.7764451051977987.
+        assert!((e.half - 2.776_445_105_197_799 * (2.5f64 / 5.0).sqrt()).abs() < 1e-9);
+        // Past the old 30-row table it goes on falling towards 1.96 (no jump).
+        assert!((t975(9) - 2.262_157_162_798_2).abs() < 1e-9);
+        assert!((t975(40) - 2.021_075_390_306_3).abs() < 1e-9);
+        assert!(t975(30) > t975(31) && t975(31) > 1.96);
         assert!(Estimate::of(&[7.0]).half.is_nan());
         assert!(Estimate::of(&[]).mean.is_nan());
         let (a, b) = (
