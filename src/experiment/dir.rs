@@ -156,24 +156,20 @@ impl ExperimentDir {
     /// Writes `optimum.csv` (atomically).
     pub fn write_optimum(&self, optima: &[Optimum]) -> Result<()> {
         let p = optima.first().map_or(0, |o| o.theta.len());
-        let mut text = String::from("context,j");
-        for i in 0..p {
-            text += &format!(",theta{i}");
-        }
-        text.push('\n');
+        let mut header = vec!["context".to_string(), "j".to_string()];
+        header.extend((0..p).map(|i| format!("theta{i}")));
+        let mut rows = vec![header];
         for (k, o) in optima.iter().enumerate() {
-            text += &format!("{k},{}", o.j);
-            for v in &o.theta {
-                text += &format!(",{v}");
-            }
-            text.push('\n');
+            let mut r = vec![k.to_string(), o.j.to_string()];
+            r.extend(o.theta.iter().map(f64::to_string));
+            rows.push(r);
         }
-        write_atomic(&self.optimum_csv(), text.as_bytes())
+        write_atomic(&self.optimum_csv(), &csv_bytes(&rows))
     }
 
     /// Appends one seed's rows to both raw CSVs (flushed before it returns).
     pub fn append(&self, scored: &SeedScores) -> Result<()> {
-        let mut rows = String::new();
+        let mut rows = Vec::new();
         for (split, curves) in [
             (Split::Validation, &scored.validation),
             (Split::Test, &scored.curves),
@@ -182,14 +178,19 @@ impl ExperimentDir {
                 evaluation_rows(&mut rows, scored.seed, split, c);
             }
         }
-        append(&self.evaluations_csv(), &rows)?;
-        let mut rows = String::new();
+        append(&self.evaluations_csv(), &csv_bytes(&rows))?;
+        let mut rows = Vec::new();
         for (model, features) in &scored.importances {
             for (name, v) in features {
-                rows += &format!("{},{model},{name},{v}\n", scored.seed);
+                rows.push(vec![
+                    scored.seed.to_string(),
+                    model.clone(),
+                    name.clone(),
+                    v.to_string(),
+                ]);
             }
         }
-        append(&self.importances_csv(), &rows)
+        append(&self.importances_csv(), &csv_bytes(&rows))
     }
 }
 
@@ -214,7 +215,7 @@ impl ExperimentDir {
 }
 
 /// The `evaluations.csv` rows of one curve.
-fn evaluation_rows(rows: &mut String, seed: usize, split: Split, c: &Curve) {
+fn evaluation_rows(rows: &mut Vec<Vec<String>>, seed: usize, split: Split, c: &Curve) {
     for (k, returns) in c.returns.iter().enumerate() {
         for (t, j) in returns.iter().enumerate() {
             let (h, extra) = match t {
@@ -224,17 +225,37 @@ fn evaluation_rows(rows: &mut String, seed: usize, split: Split, c: &Curve) {
                     c.extra_trajectories[k][t - 1],
                 ),
             };
-            let (split, method) = (split.name(), &c.method);
-            *rows += &format!("{seed},{split},{method},{k},{t},{j},{h},{extra}\n");
+            rows.push(vec![
+                seed.to_string(),
+                split.name().to_string(),
+                c.method.clone(),
+                k.to_string(),
+                t.to_string(),
+                j.to_string(),
+                h,
+                extra.to_string(),
+            ]);
         }
     }
 }
 
-fn append(path: &Path, text: &str) -> Result<()> {
+/// `rows` as CSV (quoted where a field needs it).
+pub fn csv_bytes(rows: &[Vec<String>]) -> Vec<u8> {
+    let mut w = csv::WriterBuilder::new()
+        .flexible(true)
+        .from_writer(Vec::new());
+    for r in rows {
+        // Writing into memory cannot fail.
+        let _ = w.write_record(r);
+    }
+    w.into_inner().unwrap_or_default()
+}
+
+fn append(path: &Path, bytes: &[u8]) -> Result<()> {
     let mut f = std::fs::OpenOptions::new()
         .append(true)
         .open(path)
         .map_err(Error::io(path))?;
-    f.write_all(text.as_bytes()).map_err(Error::io(path))?;
+    f.write_all(bytes).map_err(Error::io(path))?;
     f.sync_data().map_err(Error::io(path))
 }

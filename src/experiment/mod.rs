@@ -13,7 +13,7 @@ mod dir;
 mod score;
 
 pub use dir::{
-    ExperimentDir, ExperimentInfo, SeedRuns, EVALUATIONS_HEADER, EVALUATIONS_HEADER_V1,
+    csv_bytes, ExperimentDir, ExperimentInfo, SeedRuns, EVALUATIONS_HEADER, EVALUATIONS_HEADER_V1,
     IMPORTANCES_HEADER,
 };
 pub use score::{

@@ -17,9 +17,10 @@ use super::choice::{self, Choice};
 use super::plot::{self, Series};
 use super::stats::Estimate;
 use super::Result;
+
 use crate::experiment::{
-    fqi_iteration, ExperimentDir, ExperimentInfo, EVALUATIONS_HEADER, EVALUATIONS_HEADER_V1,
-    FQI_RESIDUAL, FQI_THESIS, ORACLE,
+    csv_bytes, fqi_iteration, ExperimentDir, ExperimentInfo, EVALUATIONS_HEADER,
+    EVALUATIONS_HEADER_V1, FQI_RESIDUAL, FQI_THESIS, ORACLE,
 };
 use metastep_common::config::Config;
 use metastep_common::pipeline::{mean_after_start, Split};
@@ -103,11 +104,10 @@ impl Evaluations {
 /// Reads `evaluations.csv`; a file from before the validation split (no `split` column) is
 /// all test rows.
 fn read_evaluations(path: &Path) -> Result<Splits> {
-    let text = std::fs::read_to_string(path).map_err(Error::io(path))?;
-    let mut lines = text.lines().enumerate();
-    let with_split = match lines.next() {
-        Some((_, h)) if h == EVALUATIONS_HEADER => true,
-        Some((_, h)) if h == EVALUATIONS_HEADER_V1 => false,
+    let mut records = csv_records(path)?.into_iter();
+    let with_split = match records.next() {
+        Some((_, h)) if h.join(",") == EVALUATIONS_HEADER => true,
+        Some((_, h)) if h.join(",") == EVALUATIONS_HEADER_V1 => false,
         _ => {
             return Err(Error::Parse {
                 path: path.to_path_buf(),
@@ -121,13 +121,13 @@ fn read_evaluations(path: &Path) -> Result<Splits> {
         validation: Evaluations::new(),
         test: Evaluations::new(),
     };
-    for (k, line) in lines.filter(|(_, l)| !l.trim().is_empty()) {
+    for (line, record) in records {
         let bad = |m: &str| Error::Parse {
             path: path.to_path_buf(),
-            line: k + 1,
+            line,
             message: m.to_string(),
         };
-        let mut f: Vec<&str> = line.split(',').collect();
+        let mut f: Vec<&str> = record.iter().map(String::as_str).collect();
         let split = if with_split {
             if f.len() != 8 {
                 return Err(bad("expected 8 fields").into());
@@ -162,6 +162,27 @@ fn read_evaluations(path: &Path) -> Result<Splits> {
     splits.validation.seeds.sort_unstable();
     splits.test.seeds.sort_unstable();
     Ok(splits)
+}
+
+/// Every record of a CSV file (the header first) with its line number; an error names the
+/// file and the line.
+fn csv_records(path: &Path) -> Result<Vec<(usize, Vec<String>)>> {
+    let file = std::fs::File::open(path).map_err(Error::io(path))?;
+    let mut reader = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .flexible(true)
+        .from_reader(file);
+    let mut out = Vec::new();
+    for record in reader.records() {
+        let record = record.map_err(|e| Error::Parse {
+            path: path.to_path_buf(),
+            line: e.position().map_or(0, |p| p.line() as usize),
+            message: e.to_string(),
+        })?;
+        let line = record.position().map_or(0, |p| p.line() as usize);
+        out.push((line, record.iter().map(String::from).collect()));
+    }
+    Ok(out)
 }
 
 /// Mean over the contexts that reached each t.
@@ -322,19 +343,18 @@ fn method_stats(ev: &Evaluations, drop: f64, optimum: &BTreeMap<usize, f64>) -> 
 /// J of the best linear policy found on each test context (`optimum.csv`), if the
 /// experiment searched for it.
 fn read_optimum(path: &Path) -> Result<BTreeMap<usize, f64>> {
-    let Ok(text) = std::fs::read_to_string(path) else {
+    if !path.exists() {
         return Ok(BTreeMap::new());
-    };
+    }
     let mut out = BTreeMap::new();
-    for (k, line) in text.lines().enumerate().skip(1) {
-        let f: Vec<&str> = line.split(',').collect();
+    for (line, f) in csv_records(path)?.into_iter().skip(1) {
         let parsed = (f.len() >= 2)
             .then(|| Some((f[0].parse::<usize>().ok()?, f[1].parse::<f64>().ok()?)))
             .flatten();
         let Some((context, j)) = parsed else {
             return Err(Error::Parse {
                 path: path.to_path_buf(),
-                line: k + 1,
+                line,
                 message: "expected context,j,theta…".into(),
             }
             .into());
@@ -346,20 +366,15 @@ fn read_optimum(path: &Path) -> Result<BTreeMap<usize, f64>> {
 
 /// Mean importance of each (model, feature) over seeds, in first-appearance order.
 fn read_importances(path: &Path) -> Result<Vec<(String, String, Estimate)>> {
-    let text = std::fs::read_to_string(path).map_err(Error::io(path))?;
     let mut order: Vec<(String, String)> = Vec::new();
     let mut values: BTreeMap<(String, String), Vec<f64>> = BTreeMap::new();
-    for (k, line) in text.lines().enumerate().skip(1) {
-        if line.trim().is_empty() {
-            continue;
-        }
-        let f: Vec<&str> = line.split(',').collect();
+    for (line, f) in csv_records(path)?.into_iter().skip(1) {
         let v = match (f.len(), f.last().map(|v| v.parse::<f64>())) {
             (4, Some(Ok(v))) => v,
             _ => {
                 return Err(Error::Parse {
                     path: path.to_path_buf(),
-                    line: k + 1,
+                    line,
                     message: "expected seed,model,feature,importance".into(),
                 }
                 .into())
@@ -386,21 +401,22 @@ fn write_curve_csv(
     pick: fn(&MethodStats) -> &[Estimate],
     first_t: usize,
 ) -> Result<()> {
-    let mut out = String::from("method,t,mean,ci_low,ci_high\n");
+    let mut rows = vec![["method", "t", "mean", "ci_low", "ci_high"]
+        .map(String::from)
+        .to_vec()];
     for s in stats {
         for (i, e) in pick(s).iter().enumerate() {
-            let _ = writeln!(
-                out,
-                "{},{},{},{},{}",
-                s.name,
-                i + first_t,
-                e.mean,
-                e.low(),
-                e.high()
-            );
+            let (t, m, lo, hi) = (i + first_t, e.mean, e.low(), e.high());
+            rows.push(vec![
+                s.name.clone(),
+                t.to_string(),
+                m.to_string(),
+                lo.to_string(),
+                hi.to_string(),
+            ]);
         }
     }
-    Ok(write_atomic(path, out.as_bytes())?)
+    Ok(write_atomic(path, &csv_bytes(&rows))?)
 }
 
 /// The line of `values` at t = `first_t`, `first_t` + 1, …, with its 95% band when `band`
@@ -604,14 +620,21 @@ impl<'a> Report<'a> {
         write_curve_csv(&root.join("curves.csv"), stats, |s| &s.curve, 0)?;
         write_curve_csv(&root.join("regret.csv"), stats, |s| &s.regret, 0)?;
         write_curve_csv(&root.join("step_sizes.csv"), stats, |s| &s.step_size, 1)?;
-        write_atomic(&root.join("summary.csv"), self.summary_csv().as_bytes())?;
-        let mut csv = String::from("model,feature,mean,ci_low,ci_high\n");
+        write_atomic(&root.join("summary.csv"), &csv_bytes(&self.summary_rows()))?;
+        let mut rows = vec![["model", "feature", "mean", "ci_low", "ci_high"]
+            .map(String::from)
+            .to_vec()];
         for (model, feature, e) in self.importances {
-            let _ = writeln!(csv, "{model},{feature},{},{},{}", e.mean, e.low(), e.high());
+            let (m, lo, hi) = (
+                e.mean.to_string(),
+                e.low().to_string(),
+                e.high().to_string(),
+            );
+            rows.push(vec![model.clone(), feature.clone(), m, lo, hi]);
         }
         Ok(write_atomic(
             &root.join("importances_summary.csv"),
-            csv.as_bytes(),
+            &csv_bytes(&rows),
         )?)
     }
 
@@ -619,47 +642,52 @@ impl<'a> Report<'a> {
     /// validation mean J it was chosen by, the mean J with its interval, J at the
     /// checkpoints, regret, drops, steps to 90% of the oracle, the oracle gain fraction and
     /// extra trajectories.
-    fn summary_csv(&self) -> String {
+    fn summary_rows(&self) -> Vec<Vec<String>> {
         let (best_fixed, reference) = (self.best_fixed, &self.reference);
-        let mut csv = String::from(
-            "method,chosen,best_fixed,validation_mean_j,validation_mean_j_ci,mean_j,mean_j_ci",
-        );
+        let mut header: Vec<String> =
+            "method,chosen,best_fixed,validation_mean_j,validation_mean_j_ci,mean_j,mean_j_ci"
+                .split(',')
+                .map(String::from)
+                .collect();
         for t in &self.checkpoints {
-            let _ = write!(csv, ",j{t},j{t}_ci");
+            header.extend([format!("j{t}"), format!("j{t}_ci")]);
         }
-        csv += ",regret,regret_ci,regret_to_optimum,regret_to_optimum_ci,drops,drops_ci,steps_to_90_oracle,oracle_gain_fraction,extra_trajectories\n";
+        header.extend(
+            "regret,regret_ci,regret_to_optimum,regret_to_optimum_ci,drops,drops_ci,steps_to_90_oracle,oracle_gain_fraction,extra_trajectories"
+                .split(',')
+                .map(String::from),
+        );
+        let mut rows = vec![header];
         for s in self.stats {
             let is_best = best_fixed.is_some_and(|b| b.name == s.name);
             let v = self.validation_of(&s.name).map(|v| v.mean_j);
-            let _ = write!(
-                csv,
-                "{},{},{is_best},{},{},{},{}",
-                s.name,
+            let mut r = vec![
+                s.name.clone(),
                 opt(self.chosen_key(&s.name)),
+                is_best.to_string(),
                 opt(v.map(|v| v.mean)),
                 opt(v.map(|v| v.half)),
-                s.mean_j.mean,
-                s.mean_j.half
-            );
+                s.mean_j.mean.to_string(),
+                s.mean_j.half.to_string(),
+            ];
             for &t in &self.checkpoints {
                 let e = at(&s.curve, t);
-                let _ = write!(csv, ",{},{}", e.mean, e.half);
+                r.extend([e.mean.to_string(), e.half.to_string()]);
             }
-            let _ = writeln!(
-                csv,
-                ",{},{},{},{},{},{},{},{},{}",
-                s.mean_regret.mean,
-                s.mean_regret.half,
-                s.optimum_regret.mean,
-                s.optimum_regret.half,
-                s.drops.mean,
-                s.drops.half,
+            r.extend([
+                s.mean_regret.mean.to_string(),
+                s.mean_regret.half.to_string(),
+                s.optimum_regret.mean.to_string(),
+                s.optimum_regret.half.to_string(),
+                s.drops.mean.to_string(),
+                s.drops.half.to_string(),
                 opt(reference.steps_to_90(s)),
                 opt(reference.gain_fraction(s)),
-                s.extra.mean
-            );
+                s.extra.mean.to_string(),
+            ]);
+            rows.push(r);
         }
-        csv
+        rows
     }
 
     /// The curves of the methods named, with 95% bands, coloured in the order given.

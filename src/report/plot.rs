@@ -121,10 +121,18 @@ pub fn line_panels(
     register_font();
     let err = plot_err(path);
     let rows = |series: &[Series]| {
-        series.iter().filter(|s| !s.label.is_empty()).count().div_ceil(LEGEND_PER_ROW) as u32
+        series
+            .iter()
+            .filter(|s| !s.label.is_empty())
+            .count()
+            .div_ceil(LEGEND_PER_ROW) as u32
     };
     let legend_rows = panels.iter().map(|(_, s)| rows(s)).max().unwrap_or(0);
-    let legend_h = if legend_rows == 0 { 0 } else { legend_rows * LEGEND_ROW + 12 };
+    let legend_h = if legend_rows == 0 {
+        0
+    } else {
+        legend_rows * LEGEND_ROW + 12
+    };
     let width = 640 * panels.len().max(1) as u32;
     let root = BitMapBackend::new(path, (width, 480 + legend_h)).into_drawing_area();
     root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
@@ -169,7 +177,11 @@ fn draw_panel(
         .x_desc(x_desc)
         .y_desc(y_desc)
         // At most one label per whole number on a meta-step axis.
-        .x_labels(if whole { (x_max as usize + 1).min(11) } else { 11 })
+        .x_labels(if whole {
+            (x_max as usize + 1).min(11)
+        } else {
+            11
+        })
         .x_label_formatter(&x_label)
         .label_style(("sans-serif", 14))
         .draw()
@@ -185,7 +197,10 @@ fn draw_panel(
     for s in series {
         let c = colour(s.colour);
         chart
-            .draw_series(LineSeries::new(s.points.iter().copied(), c.stroke_width(s.width)))
+            .draw_series(LineSeries::new(
+                s.points.iter().copied(),
+                c.stroke_width(s.width),
+            ))
             .map_err(|e| e.to_string())?;
     }
     Ok(())
@@ -198,10 +213,16 @@ fn draw_legend(area: &Area, series: &[Series]) -> std::result::Result<(), String
     let labelled = series.iter().filter(|s| !s.label.is_empty());
     for (k, s) in labelled.enumerate() {
         let (row, col) = ((k / LEGEND_PER_ROW) as i32, (k % LEGEND_PER_ROW) as i32);
-        let (x, y) = (72 + col * cell, 6 + row * LEGEND_ROW as i32 + LEGEND_ROW as i32 / 2);
+        let (x, y) = (
+            72 + col * cell,
+            6 + row * LEGEND_ROW as i32 + LEGEND_ROW as i32 / 2,
+        );
         let c = colour(s.colour);
-        area.draw(&PathElement::new(vec![(x, y), (x + 22, y)], c.stroke_width(3)))
-            .map_err(|e| e.to_string())?;
+        area.draw(&PathElement::new(
+            vec![(x, y), (x + 22, y)],
+            c.stroke_width(3),
+        ))
+        .map_err(|e| e.to_string())?;
         let text = Text::new(s.label.clone(), (x + 28, y - 8), ("sans-serif", 14));
         area.draw(&text).map_err(|e| e.to_string())?;
     }
@@ -228,7 +249,10 @@ pub fn bars(
         .x_label_area_size(60)
         .y_label_area_size(60)
         // A segmented range has a segment per value of `0..=end`: end at the last label.
-        .build_cartesian_2d((0..labels.len().saturating_sub(1)).into_segmented(), 0.0..top)
+        .build_cartesian_2d(
+            (0..labels.len().saturating_sub(1)).into_segmented(),
+            0.0..top,
+        )
         .map_err(|e| err(e.to_string()))?;
     chart
         .configure_mesh()

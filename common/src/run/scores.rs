@@ -6,7 +6,6 @@
 
 use crate::{Error, Result};
 use std::fs::{File, OpenOptions};
-use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 
 /// One row of `scores.csv`: a method (or a model version) and its mean Ĵ per meta-step.
@@ -27,24 +26,21 @@ pub struct ScoreRow {
 }
 
 impl ScoreRow {
-    fn line(&self) -> String {
+    /// The row's fields, in the file's column order.
+    fn record(&self) -> Vec<String> {
         let opt = |v: Option<u64>| v.map(|v| v.to_string()).unwrap_or_default();
-        let mut row = format!(
-            "{},{},{},{},{}",
-            self.method,
+        let mut r = vec![
+            self.method.clone(),
             opt(self.version),
             opt(self.dataset_size),
-            self.mean_j,
-            self.final_j
-        );
-        for j in &self.curve {
-            row += &format!(",{j}");
-        }
-        row
+            self.mean_j.to_string(),
+            self.final_j.to_string(),
+        ];
+        r.extend(self.curve.iter().map(f64::to_string));
+        r
     }
 
-    fn parse(line: &str, bad: impl Fn(&str) -> Error) -> Result<ScoreRow> {
-        let f: Vec<&str> = line.split(',').collect();
+    fn parse(f: &csv::StringRecord, bad: impl Fn(&str) -> Error) -> Result<ScoreRow> {
         if f.len() < 6 {
             return Err(bad("too few fields"));
         }
@@ -58,24 +54,27 @@ impl ScoreRow {
         };
         Ok(ScoreRow {
             method: f[0].to_string(),
-            version: opt(f[1])?,
-            dataset_size: opt(f[2])?,
-            mean_j: num(f[3])?,
-            final_j: num(f[4])?,
-            curve: f[5..].iter().map(|s| num(s)).collect::<Result<_>>()?,
+            version: opt(&f[1])?,
+            dataset_size: opt(&f[2])?,
+            mean_j: num(&f[3])?,
+            final_j: num(&f[4])?,
+            curve: f.iter().skip(5).map(num).collect::<Result<_>>()?,
         })
     }
 }
 
-/// The header line of a `scores.csv` whose curves run over meta-steps 0..=`meta_horizon`.
-fn header(meta_horizon: usize) -> String {
-    let steps: String = (0..=meta_horizon).map(|k| format!(",j{k}")).collect();
-    format!("method,version,dataset_size,mean_j,final_j{steps}")
+/// The header of a `scores.csv` whose curves run over meta-steps 0..=`meta_horizon`.
+fn header(meta_horizon: usize) -> Vec<String> {
+    let mut h: Vec<String> = ["method", "version", "dataset_size", "mean_j", "final_j"]
+        .map(String::from)
+        .into();
+    h.extend((0..=meta_horizon).map(|k| format!("j{k}")));
+    h
 }
 
 /// `scores.csv` open for appending rows, each flushed as it is written.
 pub struct ScoresCsv {
-    file: BufWriter<File>,
+    file: csv::Writer<File>,
     path: PathBuf,
 }
 
@@ -97,11 +96,12 @@ impl ScoresCsv {
                 .truncate(fresh),
         )?;
         let mut csv = ScoresCsv {
-            file: BufWriter::new(file),
+            // Each row is flushed on its own: no buffer that a crash would lose.
+            file: csv::WriterBuilder::new().flexible(true).from_writer(file),
             path: path.to_path_buf(),
         };
         if fresh {
-            csv.write_line(&header(meta_horizon))?;
+            csv.write_record(&header(meta_horizon))?;
         }
         Ok((csv, fresh))
     }
@@ -113,30 +113,37 @@ impl ScoresCsv {
 
     /// Appends `row` and flushes it.
     pub fn append(&mut self, row: &ScoreRow) -> Result<()> {
-        self.write_line(&row.line())
+        self.write_record(&row.record())
     }
 
-    fn write_line(&mut self, line: &str) -> Result<()> {
-        writeln!(self.file, "{line}").map_err(Error::io(&self.path))?;
+    fn write_record(&mut self, fields: &[String]) -> Result<()> {
+        let io = |e: csv::Error| Error::io(&self.path)(e.into());
+        self.file.write_record(fields).map_err(io)?;
         self.file.flush().map_err(Error::io(&self.path))
     }
 }
 
 /// Reads `scores.csv`; an error names the file and the line.
 pub fn read_scores(path: &Path) -> Result<Vec<ScoreRow>> {
-    let text = std::fs::read_to_string(path).map_err(Error::io(path))?;
-    text.lines()
-        .enumerate()
-        .skip(1)
-        .filter(|(_, l)| !l.trim().is_empty())
-        .map(|(k, line)| {
-            ScoreRow::parse(line, |m| Error::Parse {
+    let file = File::open(path).map_err(Error::io(path))?;
+    let mut reader = csv::ReaderBuilder::new().flexible(true).from_reader(file);
+    let mut rows = Vec::new();
+    for record in reader.records() {
+        let bad_at = |line: u64| {
+            move |m: &str| Error::Parse {
                 path: path.to_path_buf(),
-                line: k + 1,
+                line: line as usize,
                 message: m.to_string(),
-            })
-        })
-        .collect()
+            }
+        };
+        let record = record.map_err(|e| {
+            let line = e.position().map_or(0, |p| p.line());
+            bad_at(line)(&e.to_string())
+        })?;
+        let line = record.position().map_or(0, |p| p.line());
+        rows.push(ScoreRow::parse(&record, bad_at(line))?);
+    }
+    Ok(rows)
 }
 
 #[cfg(test)]
