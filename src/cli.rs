@@ -18,8 +18,8 @@ pub const DEFAULT_SEEDS: u32 = 10;
 /// `metastep run`.
 #[derive(Debug, Clone, Args)]
 pub struct RunArgs {
-    /// Environment: nav2d, minigolf or cartpole (default nav2d, or the config file's).
-    #[arg(long)]
+    /// Environment (default nav2d, or the config file's).
+    #[arg(long, value_parser = env_values())]
     pub env: Option<EnvKind>,
     /// Number of samplers (default 2).
     #[arg(long)]
@@ -63,6 +63,14 @@ pub struct RunArgs {
     /// report means with 95% confidence intervals; 10 with a preset, else a single run.
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=100))]
     pub seeds: Option<u32>,
+}
+
+/// `--env` as a set of possible values: `--help` lists them, and a typo gets clap's
+/// "possible values" message.
+fn env_values() -> impl clap::builder::TypedValueParser<Value = EnvKind> {
+    use clap::builder::TypedValueParser;
+    clap::builder::PossibleValuesParser::new(EnvKind::ALL.map(EnvKind::name))
+        .map(|name| name.parse::<EnvKind>().expect("a possible value parses"))
 }
 
 /// The defaults of the environment (or a preset, itself laid over them), then the config

@@ -11,13 +11,16 @@
 //! - [`attach`]: more samplers for a running job; [`children`]: the child processes;
 //! - [`progress`], [`summary`]: what the launcher shows and the run's accounting;
 //! - [`status`]: what a running (or finished) run or experiment is doing, from its folder;
+//! - [`compare`], [`export`]: experiments or runs side by side; a run's data as plain CSV;
 //! - [`experiment`]: K runs of a preset, every method scored on the same contexts;
 //! - [`run_report`], [`report`]: the reports of a run and of an experiment, with its plots.
 
 pub mod attach;
 pub mod children;
 pub mod cli;
+pub mod compare;
 pub mod experiment;
+pub mod export;
 pub mod job;
 pub mod progress;
 pub mod report;

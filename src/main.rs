@@ -3,7 +3,7 @@
 //! (`metastep sampler|learner|evaluator …`), so that one built binary is all a run needs.
 
 use clap::{Parser, Subcommand};
-use metastep::{attach, cli, status};
+use metastep::{attach, cli, compare, export, status};
 use metastep_common::process;
 use std::process::ExitCode;
 
@@ -26,6 +26,10 @@ enum Command {
     Attach(attach::AttachArgs),
     /// Show what a run or an experiment is doing, from its folder (from any shell).
     Status(status::StatusArgs),
+    /// Compare experiments (paired by seed where they share seeds) or runs.
+    Compare(compare::CompareArgs),
+    /// Write a run's tuples and scores as plain CSV.
+    Export(export::ExportArgs),
     /// Rebuild the report of a run (or of an experiment, with its plots) from its CSVs.
     Report(cli::ReportArgs),
     /// Be a sampler process of a run.
@@ -50,6 +54,8 @@ fn main() -> ExitCode {
         Command::Attach(args) => ("metastep attach", attach::run(args)),
         Command::Report(args) => ("metastep report", cli::report(args)),
         Command::Status(args) => ("metastep status", status::status(args)),
+        Command::Compare(args) => ("metastep compare", compare::compare(args)),
+        Command::Export(args) => ("metastep export", export::export(args)),
         Command::Sampler(args) => ("metastep sampler", metastep_sampler::run(args)),
         Command::Learner(args) => ("metastep learner", metastep_learner::run(args)),
         Command::Evaluator(args) => ("metastep evaluator", metastep_evaluator::run(args)),

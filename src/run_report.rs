@@ -48,6 +48,18 @@ pub fn write_report(run: &RunDir) -> Result<()> {
         summary.learner.model_versions,
         summary.wall_seconds
     );
+    if let Ok(info) = run.info() {
+        if !info.metastep_version.is_empty() {
+            let short = info.git_commit.get(..12).unwrap_or(&info.git_commit);
+            let _ = writeln!(
+                md,
+                "Made by metastep {} (commit {short}) as `{}`. Its scalars over time are in \
+                 `metrics.csv` and `tb/` (`tensorboard --logdir` on this folder).\n",
+                info.metastep_version,
+                info.command_line.join(" ")
+            );
+        }
+    }
     let _ = writeln!(
         md,
         "Mean Ĵ over {} held-out contexts (the same contexts and seeds for every method), at \

@@ -3,7 +3,9 @@
 
 mod support;
 
-use metastep_common::run::RunDir;
+use metastep::experiment::ExperimentDir;
+use metastep_common::run::{read_scores, read_tuple_log, RunDir};
+use metastep_common::tuple::Dataset;
 use support::*;
 
 fn stdout(out: &std::process::Output) -> String {
@@ -176,5 +178,158 @@ fn a_run_records_its_provenance() {
         info.command_line.iter().any(|a| a == "run"),
         "{:?}",
         info.command_line
+    );
+}
+
+/// A small experiment of 2 seeds from root seed 3 in `base/runs`; its folder.
+fn small_experiment(base: &std::path::Path) -> std::path::PathBuf {
+    let config = write_config(
+        base,
+        8,
+        "validation_contexts = 3\ntrust_region_deltas = [0.01, 1.0]",
+    );
+    let mut launch = Launch::with_config(base, &config, 24, &["--seeds", "2", "--seed", "3"]);
+    assert!(launch.wait().success(), "launcher failed: {}", launch.log());
+    std::fs::read_dir(base.join("runs"))
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .find(|p| ExperimentDir::is_experiment(p))
+        .unwrap()
+}
+
+#[test]
+fn compare_pairs_experiments_by_seed_and_says_when_it_cannot() {
+    let (a, b) = (
+        small_experiment(&scratch("compare-a")),
+        small_experiment(&scratch("compare-b")),
+    );
+    let out = scratch("compare-out");
+    let read = |dirs: &[&std::path::Path]| {
+        let mut args = vec!["compare".to_string()];
+        args.extend(dirs.iter().map(|d| d.to_str().unwrap().to_string()));
+        args.extend(["--out".to_string(), out.to_str().unwrap().to_string()]);
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let md = std::path::PathBuf::from(stdout(&metastep_ok(&args)).trim());
+        let folder = md.parent().unwrap().to_path_buf();
+        assert!(folder.join("compare.png").is_file());
+        let csv = std::fs::read_to_string(folder.join("compare.csv")).unwrap();
+        (std::fs::read_to_string(&md).unwrap(), csv)
+    };
+    // Two experiments of one configuration: the same seeds, so paired, and the same numbers.
+    let (md, csv) = read(&[&a, &b]);
+    assert!(md.contains("paired by seed"), "{md}");
+    let rows: Vec<Vec<String>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(String::from).collect())
+        .collect();
+    let families: Vec<&str> = rows.iter().map(|r| r[0].as_str()).collect();
+    assert_eq!(
+        families,
+        ["fqi", "fqi", "fixed", "fixed", "kl", "kl", "hoof", "hoof"]
+    );
+    for pair in rows.chunks(2) {
+        assert_eq!(pair[0][2], pair[1][2], "the same choice on the same data");
+        assert_eq!(pair[0][4], pair[1][4]);
+        assert_eq!(
+            (pair[0][6].as_str(), pair[1][6].as_str()),
+            ("", "0"),
+            "{pair:?}"
+        );
+    }
+    // The same data under other root seeds: nothing to pair.
+    let c = scratch("compare-c").join("other-seeds");
+    assert!(std::process::Command::new("cp")
+        .args(["-r", a.to_str().unwrap(), c.to_str().unwrap()])
+        .status()
+        .unwrap()
+        .success());
+    let info_path = c.join("experiment.json");
+    let info = std::fs::read_to_string(&info_path).unwrap();
+    std::fs::write(
+        &info_path,
+        info.replace("\"base_seed\": 3", "\"base_seed\": 5"),
+    )
+    .unwrap();
+    let (md, csv) = read(&[&a, &c]);
+    assert!(md.contains("do not share their seeds"), "{md}");
+    assert!(csv.lines().skip(1).all(|l| l.ends_with(",,")), "{csv}");
+    // Runs and experiments do not mix.
+    let run = a.join(
+        std::fs::read_dir(&a)
+            .unwrap()
+            .flatten()
+            .find(|e| e.path().join("run.json").exists())
+            .unwrap()
+            .file_name(),
+    );
+    let mixed = metastep()
+        .args([
+            "compare",
+            a.to_str().unwrap(),
+            run.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(!mixed.status.success());
+    assert!(
+        stderr(&mixed).contains("either experiments or runs"),
+        "{}",
+        stderr(&mixed)
+    );
+}
+
+#[test]
+fn export_writes_the_tuples_fqi_reads_and_the_scores_in_long_format() {
+    let base = scratch("export");
+    let config = write_config(&base, 5, "");
+    let mut launch = Launch::with_config(&base, &config, 12, &[]);
+    let run = launch.run_dir();
+    assert!(launch.wait().success(), "{}", launch.log());
+    let root = run.root().to_str().unwrap();
+    let said = stdout(&metastep_ok(&["export", "--run", root]));
+    assert!(said.contains("60 tuples"), "{said}");
+    // The tuples: what the learner fit, in its order, as the fqi_csv example reads them.
+    let exported = Dataset::read_csv(&run.root().join("export/tuples.csv")).unwrap();
+    let logged = read_tuple_log(&run.tuple_log()).unwrap();
+    let data = Dataset::from_tuples(&logged.tuples).unwrap().canonical();
+    assert_eq!(exported.len(), 60);
+    assert_eq!(exported.x, data.x);
+    assert_eq!(exported.x_next, data.x_next);
+    assert_eq!(exported.h, data.h);
+    assert_eq!(exported.reward, data.reward);
+    assert_eq!(exported.episode, data.episode);
+    // The scores: one row a method (or version) and meta-step, the numbers of scores.csv.
+    let wide = read_scores(&run.scores_csv()).unwrap();
+    let long = std::fs::read_to_string(run.root().join("export/scores.csv")).unwrap();
+    let mut lines = long.lines();
+    assert_eq!(lines.next(), Some("method,version,dataset_size,t,j"));
+    let expected: Vec<String> = wide
+        .iter()
+        .flat_map(|r| {
+            let opt = |v: Option<u64>| v.map_or(String::new(), |v| v.to_string());
+            r.curve.iter().enumerate().map(move |(t, j)| {
+                format!(
+                    "{},{},{},{t},{j}",
+                    r.method,
+                    opt(r.version),
+                    opt(r.dataset_size)
+                )
+            })
+        })
+        .collect();
+    assert_eq!(lines.map(String::from).collect::<Vec<_>>(), expected);
+    // A run that is not there is named as such.
+    let out = metastep()
+        .args(["export", "--run", "/nonexistent-run"])
+        .output()
+        .unwrap();
+    assert!(
+        stderr(&out).contains("is not a run folder"),
+        "{}",
+        stderr(&out)
     );
 }

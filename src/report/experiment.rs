@@ -508,6 +508,44 @@ pub fn write_experiment_report(root: &Path) -> Result<()> {
     )?)
 }
 
+/// One family's choice in an experiment, as `metastep compare` needs it: the method chosen
+/// on validation (as the experiment's report chooses it) and its curve on the test contexts
+/// per seed (mean J over contexts by meta-step).
+#[derive(Debug, Clone)]
+pub struct ChosenCurves {
+    /// The family's key (`fqi`, `fixed`, `kl`, `hoof`).
+    pub family: &'static str,
+    /// What the family is, for a reader.
+    pub label: &'static str,
+    /// The chosen method.
+    pub method: String,
+    /// Its test curve by seed.
+    pub seed_curves: BTreeMap<usize, Vec<f64>>,
+}
+
+/// Every family's choice in the experiment in `root`, the learned rule's first.
+pub fn chosen_curves(root: &Path) -> Result<Vec<ChosenCurves>> {
+    let dir = ExperimentDir::open(root)?;
+    let splits = read_evaluations(&dir.evaluations_csv())?;
+    let drop = dir.config()?.eval.drop;
+    let stats = method_stats(&splits.test, drop, &BTreeMap::new());
+    let validation = method_stats(&splits.validation, drop, &BTreeMap::new());
+    let thesis = if stats.iter().any(|s| s.name == FQI_THESIS) {
+        FQI_THESIS
+    } else {
+        "fqi"
+    };
+    Ok(choice::choose(&stats, &validation, thesis)
+        .into_iter()
+        .map(|c| ChosenCurves {
+            family: c.family.key,
+            label: c.family.label,
+            method: c.method.name.clone(),
+            seed_curves: c.method.seed_curves.clone(),
+        })
+        .collect())
+}
+
 /// A plot written, with its caption.
 type Plot = (&'static str, String);
 

@@ -7,7 +7,7 @@ mod experiment;
 pub mod plot;
 mod stats;
 
-pub use experiment::write_experiment_report;
+pub use experiment::{chosen_curves, write_experiment_report, ChosenCurves};
 pub use stats::Estimate;
 
 use std::path::PathBuf;
