@@ -16,6 +16,21 @@ pub fn checkpoints(t_max: usize) -> Vec<usize> {
         .collect()
 }
 
+/// Where the run came from (`run.json`), and where its metrics are; empty for a run made
+/// before `run.json` recorded it.
+fn provenance(run: &RunDir) -> String {
+    match run.info() {
+        Ok(info) if !info.metastep_version.is_empty() => format!(
+            "Made by metastep {} (commit {}) as `{}`. Its scalars over time are in \
+             `metrics.csv` and `tb/` (`tensorboard --logdir` on this folder).\n\n",
+            info.metastep_version,
+            info.git_commit.get(..12).unwrap_or(&info.git_commit),
+            info.command_line.join(" ")
+        ),
+        _ => String::new(),
+    }
+}
+
 /// Writes `report.md` of `run`.
 pub fn write_report(run: &RunDir) -> Result<()> {
     let rows = read_scores(&run.scores_csv())?;
@@ -48,18 +63,7 @@ pub fn write_report(run: &RunDir) -> Result<()> {
         summary.learner.model_versions,
         summary.wall_seconds
     );
-    if let Ok(info) = run.info() {
-        if !info.metastep_version.is_empty() {
-            let short = info.git_commit.get(..12).unwrap_or(&info.git_commit);
-            let _ = writeln!(
-                md,
-                "Made by metastep {} (commit {short}) as `{}`. Its scalars over time are in \
-                 `metrics.csv` and `tb/` (`tensorboard --logdir` on this folder).\n",
-                info.metastep_version,
-                info.command_line.join(" ")
-            );
-        }
-    }
+    md += &provenance(run);
     let _ = writeln!(
         md,
         "Mean Ĵ over {} held-out contexts (the same contexts and seeds for every method), at \

@@ -178,16 +178,7 @@ impl FqiModel {
             m
         };
         let x_halves = [sub(&halves[0]), sub(&halves[1])];
-        let mut model = FqiModel {
-            iterations: Vec::with_capacity(config.iterations),
-            target: config.target,
-            gamma: config.gamma,
-            lambda: config.lambda,
-            h_min: h_range.0,
-            h_max: h_range.1,
-            meta_state_dim: data.dim(),
-            exact: OnceLock::new(),
-        };
+        let mut model = FqiModel::empty(config, h_range, data.dim());
         let mut target = data.reward.clone();
         // V_{n−1} at every row's next state and (for the residual target) its state.
         let mut v_next = vec![0.0; data.len()];
@@ -226,13 +217,27 @@ impl FqiModel {
             let stats = IterationStats::of(&target, &data.reward, config.gamma, &v_next, &q_prev);
             tracing::debug!(
                 it = it + 1,
-                bellman_residual = stats.bellman_residual,
-                target_mean = stats.target_mean,
+                stats.bellman_residual,
+                stats.target_mean,
                 "fitted"
             );
             report.push(stats);
         }
         Ok((model, report))
+    }
+
+    /// A model of no iterations yet, with `config`'s settings.
+    fn empty(config: &FqiConfig, (h_min, h_max): (f64, f64), meta_state_dim: usize) -> Self {
+        FqiModel {
+            iterations: Vec::with_capacity(config.iterations),
+            target: config.target,
+            gamma: config.gamma,
+            lambda: config.lambda,
+            h_min,
+            h_max,
+            meta_state_dim,
+            exact: OnceLock::new(),
+        }
     }
 
     /// Checks a model that came from outside (see [`ExtraTrees::check`]) and its settings.
