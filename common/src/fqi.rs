@@ -49,6 +49,12 @@ fn clip(lambda: f64, a: f64, b: f64) -> f64 {
     lambda * a.min(b) + (1.0 - lambda) * a.max(b)
 }
 
+/// V_{n−1} at every tuple's next state and (for the residual target) at its state.
+struct Values<'a> {
+    v_next: &'a mut Vec<f64>,
+    v_here: &'a mut Vec<f64>,
+}
+
 /// What one FQI iteration saw.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct IterationStats {
@@ -64,6 +70,11 @@ pub struct IterationStats {
     pub target_min: f64,
     /// Its largest value.
     pub target_max: f64,
+    /// Seconds spent on the target: the previous iteration's exact max over h at every
+    /// next state (and state, for the residual target), 0 in the first iteration.
+    pub backup_seconds: f64,
+    /// Seconds spent fitting the two ensembles.
+    pub fit_seconds: f64,
 }
 
 impl IterationStats {
@@ -82,6 +93,8 @@ impl IterationStats {
             target_std: var.sqrt(),
             target_min: target.iter().copied().fold(f64::INFINITY, f64::min),
             target_max: target.iter().copied().fold(f64::NEG_INFINITY, f64::max),
+            backup_seconds: 0.0,
+            fit_seconds: 0.0,
         }
     }
 }
@@ -186,35 +199,30 @@ impl FqiModel {
         let mut report = Vec::with_capacity(config.iterations);
         for it in 0..config.iterations {
             let _span = tracing::info_span!("iteration", it = it + 1).entered();
+            let started = std::time::Instant::now();
             // Q_{n−1}(x, h) at every tuple (0 before the first iteration).
             let mut q_prev = vec![0.0; data.len()];
             if let Some(prev) = model.iterations.last() {
-                q_prev = prev.q_many(config.lambda, &inputs);
-                let compiled = model.compile(prev);
-                let max_next = values(&compiled, &data.x_next);
-                match config.target {
-                    FqiTarget::Thesis => v_next = max_next,
-                    FqiTarget::Residual => {
-                        // Q_{n−1} = γ̃·V_{n−2}(x) + R_{n−1}(x, h), with V_{n−2} before it grows.
-                        q_prev
-                            .iter_mut()
-                            .zip(&v_here)
-                            .for_each(|(q, v)| *q += config.gamma * v);
-                        let max_here = values(&compiled, &data.x);
-                        accumulate(&mut v_next, config.gamma, &max_next);
-                        accumulate(&mut v_here, config.gamma, &max_here);
-                    }
-                }
+                let values = Values {
+                    v_next: &mut v_next,
+                    v_here: &mut v_here,
+                };
+                q_prev = model.back_up(prev, config, (data, &inputs), values);
                 target = backup(config, &data.reward, &v_next, &v_here);
             }
+            let backup_seconds = started.elapsed().as_secs_f64();
             let fit_half = |j: usize| {
                 let y: Vec<f64> = halves[j].iter().map(|&r| target[r]).collect();
                 let s = rng::derive_seed(seed, &[purpose::TREES, it as u64, j as u64]);
                 ExtraTrees::fit(&x_halves[j], &y, &config.trees, s)
             };
+            let started = std::time::Instant::now();
             let (q1, q2) = rayon::join(|| fit_half(0), || fit_half(1));
             model.iterations.push(DoubleQ { q1: q1?, q2: q2? });
-            let stats = IterationStats::of(&target, &data.reward, config.gamma, &v_next, &q_prev);
+            let mut stats =
+                IterationStats::of(&target, &data.reward, config.gamma, &v_next, &q_prev);
+            (stats.backup_seconds, stats.fit_seconds) =
+                (backup_seconds, started.elapsed().as_secs_f64());
             tracing::debug!(
                 it = it + 1,
                 stats.bellman_residual,
@@ -224,6 +232,35 @@ impl FqiModel {
             report.push(stats);
         }
         Ok((model, report))
+    }
+
+    /// The values of iteration `prev` that the next target needs: V_{n−1}(x′) into
+    /// `values.v_next` (and, for the residual target, V_{n−1}(x) into `values.v_here`) by the
+    /// exact max over h; returns Q_{n−1}(x, h) at every tuple, for the Bellman residual.
+    fn back_up(
+        &self,
+        prev: &DoubleQ,
+        config: &FqiConfig,
+        (data, inputs): (&Dataset, &Matrix),
+        values_of: Values,
+    ) -> Vec<f64> {
+        let mut q_prev = prev.q_many(config.lambda, inputs);
+        let compiled = self.compile(prev);
+        let max_next = values(&compiled, &data.x_next);
+        match config.target {
+            FqiTarget::Thesis => *values_of.v_next = max_next,
+            FqiTarget::Residual => {
+                // Q_{n−1} = γ̃·V_{n−2}(x) + R_{n−1}(x, h), with V_{n−2} before it grows.
+                q_prev
+                    .iter_mut()
+                    .zip(values_of.v_here.iter())
+                    .for_each(|(q, v)| *q += config.gamma * v);
+                let max_here = values(&compiled, &data.x);
+                accumulate(values_of.v_next, config.gamma, &max_next);
+                accumulate(values_of.v_here, config.gamma, &max_here);
+            }
+        }
+        q_prev
     }
 
     /// A model of no iterations yet, with `config`'s settings.

@@ -376,6 +376,11 @@ impl Learner<'_> {
         let m = &mut self.metrics;
         m.scalar("refit_seconds", version, seconds);
         m.scalar("refit_dataset_size", version, size as f64);
+        let (fit, max): (f64, f64) = report.iter().fold((0.0, 0.0), |(f, b), it| {
+            (f + it.fit_seconds, b + it.backup_seconds)
+        });
+        m.scalar("refit_fit_seconds", version, fit);
+        m.scalar("refit_max_over_h_seconds", version, max);
         for (k, it) in report.iter().enumerate() {
             let k = k + 1;
             m.scalar(
