@@ -457,6 +457,12 @@ pub struct RunSettings {
     /// Times the launcher restarts a sampler killed by a signal, with the same id and its
     /// sequence continued; 0 leaves it ended.
     pub sampler_restarts: u32,
+    /// The most tuples one refit fits on (0: all of them). A refit's cost grows a little
+    /// faster than the dataset, so without a bound the model samplers act with grows ever
+    /// staler as a long job goes on; past the bound each refit takes each sampler's newest
+    /// whole meta-episodes (its share of the bound), which under ε-greedy are the states the
+    /// current rule visits. Below the bound a refit is on every tuple, as before.
+    pub refit_max_tuples: usize,
 }
 
 impl Default for RunSettings {
@@ -469,6 +475,7 @@ impl Default for RunSettings {
             ack_timeout_s: 60.0,
             durability: Durability::Os,
             sampler_restarts: 3,
+            refit_max_tuples: 200_000,
         }
     }
 }
@@ -874,6 +881,12 @@ impl RunSettings {
             ));
         }
         check::at_least("run.refit_every", self.refit_every, 1)?;
+        if self.refit_max_tuples != 0 && self.refit_max_tuples < 1000 {
+            return Err(Error::config(
+                "run.refit_max_tuples",
+                format!("must be 0 (no bound) or at least 1000, got {}", self.refit_max_tuples),
+            ));
+        }
         check::positive("run.ack_timeout_s", self.ack_timeout_s)?;
         if let Explore::EpsilonGreedy(e) = self.explore {
             check::within(

@@ -149,6 +149,36 @@ impl Dataset {
         self.rows(&order)
     }
 
+    /// [`Dataset::canonical`], bounded to about `max` tuples (0: no bound): past the bound,
+    /// each sampler keeps its newest whole meta-episodes, up to its share of `max` (its share
+    /// of the dataset), and at least its newest one. The choice depends on the set of tuples
+    /// alone, not on their arrival order; below the bound it is every tuple.
+    pub fn canonical_bounded(&self, max: usize) -> Dataset {
+        if max == 0 || self.len() <= max {
+            return self.canonical();
+        }
+        let mut order: Vec<usize> = (0..self.len()).collect();
+        order.sort_by_key(|&i| (self.episode[i] >> 40, self.seq[i]));
+        let mut kept = Vec::with_capacity(max);
+        for sampler in order.chunk_by(|&a, &b| self.episode[a] >> 40 == self.episode[b] >> 40) {
+            let quota = (max as u128 * sampler.len() as u128 / self.len() as u128) as usize;
+            // Newest first, whole meta-episodes (FQI splits its halves by meta-episode).
+            let mut taken: Vec<usize> = Vec::new();
+            let episodes: Vec<&[usize]> = sampler
+                .chunk_by(|&a, &b| self.episode[a] == self.episode[b])
+                .collect();
+            for episode in episodes.into_iter().rev() {
+                if !taken.is_empty() && taken.len() + episode.len() > quota {
+                    break;
+                }
+                taken.extend_from_slice(episode);
+            }
+            taken.sort_unstable_by_key(|&i| self.seq[i]);
+            kept.extend(taken);
+        }
+        self.rows(&kept)
+    }
+
     /// The rows `order`, in that order.
     fn rows(&self, order: &[usize]) -> Dataset {
         let mut out = Dataset::new(self.dim());
@@ -278,6 +308,55 @@ impl Dataset {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// `n` tuples of sampler `sampler`, meta-episodes of `len` steps, seq from 0.
+    fn sampler_tuples(sampler: u32, n: u64, len: u64) -> Vec<MetaTuple> {
+        (0..n)
+            .map(|seq| MetaTuple {
+                x: vec![seq as f64],
+                h: 1.0,
+                x_next: vec![seq as f64 + 1.0],
+                reward: 0.5,
+                j_next: -1.0,
+                guarded: false,
+                provenance: Provenance {
+                    sampler_id: sampler,
+                    meta_episode: seq / len,
+                    step: (seq % len) as u32,
+                    seq,
+                    model_version: None,
+                },
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_bounded_refit_keeps_each_samplers_newest_whole_meta_episodes() {
+        // Sampler 0 made 3000 tuples, sampler 1 made 1000, in meta-episodes of 10.
+        let mut tuples = sampler_tuples(0, 3000, 10);
+        tuples.extend(sampler_tuples(1, 1000, 10));
+        tuples.reverse(); // arrival order does not matter
+        let data = Dataset::from_tuples(&tuples).unwrap();
+        assert_eq!(data.canonical_bounded(0), data.canonical());
+        assert_eq!(data.canonical_bounded(4000), data.canonical());
+        let b = data.canonical_bounded(1005);
+        // Shares of the bound: 753 and 251 tuples, in whole meta-episodes: 750 and 250.
+        assert_eq!(b.len(), 1000);
+        let of = |s: u64| -> Vec<u64> {
+            (0..b.len()).filter(|&i| b.episode[i] >> 40 == s).map(|i| b.seq[i]).collect()
+        };
+        assert_eq!(of(0), (2250..3000).collect::<Vec<_>>(), "the newest, in order");
+        assert_eq!(of(1), (750..1000).collect::<Vec<_>>());
+        // Its rows are the canonical dataset's rows, not copies of other ones.
+        let all = data.canonical();
+        let first = (0..all.len()).find(|&i| all.seq[i] == 2250 && all.episode[i] >> 40 == 0);
+        assert_eq!(b.x.row(0), all.x.row(first.unwrap()));
+        // A sampler whose share is less than a meta-episode still gives its newest one.
+        let mut few = sampler_tuples(0, 100_000, 10);
+        few.extend(sampler_tuples(1, 20, 10));
+        let b = Dataset::from_tuples(&few).unwrap().canonical_bounded(1000);
+        assert_eq!((0..b.len()).filter(|&i| b.episode[i] >> 40 == 1).count(), 10);
+    }
 
     #[test]
     fn csv_round_trip_is_exact() {

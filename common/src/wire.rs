@@ -142,7 +142,8 @@ pub fn decode_tuple(bytes: &[u8]) -> Result<MetaTuple, WireError> {
 pub struct ModelBlob {
     /// Version of the model, increasing with each refit.
     pub version: u64,
-    /// Tuples the model was fit on.
+    /// Tuples the learner held when it fit the model (all of them went into the fit below
+    /// `run.refit_max_tuples`; past it, each sampler's newest share).
     pub dataset_size: u64,
     /// The model.
     pub model: FqiModel,

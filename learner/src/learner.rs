@@ -338,13 +338,16 @@ impl Learner<'_> {
     }
 
     fn start_fit(&mut self) {
-        let data = self.dataset.canonical();
+        let data = self.dataset.canonical_bounded(self.config.run.refit_max_tuples);
         let fqi = self.config.fqi.clone();
         let range = (self.config.meta.h_min, self.config.meta.h_max);
         let seed = rng::model_seed(self.config.seed, self.stats.model_versions + 1);
-        let dataset_size = data.len();
-        tracing::info!(tuples = dataset_size, "refit started");
+        // The model's dataset size is what the learner held; past the bound the fit used
+        // `data.len()` of those tuples (the metrics say both).
+        let dataset_size = self.dataset.len();
+        tracing::info!(tuples = dataset_size, fit_on = data.len(), "refit started");
         self.last_fit_size = dataset_size;
+        self.metrics.scalar("refit_tuples_fit", self.stats.model_versions + 1, data.len() as f64);
         self.fit = Some(Fit {
             handle: std::thread::spawn(move || FqiModel::fit_reporting(&data, &fqi, range, seed)),
             dataset_size,
