@@ -12,7 +12,8 @@
 //! configuration's FQI (5 iterations, 2 × 50 trees). Each size runs in a child process of its
 //! own, so that its peak memory is its own: the child resets its high-water mark after making
 //! the tuples, so the figure is the refit's (the dataset, its canonical copy, the trees).
-//! `RAYON_NUM_THREADS` sets the threads, as for the learner.
+//! `--bound N` fits each refit on at most N tuples, as the learner does with
+//! `run.refit_max_tuples`. `RAYON_NUM_THREADS` sets the threads, as for the learner.
 
 use clap::Parser;
 use metastep::report::plot::{self, Series};
@@ -33,6 +34,9 @@ struct Args {
     /// Folder for `scale.csv` and `scale.png`.
     #[arg(long, default_value = "scale")]
     out: PathBuf,
+    /// Bound each refit as the learner does with `run.refit_max_tuples` (0: every tuple).
+    #[arg(long, default_value_t = 0)]
+    bound: usize,
     /// Run one size and print its JSON line (what the parent runs in each child).
     #[arg(long, hide = true)]
     one: Option<usize>,
@@ -42,6 +46,7 @@ struct Args {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 struct Point {
     tuples: usize,
+    tuples_fit: usize,
     make_seconds: f64,
     refit_seconds: f64,
     fit_seconds: f64,
@@ -53,14 +58,14 @@ struct Point {
 fn main() -> anyhow::Result<()> {
     let args = Args::parse();
     if let Some(n) = args.one {
-        println!("{}", serde_json::to_string(&measure(n)?)?);
+        println!("{}", serde_json::to_string(&measure(n, args.bound)?)?);
         return Ok(());
     }
     std::fs::create_dir_all(&args.out)?;
     let mut points = Vec::new();
     for &n in &args.sizes {
         let out = std::process::Command::new(std::env::current_exe()?)
-            .args(["--one", &n.to_string()])
+            .args(["--one", &n.to_string(), "--bound", &args.bound.to_string()])
             .output()?;
         anyhow::ensure!(out.status.success(), "size {n}: {}", String::from_utf8_lossy(&out.stderr));
         let p: Point = serde_json::from_slice(&out.stdout)?;
@@ -70,8 +75,8 @@ fn main() -> anyhow::Result<()> {
     report(&points, &args.out)
 }
 
-/// Makes `n` Nav2D tuples, then refits once, measuring.
-fn measure(n: usize) -> anyhow::Result<Point> {
+/// Makes `n` Nav2D tuples, then refits once (on at most `bound` of them), measuring.
+fn measure(n: usize, bound: usize) -> anyhow::Result<Point> {
     let config = Config::for_env(EnvKind::Nav2d);
     let started = Instant::now();
     let episodes = n.div_ceil(config.data.meta_horizon) as u64;
@@ -83,8 +88,9 @@ fn measure(n: usize) -> anyhow::Result<Point> {
     // From here on the high-water mark is the refit's: what the learner holds while it fits.
     std::fs::write("/proc/self/clear_refs", "5")?;
     let started = Instant::now();
-    let canonical = data.canonical();
+    let canonical = data.canonical_bounded(bound);
     let range = (config.meta.h_min, config.meta.h_max);
+    let tuples_fit = canonical.len();
     let (model, report) = FqiModel::fit_reporting(&canonical, &config.fqi, range, 1)?;
     let refit_seconds = started.elapsed().as_secs_f64();
     let bytes = wire::encode_model(&wire::ModelBlob {
@@ -94,6 +100,7 @@ fn measure(n: usize) -> anyhow::Result<Point> {
     });
     Ok(Point {
         tuples: data.len(),
+        tuples_fit,
         make_seconds,
         refit_seconds,
         fit_seconds: report.iter().map(|r| r.fit_seconds).sum(),

@@ -21,6 +21,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 /// A tuple unacknowledged this long is sent again.
 const RESEND_AFTER: Duration = Duration::from_millis(400);
+/// A sampler logs its progress this often (its log file shows a running job).
+const LOG_EVERY: Duration = Duration::from_secs(10);
 /// The learner is woken at most this often while tuples flow.
 const WAKE_EVERY: Duration = Duration::from_millis(2);
 /// Stats are written at least this often, so a killed sampler leaves recent counts.
@@ -118,6 +120,7 @@ struct Sampler<'a> {
     resume_pending: Option<(u64, Instant)>,
     metrics: Metrics,
     rate: RateMeter,
+    last_log: Instant,
 }
 
 /// Runs a sampler of the run in `run` until its meta-episodes are done and acknowledged,
@@ -165,6 +168,7 @@ pub fn run(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStats> {
         resume_pending: None,
         metrics: Metrics::open(run, &format!("sampler/{}", options.id)),
         rate: RateMeter::new(0),
+        last_log: now,
     };
     let episodes = options
         .meta_episodes
@@ -329,6 +333,11 @@ impl Sampler<'_> {
     fn record_metrics(&mut self) {
         let (episodes, sent) = (self.stats.meta_episodes, self.stats.tuples_sent);
         let rate = self.rate.per_s(sent);
+        if self.last_log.elapsed() >= LOG_EVERY {
+            self.last_log = Instant::now();
+            let acked = self.stats.tuples_acked;
+            tracing::info!(sent, acked, episodes, tuples_per_s = rate.round(), "sampling");
+        }
         let m = &mut self.metrics;
         m.scalar("tuples_per_s", sent, rate);
         m.scalar("meta_episodes", sent, episodes as f64);
