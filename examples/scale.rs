@@ -29,7 +29,11 @@ use std::time::Instant;
 #[derive(Parser)]
 struct Args {
     /// Dataset sizes in tuples, comma-separated.
-    #[arg(long, value_delimiter = ',', default_value = "10000,100000,300000,1000000")]
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "10000,100000,300000,1000000"
+    )]
     sizes: Vec<usize>,
     /// Folder for `scale.csv` and `scale.png`.
     #[arg(long, default_value = "scale")]
@@ -67,7 +71,11 @@ fn main() -> anyhow::Result<()> {
         let out = std::process::Command::new(std::env::current_exe()?)
             .args(["--one", &n.to_string(), "--bound", &args.bound.to_string()])
             .output()?;
-        anyhow::ensure!(out.status.success(), "size {n}: {}", String::from_utf8_lossy(&out.stderr));
+        anyhow::ensure!(
+            out.status.success(),
+            "size {n}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
         let p: Point = serde_json::from_slice(&out.stdout)?;
         eprintln!("{p:?}");
         points.push(p);
@@ -156,7 +164,12 @@ fn report(points: &[Point], out: &std::path::Path) -> anyhow::Result<()> {
     for p in points {
         println!(
             "| {} | {:.2} | {:.2} | {:.2} | {:.0} | {:.2} |",
-            p.tuples, p.refit_seconds, p.fit_seconds, p.max_over_h_seconds, p.peak_rss_mib, p.model_mib
+            p.tuples,
+            p.refit_seconds,
+            p.fit_seconds,
+            p.max_over_h_seconds,
+            p.peak_rss_mib,
+            p.model_mib
         );
     }
     if points.len() >= 2 {
@@ -164,10 +177,16 @@ fn report(points: &[Point], out: &std::path::Path) -> anyhow::Result<()> {
             .iter()
             .map(|(name, f)| format!("{name} {:.2}", growth_exponent(points, f)))
             .collect();
-        println!("growth exponents (slope of log cost on log tuples): {}", exps.join(", "));
+        println!(
+            "growth exponents (slope of log cost on log tuples): {}",
+            exps.join(", ")
+        );
     }
     let log_points = |f: Measure| -> Vec<(f64, f64)> {
-        points.iter().map(|p| ((p.tuples as f64).log10(), f(p))).collect()
+        points
+            .iter()
+            .map(|p| ((p.tuples as f64).log10(), f(p)))
+            .collect()
     };
     let panels = [
         (

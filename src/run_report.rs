@@ -1,8 +1,11 @@
 //! `report.md` of a single run, rebuilt from its `scores.csv` and `summary.json` alone, so
 //! that `metastep report --run DIR` gives the same file long after the run.
 
-use metastep_common::run::{read_json, read_scores, write_atomic, RunDir, Summary};
-use metastep_common::Result;
+use crate::report::plot::{self, Series};
+use crate::report::Result;
+use metastep_common::run::{
+    private_dir, read_json, read_metrics, read_scores, write_atomic, MetricRow, RunDir, Summary,
+};
 use std::fmt::Write as _;
 
 /// The meta-steps a report's tables show: 1, 5, 10, 20 (those up to `t_max`) and `t_max`.
@@ -103,5 +106,65 @@ pub fn write_report(run: &RunDir) -> Result<()> {
             let _ = writeln!(md, "- {p}");
         }
     }
-    write_atomic(&run.root().join("report.md"), md.as_bytes())
+    if write_metrics_plot(run)? {
+        md += "\n![refit latency, policy lag and throughput over the run](plots/metrics.png)\n";
+    }
+    Ok(write_atomic(&run.root().join("report.md"), md.as_bytes())?)
+}
+
+/// `plots/metrics.png` from `metrics.csv`, over the run's wall time: each refit's latency
+/// (started to published) and the tuples it was fit on, each sampler's policy lag, and the
+/// tuples per second of each sampler and of the learner. False when the run has no metrics.
+pub fn write_metrics_plot(run: &RunDir) -> Result<bool> {
+    let Ok((rows, _)) = read_metrics(&run.metrics_path()) else {
+        return Ok(false);
+    };
+    let Some(t0) = rows.iter().map(|r| r.wall_time).reduce(f64::min) else {
+        return Ok(false);
+    };
+    let mut processes: Vec<&str> = rows.iter().map(|r| r.process.as_str()).collect();
+    processes.sort_unstable();
+    processes.dedup();
+    let series = |name: &str, label: &dyn Fn(&str) -> String| -> Vec<Series> {
+        processes
+            .iter()
+            .enumerate()
+            .filter_map(|(k, p)| {
+                let mut points: Vec<(f64, f64)> = rows
+                    .iter()
+                    .filter(|r: &&MetricRow| r.process == *p && r.name == name)
+                    .map(|r| (r.wall_time - t0, r.value))
+                    .collect();
+                points.sort_by(|a, b| a.0.total_cmp(&b.0));
+                (!points.is_empty()).then(|| Series::line(label(p), points, k))
+            })
+            .collect()
+    };
+    let same = |p: &str| p.to_string();
+    let panels = [
+        (
+            "refit latency, s".to_string(),
+            series("refit_seconds", &same),
+        ),
+        (
+            "policy lag, model versions".to_string(),
+            series("policy_lag", &same),
+        ),
+        (
+            "tuples per second".to_string(),
+            series("tuples_per_s", &same),
+        ),
+    ];
+    if panels.iter().all(|(_, s)| s.is_empty()) {
+        return Ok(false);
+    }
+    let dir = run.root().join("plots");
+    private_dir(&dir)?;
+    plot::line_panels(
+        &dir.join("metrics.png"),
+        &panels,
+        "seconds since the run began",
+        "",
+    )?;
+    Ok(true)
 }

@@ -122,15 +122,15 @@ impl RunStatus {
         for r in rows {
             latest.insert((r.process.clone(), r.name.clone()), r);
         }
+        // Attached samplers run a share each, as the launcher's own do.
         let per_sampler = config.run.episodes_per_sampler(config.data.meta_episodes);
+        let sharing = (config.run.samplers as u64).max(samplers.len() as u64);
         Ok(RunStatus {
             root: run.root().to_path_buf(),
             env: config.env.to_string(),
             state,
             seconds,
-            expected_tuples: per_sampler
-                * config.data.meta_horizon as u64
-                * config.run.samplers as u64,
+            expected_tuples: per_sampler * config.data.meta_horizon as u64 * sharing,
             samplers,
             learner: read_json(&run.stats_path(Who::Learner)).ok(),
             evaluator: read_json(&run.stats_path(Who::Evaluator)).ok(),

@@ -263,6 +263,41 @@ fn an_attached_sampler_contributes_and_the_totals_still_add_up() {
 }
 
 #[test]
+fn a_sampler_that_joins_late_acts_with_the_newest_model_from_its_start() {
+    // ε = 0: with a model every h is greedy and names its model; without one, uniform.
+    let (mut launch, run) = start_heavy(
+        "late-joiner",
+        "[run]\nrefit_every = 50\nexplore = \"epsilon-greedy:0\"",
+        100_000,
+    );
+    // A model is published before the sampler joins: its notice went out before then.
+    let first = wait_until("a published model", || run.latest_model_version());
+    let attach = attach_one_sampler(&run, 20).output().unwrap();
+    assert!(
+        attach.status.success(),
+        "{}",
+        String::from_utf8_lossy(&attach.stderr)
+    );
+    signal(launch.pid(), libc::SIGINT);
+    assert_eq!(launch.wait().code(), Some(130), "{}", launch.log());
+    // Every h of the late sampler was chosen by a model at least as new as the one there
+    // when it joined, from its first meta-step on.
+    let logged = read_tuple_log(&run.tuple_log()).unwrap();
+    let mut late: Vec<_> = logged
+        .tuples
+        .iter()
+        .filter(|t| t.provenance.sampler_id == 2)
+        .collect();
+    late.sort_by_key(|t| t.provenance.seq);
+    assert_eq!(late.len(), 100);
+    let versions: Vec<Option<u64>> = late.iter().map(|t| t.provenance.model_version).collect();
+    assert!(versions.iter().all(|v| *v >= Some(first)), "{versions:?}");
+    let stats = sampler_stats(&run, 2).unwrap();
+    assert!(stats.acting_model_version >= Some(first), "{stats:?}");
+    assert_no_leftovers(&run);
+}
+
+#[test]
 fn a_killed_sampler_loses_nothing_it_had_acknowledged() {
     let base = scratch("kill");
     // Heavy batches keep sampler 0 busy for seconds after its first acknowledgement; with

@@ -884,7 +884,10 @@ impl RunSettings {
         if self.refit_max_tuples != 0 && self.refit_max_tuples < 1000 {
             return Err(Error::config(
                 "run.refit_max_tuples",
-                format!("must be 0 (no bound) or at least 1000, got {}", self.refit_max_tuples),
+                format!(
+                    "must be 0 (no bound) or at least 1000, got {}",
+                    self.refit_max_tuples
+                ),
             ));
         }
         check::positive("run.ack_timeout_s", self.ack_timeout_s)?;

@@ -343,9 +343,16 @@ mod tests {
         // Shares of the bound: 753 and 251 tuples, in whole meta-episodes: 750 and 250.
         assert_eq!(b.len(), 1000);
         let of = |s: u64| -> Vec<u64> {
-            (0..b.len()).filter(|&i| b.episode[i] >> 40 == s).map(|i| b.seq[i]).collect()
+            (0..b.len())
+                .filter(|&i| b.episode[i] >> 40 == s)
+                .map(|i| b.seq[i])
+                .collect()
         };
-        assert_eq!(of(0), (2250..3000).collect::<Vec<_>>(), "the newest, in order");
+        assert_eq!(
+            of(0),
+            (2250..3000).collect::<Vec<_>>(),
+            "the newest, in order"
+        );
         assert_eq!(of(1), (750..1000).collect::<Vec<_>>());
         // Its rows are the canonical dataset's rows, not copies of other ones.
         let all = data.canonical();
@@ -355,7 +362,10 @@ mod tests {
         let mut few = sampler_tuples(0, 100_000, 10);
         few.extend(sampler_tuples(1, 20, 10));
         let b = Dataset::from_tuples(&few).unwrap().canonical_bounded(1000);
-        assert_eq!((0..b.len()).filter(|&i| b.episode[i] >> 40 == 1).count(), 10);
+        assert_eq!(
+            (0..b.len()).filter(|&i| b.episode[i] >> 40 == 1).count(),
+            10
+        );
     }
 
     #[test]

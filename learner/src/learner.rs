@@ -338,7 +338,9 @@ impl Learner<'_> {
     }
 
     fn start_fit(&mut self) {
-        let data = self.dataset.canonical_bounded(self.config.run.refit_max_tuples);
+        let data = self
+            .dataset
+            .canonical_bounded(self.config.run.refit_max_tuples);
         let fqi = self.config.fqi.clone();
         let range = (self.config.meta.h_min, self.config.meta.h_max);
         let seed = rng::model_seed(self.config.seed, self.stats.model_versions + 1);
@@ -347,7 +349,11 @@ impl Learner<'_> {
         let dataset_size = self.dataset.len();
         tracing::info!(tuples = dataset_size, fit_on = data.len(), "refit started");
         self.last_fit_size = dataset_size;
-        self.metrics.scalar("refit_tuples_fit", self.stats.model_versions + 1, data.len() as f64);
+        self.metrics.scalar(
+            "refit_tuples_fit",
+            self.stats.model_versions + 1,
+            data.len() as f64,
+        );
         self.fit = Some(Fit {
             handle: std::thread::spawn(move || FqiModel::fit_reporting(&data, &fqi, range, seed)),
             dataset_size,
@@ -365,8 +371,10 @@ impl Learner<'_> {
 
     /// Waits for `fit`, records it and publishes its model.
     fn finish_fit(&mut self, fit: Fit) -> Result<()> {
-        let (size, seconds) = (fit.dataset_size, fit.started.elapsed().as_secs_f64());
+        let (size, started) = (fit.dataset_size, fit.started);
         let fitted = fit.join()?;
+        // Started to fitted, also for the final refit, which is waited for right away.
+        let seconds = started.elapsed().as_secs_f64();
         if let Ok((_, report)) = &fitted {
             self.record_fit(self.stats.model_versions + 1, size, seconds, report);
         }

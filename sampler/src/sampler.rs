@@ -14,7 +14,7 @@ use metastep_common::pipeline::EpisodeStreams;
 use metastep_common::run::{read_json, write_json, Metrics, RateMeter, RunDir, SamplerStats, Who};
 use metastep_common::schedule::{EpsilonGreedy, Greedy, MetaStateRule, Uniform};
 use metastep_common::tuple::Provenance;
-use metastep_common::wire::{self, Message, SamplerAck, MAX_OUTBOX};
+use metastep_common::wire::{self, Message, ModelBlob, SamplerAck, MAX_OUTBOX};
 use metastep_common::{Error, Result};
 use std::collections::VecDeque;
 use std::sync::Arc;
@@ -123,6 +123,13 @@ struct Sampler<'a> {
     last_log: Instant,
 }
 
+/// The greedy rule of a model file, with its version.
+fn greedy_of(blob: ModelBlob) -> Greedy {
+    let mut g = Greedy::last(Arc::new(blob.model));
+    g.version = Some(blob.version);
+    g
+}
+
 /// Runs a sampler of the run in `run` until its meta-episodes are done and acknowledged,
 /// a signal arrives, or the learner stays silent for `run.ack_timeout_s`.
 pub fn run(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStats> {
@@ -179,6 +186,7 @@ pub fn run(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStats> {
         Start::default()
     };
     s.rate = RateMeter::new(s.stats.tuples_sent);
+    s.start_with_newest_model();
     let outcome = s
         .produce(start.episode..episodes, start.replayed_steps)
         .and_then(|()| s.drain());
@@ -336,7 +344,13 @@ impl Sampler<'_> {
         if self.last_log.elapsed() >= LOG_EVERY {
             self.last_log = Instant::now();
             let acked = self.stats.tuples_acked;
-            tracing::info!(sent, acked, episodes, tuples_per_s = rate.round(), "sampling");
+            tracing::info!(
+                sent,
+                acked,
+                episodes,
+                tuples_per_s = rate.round(),
+                "sampling"
+            );
         }
         let m = &mut self.metrics;
         m.scalar("tuples_per_s", sent, rate);
@@ -387,9 +401,7 @@ impl Sampler<'_> {
         let blob = self.run.load_model(version)?;
         tracing::info!(version, round = version + 1, "round model loaded");
         if let Rule::EpsilonGreedy(eg) = &mut self.rule {
-            let mut g = Greedy::last(Arc::new(blob.model));
-            g.version = Some(version);
-            eg.greedy = Some(g);
+            eg.greedy = Some(greedy_of(blob));
         }
         self.round_model = version;
         Ok(())
@@ -530,9 +542,7 @@ impl Sampler<'_> {
         match self.run.load_model(version) {
             Ok(blob) => {
                 tracing::info!(version, "model received");
-                let mut g = Greedy::last(Arc::new(blob.model));
-                g.version = Some(version);
-                eg.greedy = Some(g);
+                eg.greedy = Some(greedy_of(blob));
                 self.stats.latest_model_version = Some(version);
             }
             // A forged notice, or a file damaged since: the sampler carries on without it.
@@ -544,6 +554,34 @@ impl Sampler<'_> {
             }
         }
         Ok(())
+    }
+
+    /// A sampler that joins a running job (attached, or restarted) acts from its start with
+    /// the newest model in the run folder: the notices of earlier versions went out before
+    /// it subscribed. Only ε-greedy without rounds acts with the newest model.
+    fn start_with_newest_model(&mut self) {
+        let Rule::EpsilonGreedy(eg) = &mut self.rule else {
+            return;
+        };
+        if self.config.run.rounds > 0 {
+            return;
+        }
+        let Some(version) = self.run.latest_model_version() else {
+            return;
+        };
+        match self.run.load_model(version) {
+            Ok(blob) => {
+                tracing::info!(version, "starts with the newest model in the run folder");
+                eg.greedy = Some(greedy_of(blob));
+                self.stats.latest_model_version = Some(version);
+            }
+            Err(e) => {
+                let source = "the models/ folder";
+                self.stats
+                    .rejected
+                    .record("models", "unreadable_model", &source, &e);
+            }
+        }
     }
 
     fn write_stats(&mut self) -> Result<()> {
