@@ -41,6 +41,9 @@ struct Args {
     /// Bound each refit as the learner does with `run.refit_max_tuples` (0: every tuple).
     #[arg(long, default_value_t = 0)]
     bound: usize,
+    /// Report (table, exponents, plot) from a `scale.csv` written before, measuring nothing.
+    #[arg(long)]
+    from: Option<PathBuf>,
     /// Run one size and print its JSON line (what the parent runs in each child).
     #[arg(long, hide = true)]
     one: Option<usize>,
@@ -66,6 +69,12 @@ fn main() -> anyhow::Result<()> {
         return Ok(());
     }
     std::fs::create_dir_all(&args.out)?;
+    if let Some(csv) = &args.from {
+        let points: Vec<Point> = csv::Reader::from_path(csv)?
+            .deserialize()
+            .collect::<Result<_, _>>()?;
+        return report(&points, &args.out);
+    }
     let mut points = Vec::new();
     for &n in &args.sizes {
         let out = std::process::Command::new(std::env::current_exe()?)
@@ -182,15 +191,16 @@ fn report(points: &[Point], out: &std::path::Path) -> anyhow::Result<()> {
             exps.join(", ")
         );
     }
+    // Log against log: a growth exponent is a slope.
     let log_points = |f: Measure| -> Vec<(f64, f64)> {
         points
             .iter()
-            .map(|p| ((p.tuples as f64).log10(), f(p)))
+            .map(|p| ((p.tuples as f64).log10(), f(p).max(1e-9).log10()))
             .collect()
     };
     let panels = [
         (
-            "one refit (5 iterations), seconds".to_string(),
+            "one refit (5 iterations), log10 seconds".to_string(),
             vec![
                 Series::line("refit", log_points(MEASURES[0].1), 0),
                 Series::line("fit", log_points(MEASURES[1].1), 1),
@@ -198,7 +208,7 @@ fn report(points: &[Point], out: &std::path::Path) -> anyhow::Result<()> {
             ],
         ),
         (
-            "learner memory in the refit, MiB".to_string(),
+            "learner memory in the refit, log10 MiB".to_string(),
             vec![
                 Series::line("peak RSS", log_points(MEASURES[3].1), 3),
                 Series::line("model", log_points(MEASURES[4].1), 4),

@@ -147,8 +147,8 @@ pub fn write_metrics_plot(run: &RunDir) -> Result<bool> {
             series("refit_seconds", &same),
         ),
         (
-            "policy lag, model versions".to_string(),
-            series("policy_lag", &same),
+            "policy lag: tuples its model has not seen".to_string(),
+            series("policy_lag_tuples", &same),
         ),
         (
             "tuples per second".to_string(),

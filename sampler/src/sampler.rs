@@ -121,6 +121,10 @@ struct Sampler<'a> {
     metrics: Metrics,
     rate: RateMeter,
     last_log: Instant,
+    /// Tuples the learner holds, as its last acknowledgement table said.
+    learner_dataset: u64,
+    /// Tuples the model the rule acts with was fit with (the learner's dataset then).
+    acting_dataset: u64,
 }
 
 /// The greedy rule of a model file, with its version.
@@ -176,6 +180,8 @@ pub fn run(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStats> {
         metrics: Metrics::open(run, &format!("sampler/{}", options.id)),
         rate: RateMeter::new(0),
         last_log: now,
+        learner_dataset: 0,
+        acting_dataset: 0,
     };
     let episodes = options
         .meta_episodes
@@ -363,6 +369,10 @@ impl Sampler<'_> {
             let latest = self.stats.latest_model_version.unwrap_or(acting);
             m.scalar("model_version", sent, acting as f64);
             m.scalar("policy_lag", sent, latest.saturating_sub(acting) as f64);
+            // How stale the rule is in data: tuples the learner holds that its model has
+            // not seen (this grows when refits fall behind the samplers).
+            let unseen = self.learner_dataset.saturating_sub(self.acting_dataset);
+            m.scalar("policy_lag_tuples", sent, unseen as f64);
         }
     }
 
@@ -401,6 +411,7 @@ impl Sampler<'_> {
         let blob = self.run.load_model(version)?;
         tracing::info!(version, round = version + 1, "round model loaded");
         if let Rule::EpsilonGreedy(eg) = &mut self.rule {
+            self.acting_dataset = blob.dataset_size;
             eg.greedy = Some(greedy_of(blob));
         }
         self.round_model = version;
@@ -493,15 +504,18 @@ impl Sampler<'_> {
     fn read_acks(&mut self) -> Result<()> {
         let id = self.stats.id;
         let mut latest: Option<Heard> = None;
+        let mut learner_dataset = None;
         self.acks
             .drain_messages("acks", &mut self.stats.rejected, |m| match m {
                 Message::Acks(table) => {
+                    learner_dataset = Some(table.dataset_size);
                     let entry = table.entries.iter().find(|a| a.sampler_id == id);
                     latest = Some(entry.map_or(Heard::Unknown, |&a| Heard::Acked(a)));
                     true
                 }
                 _ => false,
             })?;
+        self.learner_dataset = learner_dataset.unwrap_or(self.learner_dataset);
         let Some(heard) = latest else { return Ok(()) };
         self.heard = heard;
         self.last_heard = Instant::now();
@@ -542,6 +556,7 @@ impl Sampler<'_> {
         match self.run.load_model(version) {
             Ok(blob) => {
                 tracing::info!(version, "model received");
+                self.acting_dataset = blob.dataset_size;
                 eg.greedy = Some(greedy_of(blob));
                 self.stats.latest_model_version = Some(version);
             }
@@ -572,6 +587,7 @@ impl Sampler<'_> {
         match self.run.load_model(version) {
             Ok(blob) => {
                 tracing::info!(version, "starts with the newest model in the run folder");
+                self.acting_dataset = blob.dataset_size;
                 eg.greedy = Some(greedy_of(blob));
                 self.stats.latest_model_version = Some(version);
             }

@@ -101,7 +101,12 @@ fn y_range(series: &[Series]) -> (f64, f64) {
     if !lo.is_finite() {
         return (0.0, 1.0);
     }
-    let pad = ((hi - lo) * 0.05).max(1e-9);
+    // A flat series (a lag of 0 throughout) gets a visible range around its value.
+    let pad = ((hi - lo) * 0.05).max(1e-9).max(if hi - lo < 1e-9 {
+        0.5 + hi.abs() * 0.05
+    } else {
+        0.0
+    });
     (lo - pad, hi + pad)
 }
 
@@ -156,6 +161,9 @@ fn draw_panel(
 ) -> std::result::Result<(), String> {
     let xs = || series.iter().flat_map(|s| s.points.iter().map(|p| p.0));
     let x_max = xs().fold(1.0f64, f64::max);
+    // Meta-steps start at 0 or 1: from 0. Other axes (log10 tuples) from their first point.
+    let x_min = xs().fold(f64::INFINITY, f64::min);
+    let x_min = if (0.0..=1.0).contains(&x_min) || !x_min.is_finite() { 0.0 } else { x_min };
     let whole = xs().all(|x| x.fract() == 0.0);
     let (y0, y1) = y_range(series);
     let mut chart = ChartBuilder::on(area)
@@ -163,7 +171,7 @@ fn draw_panel(
         .margin(12)
         .x_label_area_size(40)
         .y_label_area_size(60)
-        .build_cartesian_2d(0.0..x_max, y0..y1)
+        .build_cartesian_2d(x_min..x_max, y0..y1)
         .map_err(|e| e.to_string())?;
     let x_label = |x: &f64| {
         if whole {
