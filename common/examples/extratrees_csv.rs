@@ -34,15 +34,19 @@ struct Args {
     /// Where to write the predictions.
     #[arg(long)]
     out: PathBuf,
-    /// Threads (default: 1, the benchmark's single-thread protocol).
-    #[arg(long, default_value_t = 1)]
-    threads: usize,
+    /// Threads (default: `RAYON_NUM_THREADS`, which the side-by-side script sets to its
+    /// `--jobs`, else 1, the benchmark's single-thread protocol).
+    #[arg(long)]
+    threads: Option<usize>,
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
     let args = Args::parse();
+    let from_env = std::env::var("RAYON_NUM_THREADS")
+        .ok()
+        .and_then(|v| v.parse().ok());
     rayon::ThreadPoolBuilder::new()
-        .num_threads(args.threads)
+        .num_threads(args.threads.or(from_env).unwrap_or(1))
         .build_global()?;
     let (_, train) = Matrix::read_csv(&args.train)?;
     let (_, test) = Matrix::read_csv(&args.test)?;

@@ -51,7 +51,8 @@ struct Args {
     /// Where to write V.
     #[arg(long)]
     out: PathBuf,
-    /// Threads (default: all cores).
+    /// Threads (default: `RAYON_NUM_THREADS`, which the side-by-side script sets to its
+    /// `--jobs`, else all cores).
     #[arg(long)]
     threads: Option<usize>,
 }
