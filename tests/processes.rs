@@ -191,7 +191,12 @@ fn a_finished_run_has_every_processs_series_in_metrics_csv_and_tensorboard() {
         let p = format!("sampler/{}", stats.id);
         let last = series[p.as_str()]["meta_episodes"].last().unwrap();
         assert_eq!(*last, (stats.tuples_sent, stats.meta_episodes as f64));
-        for n in ["tuples_per_s", "model_version", "policy_lag", "policy_lag_tuples"] {
+        for n in [
+            "tuples_per_s",
+            "model_version",
+            "policy_lag",
+            "policy_lag_tuples",
+        ] {
             assert!(names(&p).contains(n), "{p} has no {n}: {:?}", names(&p));
         }
     }

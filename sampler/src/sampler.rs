@@ -544,49 +544,41 @@ impl Sampler<'_> {
         let Some(version) = newest.version else {
             return Ok(());
         };
-        // Only ε-greedy without rounds acts with the newest model (under rounds the rule
-        // changes model at a round's start, in `enter_round`).
-        let eg = match &mut self.rule {
-            Rule::EpsilonGreedy(eg) if self.config.run.rounds == 0 => eg,
-            _ => {
-                self.stats.latest_model_version = Some(version);
-                return Ok(());
-            }
-        };
-        match self.run.load_model(version) {
-            Ok(blob) => {
-                tracing::info!(version, "model received");
-                self.acting_dataset = blob.dataset_size;
-                eg.greedy = Some(greedy_of(blob));
-                self.stats.latest_model_version = Some(version);
-            }
-            // A forged notice, or a file damaged since: the sampler carries on without it.
-            Err(e) => {
-                let source = "the models/ folder";
-                self.stats
-                    .rejected
-                    .record("models", "unreadable_model", &source, &e);
-            }
+        if self.acts_with_newest_model() {
+            self.act_with(version, "model received");
+        } else {
+            self.stats.latest_model_version = Some(version);
         }
         Ok(())
     }
 
+    /// Only ε-greedy without rounds acts with the newest model (under rounds the rule
+    /// changes model at a round's start, in `enter_round`).
+    fn acts_with_newest_model(&self) -> bool {
+        matches!(self.rule, Rule::EpsilonGreedy(_)) && self.config.run.rounds == 0
+    }
+
     /// A sampler that joins a running job (attached, or restarted) acts from its start with
     /// the newest model in the run folder: the notices of earlier versions went out before
-    /// it subscribed. Only ε-greedy without rounds acts with the newest model.
+    /// it subscribed.
     fn start_with_newest_model(&mut self) {
-        let Rule::EpsilonGreedy(eg) = &mut self.rule else {
-            return;
-        };
-        if self.config.run.rounds > 0 {
-            return;
+        if let (true, Some(version)) = (
+            self.acts_with_newest_model(),
+            self.run.latest_model_version(),
+        ) {
+            self.act_with(version, "starts with the newest model in the run folder");
         }
-        let Some(version) = self.run.latest_model_version() else {
+    }
+
+    /// Makes the ε-greedy rule act with model `version` from the run folder. A forged
+    /// notice, or a file damaged since, is counted and the sampler carries on without it.
+    fn act_with(&mut self, version: u64, why: &str) {
+        let Rule::EpsilonGreedy(eg) = &mut self.rule else {
             return;
         };
         match self.run.load_model(version) {
             Ok(blob) => {
-                tracing::info!(version, "starts with the newest model in the run folder");
+                tracing::info!(version, "{why}");
                 self.acting_dataset = blob.dataset_size;
                 eg.greedy = Some(greedy_of(blob));
                 self.stats.latest_model_version = Some(version);

@@ -163,7 +163,11 @@ fn draw_panel(
     let x_max = xs().fold(1.0f64, f64::max);
     // Meta-steps start at 0 or 1: from 0. Other axes (log10 tuples) from their first point.
     let x_min = xs().fold(f64::INFINITY, f64::min);
-    let x_min = if (0.0..=1.0).contains(&x_min) || !x_min.is_finite() { 0.0 } else { x_min };
+    let x_min = if (0.0..=1.0).contains(&x_min) || !x_min.is_finite() {
+        0.0
+    } else {
+        x_min
+    };
     let whole = xs().all(|x| x.fract() == 0.0);
     let (y0, y1) = y_range(series);
     let mut chart = ChartBuilder::on(area)
