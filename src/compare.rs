@@ -12,7 +12,7 @@ use crate::report::{chosen_curves, ChosenCurves, Estimate};
 use anyhow::{bail, Context};
 use clap::Args;
 use metastep_common::pipeline::mean_after_start;
-use metastep_common::run::{private_dir, read_scores, write_atomic, RunDir, ScoreRow};
+use metastep_common::run::{private_dir, read_scores, unused_path, write_atomic, RunDir, ScoreRow};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -61,13 +61,7 @@ fn new_folder(out: &Path) -> anyhow::Result<PathBuf> {
         .duration_since(std::time::UNIX_EPOCH)
         .unwrap_or_default()
         .as_secs();
-    let mut dir = out.join(format!("compare__{stamp}"));
-    for k in 2.. {
-        if !dir.exists() {
-            break;
-        }
-        dir = out.join(format!("compare__{stamp}_{k}"));
-    }
+    let dir = unused_path(out, &format!("compare__{stamp}"));
     private_dir(&dir)?;
     Ok(dir)
 }

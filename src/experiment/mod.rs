@@ -63,13 +63,7 @@ pub fn create(
         .duration_since(std::time::UNIX_EPOCH)
         .unwrap_or_default()
         .as_secs();
-    let mut root = out.join(format!("{}__{name}__{stamp}", config.env));
-    for k in 2.. {
-        if !root.exists() {
-            break;
-        }
-        root = out.join(format!("{}__{name}__{stamp}_{k}", config.env));
-    }
+    let root = metastep_common::run::unused_path(out, &format!("{}__{name}__{stamp}", config.env));
     let info = ExperimentInfo {
         preset,
         seeds,

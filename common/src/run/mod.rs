@@ -77,13 +77,10 @@ impl RunDir {
             .duration_since(std::time::UNIX_EPOCH)
             .unwrap_or_default();
         let stamp = now.as_secs();
-        let mut name = format!("{}__{}__{}__{}", config.env, exp, config.seed, stamp);
-        let mut k = 1;
-        while base.join(&name).exists() {
-            k += 1;
-            name = format!("{}__{}__{}__{}_{k}", config.env, exp, config.seed, stamp);
-        }
-        let root = base.join(name);
+        let root = unused_path(
+            base,
+            &format!("{}__{}__{}__{}", config.env, exp, config.seed, stamp),
+        );
         for d in [
             root.clone(),
             root.join("models"),
@@ -412,6 +409,19 @@ pub fn read_config(path: &Path) -> Result<Config> {
     })?;
     config.validate()?;
     Ok(config)
+}
+
+/// `{base}/{name}`, or `{base}/{name}_2`, `_3`, … if that is taken: the folder of a run,
+/// an experiment or a comparison made in the same second as another.
+pub fn unused_path(base: &Path, name: &str) -> PathBuf {
+    let mut path = base.join(name);
+    for k in 2.. {
+        if !path.exists() {
+            break;
+        }
+        path = base.join(format!("{name}_{k}"));
+    }
+    path
 }
 
 /// Creates `path` (and its missing parents) private to its user (`0700`).
