@@ -22,8 +22,17 @@ fn single_thread<T>(f: impl FnOnce() -> T + Send) -> T
 where
     T: Send,
 {
+    with_threads(1, f)
+}
+
+/// Runs `f` on a pool of `n` threads, so that a figure states the threads it had (the
+/// side-by-side scripts give scikit-learn the same `n_jobs`).
+fn with_threads<T>(n: usize, f: impl FnOnce() -> T + Send) -> T
+where
+    T: Send,
+{
     rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
+        .num_threads(n)
         .build()
         .unwrap()
         .install(f)
@@ -200,6 +209,15 @@ fn max_over_h(c: &mut Criterion) {
         let exact = q.exact_max(0.75, 0.0, 8.0);
         b.iter(|| {
             single_thread(|| exact.max_many(&block))
+                .iter()
+                .map(|g| g.value)
+                .sum::<f64>()
+        })
+    });
+    g.bench_function("exact_batched_2k_states_2x100_trees_2_threads", |b| {
+        let exact = q.exact_max(0.75, 0.0, 8.0);
+        b.iter(|| {
+            with_threads(2, || exact.max_many(&block))
                 .iter()
                 .map(|g| g.value)
                 .sum::<f64>()

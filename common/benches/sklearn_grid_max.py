@@ -1,14 +1,16 @@
 #!/usr/bin/env python3
 """scikit-learn's side of the max-over-h benchmark (criterion group `max_over_h`).
 
-usage: python3 common/benches/sklearn_grid_max.py [--states 2000] [--grid 30] [--repeats 3]
+usage: python3 common/benches/sklearn_grid_max.py [--states 2000] [--grid 30] [--repeats 3] [--jobs 1]
 
-Fits two ExtraTreesRegressor ensembles (100 trees, min split 0.01, one thread) on the two
+Fits two ExtraTreesRegressor ensembles (100 trees, min split 0.01) on the two
 halves, by meta-episode, of 20 000 synthetic meta-tuples (the generator of the criterion
 bench: 14-dimensional meta states, h in [0, 8]), then times what FQI with a grid needs per
 next state: predict Q1 and Q2 on `--grid` values of h and take max_h of
 0.75*min + 0.25*max. Prints microseconds per state (the best of `--repeats`), to set beside
-criterion's `max_over_h/exact_*` per-state times.
+criterion's `max_over_h/exact_*` per-state times. `--jobs N` gives scikit-learn N threads
+(`n_jobs`, for fitting and for the timed predictions), to set beside the criterion bench's
+`..._2_threads` variant at N = 2.
 
 Uses the Python environment of the project's shared benchmark scripts (numpy,
 scikit-learn), creating it on first use.
@@ -49,13 +51,14 @@ def main():
     ap.add_argument("--states", type=int, default=2000)
     ap.add_argument("--grid", type=int, default=30)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--jobs", type=int, default=1)
     a = ap.parse_args()
     rng = np.random.default_rng(0)
     ep, x, h, L = synthetic(rng, 20_000)
     eps = rng.permutation(np.unique(ep))
     half = np.isin(ep, eps[: len(eps) // 2])
     inp = np.column_stack([x, h])
-    models = [ExtraTreesRegressor(n_estimators=100, min_samples_split=0.01, n_jobs=1, random_state=j)
+    models = [ExtraTreesRegressor(n_estimators=100, min_samples_split=0.01, n_jobs=a.jobs, random_state=j)
               .fit(inp[p], L[p]) for j, p in enumerate([half, ~half])]
     grid = np.linspace(0, 8, a.grid)
     states = x[: a.states]
@@ -67,7 +70,7 @@ def main():
         q = np.stack([m.predict(rows).reshape(len(states), len(grid)) for m in models])
         v = (0.75 * q.min(0) + 0.25 * q.max(0)).max(1)
         best = min(best, time.perf_counter() - t)
-    print(f"scikit-learn grid of {a.grid}, {a.states} states, 2 x 100 trees: "
+    print(f"scikit-learn grid of {a.grid}, {a.states} states, 2 x 100 trees, {a.jobs} thread(s): "
           f"{best / a.states * 1e6:.1f} us per state (mean V {v.mean():.4f})")
 
 
