@@ -12,21 +12,42 @@ use std::time::Duration;
 /// `metastep attach`.
 #[derive(Debug, Clone, Args)]
 pub struct AttachArgs {
-    /// The running job's folder.
+    /// The running job's folder (on this machine; see `--connect` for a job on another).
     #[arg(long)]
-    pub run: PathBuf,
+    pub run: Option<PathBuf>,
     /// How many samplers to add.
     #[arg(long, default_value_t = 1)]
     pub samplers: usize,
     /// Meta-episodes each added sampler runs (default: the run's per-sampler share).
     #[arg(long)]
     pub meta_episodes: Option<u64>,
+    #[cfg(feature = "remote")]
+    #[command(flatten)]
+    pub link: crate::bridge::ConnectArgs,
+    #[cfg(feature = "remote")]
+    #[command(flatten)]
+    pub remote: crate::bridge::RemoteAttachArgs,
 }
 
 /// Claims ids for the samplers, starts them and restarts any a signal kills, until all
 /// have ended.
 pub fn run(args: AttachArgs) -> anyhow::Result<()> {
-    let run = RunDir::open(&args.run)?;
+    #[cfg(feature = "remote")]
+    if args.link.connect.is_some() {
+        if args.run.is_some() {
+            bail!("--run and --connect: give one (a local folder, or a head's endpoint)");
+        }
+        return crate::bridge::attach_remote(
+            &args.remote,
+            &args.link,
+            args.samplers,
+            args.meta_episodes,
+        );
+    }
+    let Some(dir) = &args.run else {
+        bail!("--run DIR is needed: the running job's folder");
+    };
+    let run = RunDir::open(dir)?;
     if run.summary_path().exists() || run.is_finishing() || live_launcher(run.root()).is_none() {
         bail!(
             "{} is not a running job (its launcher has ended or is finishing)",

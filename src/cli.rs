@@ -63,6 +63,9 @@ pub struct RunArgs {
     /// report means with 95% confidence intervals; 10 with a preset, else a single run.
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=100))]
     pub seeds: Option<u32>,
+    #[cfg(feature = "remote")]
+    #[command(flatten)]
+    pub listen: crate::bridge::ListenArgs,
 }
 
 /// `--env` as a set of possible values: `--help` lists them, and a typo gets clap's
@@ -125,6 +128,9 @@ pub fn resolve_config(args: &RunArgs) -> anyhow::Result<Config> {
 /// `metastep run`: a single run, an experiment, or the resume of either.
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let started = Instant::now();
+    #[cfg(feature = "remote")]
+    args.listen
+        .check(args.preset.is_some() || args.seeds.is_some())?;
     if args.preset.is_some() || args.seeds.is_some() {
         let config = resolve_config(&args)?;
         let seeds = args.seeds.unwrap_or(DEFAULT_SEEDS) as usize;
@@ -161,7 +167,11 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
             )
         }
     };
-    job::run_job(&run, &config, resume)
+    let extras = job::Extras {
+        #[cfg(feature = "remote")]
+        listen: args.listen.clone(),
+    };
+    job::run_job_with(&run, &config, resume, &extras)
         .map(|_| ())
         .inspect_err(|e| {
             if job::is_stop(e) {

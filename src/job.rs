@@ -86,6 +86,34 @@ pub fn prepare_resume(run: &RunDir) -> anyhow::Result<Config> {
 /// Runs the job of `run` to its end: every process started, supervised and reaped, the
 /// run's shared memory removed, `summary.json` and `report.md` written.
 pub fn run_job(run: &RunDir, config: &Config, resume: bool) -> anyhow::Result<Summary> {
+    run_job_with(run, config, resume, &Extras::default())
+}
+
+/// What a job may do beyond its own processes.
+#[derive(Debug, Clone, Default)]
+pub struct Extras {
+    /// Listen for samplers on other hosts (`metastep run --listen`).
+    #[cfg(feature = "remote")]
+    pub listen: crate::bridge::ListenArgs,
+}
+
+impl Extras {
+    /// Remote samplers the sampling phase waits for.
+    fn wait_for_remote(&self) -> usize {
+        #[cfg(feature = "remote")]
+        return self.listen.wait_for_remote;
+        #[cfg(not(feature = "remote"))]
+        0
+    }
+}
+
+/// [`run_job`] with the [`Extras`] of the command line.
+pub fn run_job_with(
+    run: &RunDir,
+    config: &Config,
+    resume: bool,
+    extras: &Extras,
+) -> anyhow::Result<Summary> {
     record_launcher(run.root())?;
     for stale in ipc::reap_dead_runs() {
         tracing::info!(run_id = %stale, "removed what a killed run left in shared memory");
@@ -97,7 +125,7 @@ pub fn run_job(run: &RunDir, config: &Config, resume: bool) -> anyhow::Result<Su
     let per_sampler = config.run.episodes_per_sampler(config.data.meta_episodes);
     let mut progress =
         Progress::new(per_sampler * config.data.meta_horizon as u64 * config.run.samplers as u64);
-    let result = supervise(run, config, resume, &mut progress);
+    let result = supervise(run, config, resume, extras, &mut progress);
     // Every child has been reaped by now (Proc's drop): nothing of the run is alive.
     let removed = ipc::remove_run_files(run.run_id());
     ipc::unregister_run(run.run_id());
@@ -137,12 +165,15 @@ struct Job<'a> {
     learner: Supervised,
     evaluator: Supervised,
     samplers: Vec<OwnSampler>,
+    /// Remote samplers to wait for before the sampling phase may end.
+    wait_for_remote: usize,
 }
 
 fn supervise(
     run: &RunDir,
     config: &Config,
     resume: bool,
+    extras: &Extras,
     progress: &mut Progress,
 ) -> anyhow::Result<()> {
     let tuple_bytes = wire::max_tuple_bytes(config.meta_state_dim());
@@ -155,7 +186,16 @@ fn supervise(
     let bus = Bus::join(run.run_id(), "launcher")?;
     bus.cleanup_dead_nodes();
     let _services = bus.create_services()?;
+    // Ended (and its thread joined) before the run's shared memory is removed.
+    #[cfg(feature = "remote")]
+    let _bridge = extras
+        .listen
+        .listen
+        .is_some()
+        .then(|| crate::bridge::HeadBridge::start(run, &extras.listen))
+        .transpose()?;
     let mut job = Job::start(run, config, &bus, resume)?;
+    job.wait_for_remote = extras.wait_for_remote();
     match job.sample(progress) {
         Err(e) if matches!(e.downcast_ref::<Error>(), Some(Error::Stopped)) => {
             progress.bar.abandon_with_message("stopping");
@@ -189,6 +229,7 @@ impl<'a> Job<'a> {
             learner: Supervised::start(run, "learner")?,
             evaluator: Supervised::start(run, "evaluator")?,
             samplers: Vec::new(),
+            wait_for_remote: 0,
         };
         let mut claimed = 0;
         if resume {
@@ -222,7 +263,7 @@ impl<'a> Job<'a> {
                 check_rounds_can_go_on(self.run, self.config, p)?;
             }
             let own_done = self.samplers.iter_mut().all(|p| p.proc.poll().is_some());
-            if own_done && attached_done(self.run)? {
+            if own_done && attached_done(self.run)? && self.remote_joined()? {
                 break;
             }
         }
@@ -232,6 +273,20 @@ impl<'a> Job<'a> {
             }
         }
         Ok(())
+    }
+
+    /// Whether as many remote samplers as the job waits for have joined.
+    fn remote_joined(&self) -> anyhow::Result<bool> {
+        if self.wait_for_remote == 0 {
+            return Ok(true);
+        }
+        let joined = self
+            .run
+            .claimed_samplers()?
+            .iter()
+            .filter(|(id, _)| self.run.remote_sampler(*id).is_some())
+            .count();
+        Ok(joined >= self.wait_for_remote)
     }
 
     /// Phase 2: the learner's last refit, then the evaluator's last score.
@@ -324,6 +379,13 @@ fn attached_done(run: &RunDir) -> anyhow::Result<bool> {
         let stats: Option<SamplerStats> = read_json(&run.stats_path(Who::Sampler(id))).ok();
         if stats.as_ref().is_some_and(|s| s.finished) {
             continue;
+        }
+        // A remote sampler has ended when its stats say so, or when its host is lost.
+        if let Some((_, lost)) = run.remote_sampler(id) {
+            if lost {
+                continue;
+            }
+            return Ok(false);
         }
         match pid {
             Some(pid) if children::alive(pid) => return Ok(false),

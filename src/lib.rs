@@ -9,6 +9,7 @@
 //! - [`cli`]: `metastep run|attach|report` and the resolved configuration;
 //! - [`job`]: one run of the process system: start, supervise, finish, resume;
 //! - [`attach`]: more samplers for a running job; [`children`]: the child processes;
+//! - `bridge` (feature `remote`): samplers on other hosts, through zenoh;
 //! - [`progress`], [`summary`]: what the launcher shows and the run's accounting;
 //! - [`status`]: what a running (or finished) run or experiment is doing, from its folder;
 //! - [`compare`], [`export`]: experiments or runs side by side; a run's data as plain CSV;
@@ -16,6 +17,8 @@
 //! - [`run_report`], [`report`]: the reports of a run and of an experiment, with its plots.
 
 pub mod attach;
+#[cfg(feature = "remote")]
+pub mod bridge;
 pub mod children;
 pub mod cli;
 pub mod compare;

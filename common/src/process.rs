@@ -42,21 +42,27 @@ pub fn private_files() {
 pub fn init_logging() {
     use std::io::IsTerminal;
     let terminal = std::io::stderr().is_terminal();
+    // zenoh (feature `remote`) logs every session it opens at info: warnings only.
     let default = if terminal {
-        "info,iceoryx2_bb_loggers=error"
+        "info,iceoryx2_bb_loggers=error,zenoh=warn"
     } else {
-        "info,iceoryx2_bb_loggers=warn"
+        "info,iceoryx2_bb_loggers=warn,zenoh=warn"
     };
     let filter =
         tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| default.into());
     // iceoryx2 drops messages below its own level before they reach `tracing`: let through
     // what the filter may want, warnings at least.
     crate::ipc::set_transport_log_level(filter.max_level_hint());
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
+    use tracing_subscriber::prelude::*;
+    let fmt = tracing_subscriber::fmt::layer()
         .with_ansi(terminal)
         .with_writer(std::io::stderr)
-        .try_init();
+        .with_filter(filter);
+    let registry = tracing_subscriber::registry().with(fmt);
+    // zenoh reports a refused credential only in its log (see `ipc::remote`).
+    #[cfg(feature = "remote")]
+    let registry = registry.with(crate::ipc::remote::auth_refusal_layer());
+    let _ = registry.try_init();
 }
 
 /// The process exit code for an error: 2 for an invalid configuration (the message names the

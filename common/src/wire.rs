@@ -13,6 +13,9 @@
 //!   `u64`, CRC-32 of the payload `u32`, then the payload.
 //! - tuple-log record (the learner's `tuples.log`): payload length `u32`, CRC-32 of the
 //!   payload `u32`, then an encoded tuple.
+//! - bridge frame (between hosts, see `ipc::remote`): `b"MSTB"`, format `u16`, count `u32`,
+//!   then each message as length `u32` and its bytes (a tuple or a message above);
+//!   `b"MSTJ"`, format `u16`, then the bincode payload of a [`JoinMessage`].
 
 use crate::error::WireError;
 use crate::fqi::FqiModel;
@@ -400,4 +403,188 @@ pub fn decode_log(bytes: &[u8]) -> Result<DecodedLog, LogDamage> {
         at = end;
     }
     Ok(out)
+}
+
+const FRAME_MAGIC: &[u8; 4] = b"MSTB";
+const FRAME_HEADER: usize = 4 + 2 + 4;
+/// Largest bridge frame accepted: many tuples in one network message.
+pub const MAX_FRAME_BYTES: usize = 4 * 1024 * 1024;
+
+/// Packs messages (encoded tuples, acknowledgement tables, notices) into one bridge frame,
+/// so that a network message carries many tuples.
+pub fn encode_frame<'a>(messages: impl IntoIterator<Item = &'a [u8]>) -> Vec<u8> {
+    let mut out = Vec::with_capacity(1024);
+    out.extend_from_slice(FRAME_MAGIC);
+    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    out.extend_from_slice(&0u32.to_le_bytes());
+    let mut count = 0u32;
+    for m in messages {
+        out.extend_from_slice(&(m.len() as u32).to_le_bytes());
+        out.extend_from_slice(m);
+        count += 1;
+    }
+    out[6..10].copy_from_slice(&count.to_le_bytes());
+    out
+}
+
+/// The messages of a bridge frame, each still encoded (the reader decodes and counts each
+/// as it would a message of its own transport). A frame whose lengths do not add up is
+/// refused whole.
+pub fn decode_frame(bytes: &[u8]) -> Result<Vec<&[u8]>, WireError> {
+    if bytes.len() > MAX_FRAME_BYTES {
+        return Err(WireError::Oversized {
+            len: bytes.len() as u64,
+            limit: MAX_FRAME_BYTES,
+        });
+    }
+    check_magic(bytes, FRAME_MAGIC, FRAME_HEADER)?;
+    let count = u32::from_le_bytes(bytes[6..10].try_into().expect("4")) as usize;
+    // Each message takes at least its length field: no allocation beyond what is there.
+    if count > (bytes.len() - FRAME_HEADER) / 4 {
+        return Err(WireError::Invalid(format!(
+            "frame of {} bytes claims {count} messages",
+            bytes.len()
+        )));
+    }
+    let mut out = Vec::with_capacity(count);
+    let mut at = FRAME_HEADER;
+    for _ in 0..count {
+        let need = at + 4;
+        if need > bytes.len() {
+            return Err(WireError::Truncated {
+                got: bytes.len(),
+                need,
+            });
+        }
+        let len = u32::from_le_bytes(bytes[at..at + 4].try_into().expect("4")) as usize;
+        if len > MAX_TUPLE_BYTES.max(MAX_MESSAGE_BYTES) {
+            return Err(WireError::Oversized {
+                len: len as u64,
+                limit: MAX_TUPLE_BYTES,
+            });
+        }
+        let end = need + len;
+        if end > bytes.len() {
+            return Err(WireError::Truncated {
+                got: bytes.len(),
+                need: end,
+            });
+        }
+        out.push(&bytes[need..end]);
+        at = end;
+    }
+    if at != bytes.len() {
+        return Err(WireError::Trailing(bytes.len() - at));
+    }
+    Ok(out)
+}
+
+const JOIN_MAGIC: &[u8; 4] = b"MSTJ";
+
+/// Joining a running job from another host (the head's join queryable).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub enum JoinMessage {
+    /// A remote host asks for sampler ids.
+    Request {
+        /// The host's name, recorded with each id it holds.
+        host: String,
+        /// Samplers it will run.
+        samplers: u32,
+    },
+    /// The head's answer.
+    Accepted {
+        /// The run id (the keys of every other service are under it).
+        run_id: String,
+        /// The run's `config.toml`, as the head's samplers read it.
+        config_toml: String,
+        /// The ids claimed for the host, one per sampler.
+        sampler_ids: Vec<u32>,
+    },
+    /// The head will not take the host's samplers (the job is finishing, say).
+    Refused {
+        /// Why, for the remote's error message.
+        reason: String,
+    },
+}
+
+/// Encodes a join message.
+pub fn encode_join(m: &JoinMessage) -> Vec<u8> {
+    let mut out = Vec::with_capacity(256);
+    out.extend_from_slice(JOIN_MAGIC);
+    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    out.extend_from_slice(&encode(m));
+    out
+}
+
+/// Decodes a join message.
+pub fn decode_join(bytes: &[u8]) -> Result<JoinMessage, WireError> {
+    if bytes.len() > MAX_MESSAGE_BYTES {
+        return Err(WireError::Oversized {
+            len: bytes.len() as u64,
+            limit: MAX_MESSAGE_BYTES,
+        });
+    }
+    check_magic(bytes, JOIN_MAGIC, TUPLE_HEADER)?;
+    let m: JoinMessage = decode::<_, MAX_MESSAGE_BYTES>(&bytes[TUPLE_HEADER..])?;
+    if let JoinMessage::Request { samplers, .. } = &m {
+        if *samplers == 0 || *samplers > crate::config::MAX_SAMPLERS {
+            return Err(WireError::Invalid(format!(
+                "a join for {samplers} samplers"
+            )));
+        }
+    }
+    Ok(m)
+}
+
+#[cfg(test)]
+mod frame_tests {
+    use super::*;
+
+    #[test]
+    fn a_frame_carries_its_messages_and_refuses_damage() {
+        let a = encode_message(&Message::Resume {
+            sampler_id: 3,
+            from_seq: 9,
+        });
+        let b = vec![7u8; 300];
+        let frame = encode_frame([a.as_slice(), b.as_slice()]);
+        assert_eq!(
+            decode_frame(&frame).unwrap(),
+            vec![a.as_slice(), b.as_slice()]
+        );
+        assert!(decode_frame(&encode_frame([])).unwrap().is_empty());
+        // Cut short, one byte too many, a count beyond the bytes, not a frame.
+        assert_eq!(
+            decode_frame(&frame[..frame.len() - 1]).unwrap_err().kind(),
+            "truncated"
+        );
+        let mut long = frame.clone();
+        long.push(0);
+        assert_eq!(decode_frame(&long).unwrap_err().kind(), "trailing_bytes");
+        let mut forged = frame.clone();
+        forged[6..10].copy_from_slice(&u32::MAX.to_le_bytes());
+        assert_eq!(decode_frame(&forged).unwrap_err().kind(), "invalid_content");
+        assert_eq!(decode_frame(&a).unwrap_err().kind(), "bad_magic");
+    }
+
+    #[test]
+    fn a_join_round_trips_and_a_forged_one_is_refused() {
+        let m = JoinMessage::Request {
+            host: "b".into(),
+            samplers: 2,
+        };
+        assert_eq!(decode_join(&encode_join(&m)).unwrap(), m);
+        let zero = JoinMessage::Request {
+            host: "b".into(),
+            samplers: 0,
+        };
+        assert_eq!(
+            decode_join(&encode_join(&zero)).unwrap_err().kind(),
+            "invalid_content"
+        );
+        assert_eq!(
+            decode_join(b"MSTJ\x03\x00junk").unwrap_err().kind(),
+            "undecodable"
+        );
+    }
 }

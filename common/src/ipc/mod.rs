@@ -28,6 +28,8 @@
 //! sampler can hang on a dead learner.
 
 mod rejects;
+#[cfg(feature = "remote")]
+pub mod remote;
 
 pub use rejects::Rejects;
 

@@ -106,6 +106,34 @@ impl RunDir {
         Ok(dir)
     }
 
+    /// Creates `root` as the mirror, on a host of remote samplers, of a run whose head sent
+    /// `config_toml`: the same subfolders and configuration, under `local_run_id` (which
+    /// names this host's iceoryx2 prefix, so that a mirror beside its head on one machine
+    /// never shares its services). Its samplers run as they would in the head's folder;
+    /// the bridge fills `models/` and carries their tuples and stats to the head.
+    pub fn create_mirror(root: &Path, local_run_id: &str, config_toml: &str) -> Result<RunDir> {
+        for d in [
+            root.to_path_buf(),
+            root.join("models"),
+            root.join("samplers"),
+            root.join("logs"),
+        ] {
+            private_dir(&d)?;
+        }
+        let dir = RunDir {
+            root: root.to_path_buf(),
+            run_id: local_run_id.to_string(),
+        };
+        write_atomic(&dir.config_path(), config_toml.as_bytes())?;
+        dir.config()?; // refuse a configuration this build does not read, naming the file
+        let stamp = unix_now() as u64;
+        write_json(
+            &dir.root.join("run.json"),
+            &RunInfo::now(dir.run_id.clone(), stamp),
+        )?;
+        Ok(dir)
+    }
+
     /// Opens an existing run folder.
     pub fn open(root: &Path) -> Result<RunDir> {
         let why = if !root.is_dir() {
@@ -332,6 +360,30 @@ impl RunDir {
             run: self.root.clone(),
             max: u32::MAX,
         })
+    }
+
+    /// Records that claimed sampler `id` runs on remote host `host` (or, `lost`, that the
+    /// host's bridge has been gone too long for it to come back): the launcher waits for a
+    /// remote sampler's stats to say it finished, or for it to be lost.
+    pub fn record_remote_sampler(&self, id: u32, host: &str, lost: bool) -> Result<()> {
+        let word = if lost { "lost" } else { "remote" };
+        write_atomic(
+            &self.root.join("samplers").join(format!("{id}.claim")),
+            format!("{word} {host}").as_bytes(),
+        )
+    }
+
+    /// The remote host of claimed sampler `id`, and whether it is lost; `None` for a
+    /// sampler of this machine.
+    pub fn remote_sampler(&self, id: u32) -> Option<(String, bool)> {
+        let text =
+            std::fs::read_to_string(self.root.join("samplers").join(format!("{id}.claim"))).ok()?;
+        let (word, host) = text.trim().split_once(' ')?;
+        match word {
+            "remote" => Some((host.to_string(), false)),
+            "lost" => Some((host.to_string(), true)),
+            _ => None,
+        }
     }
 
     /// Records the process id of a claimed sampler, so that others can tell whether it lives.
