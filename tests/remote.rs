@@ -652,3 +652,43 @@ fn over_mutual_tls_a_trusted_remote_joins_and_a_foreign_certificate_is_refused()
     assert!(launch.wait().success(), "{}", launch.log());
     assert_exact(&run, &[1], 5 * 5);
 }
+
+#[test]
+fn a_remote_that_joins_late_acts_with_the_newest_model_from_its_start() {
+    // ε = 0: with a model every h is greedy and names its model; without one, uniform.
+    let base = scratch("remote-late");
+    let config = write_config(
+        &base,
+        150,
+        "[run]\nrefit_every = 50\nexplore = \"epsilon-greedy:0\"\nack_timeout_s = 120",
+    );
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut launch = Launch::with_config(
+        &base,
+        &config,
+        100_000,
+        &["--samplers", "1", "--listen", &endpoint],
+    );
+    let run = launch.run_dir();
+    // A model is published before the remote joins: its notice went out before then, so
+    // the remote can only have it from the head's answer to its model query.
+    let first = wait_until("a published model", || run.latest_model_version());
+    wait_until("the head's bridge", || {
+        run.root().join("bridge.json").exists().then_some(())
+    });
+    let mut remote = Remote::start(&base, &endpoint, 1, 20, &[], &[]);
+    assert!(remote.wait().success(), "{}", remote.log());
+    signal(launch.pid(), libc::SIGINT);
+    assert_eq!(launch.wait().code(), Some(130), "{}", launch.log());
+    let logged = metastep_common::run::read_tuple_log(&run.tuple_log()).unwrap();
+    let versions: Vec<Option<u64>> = logged
+        .tuples
+        .iter()
+        .filter(|t| t.provenance.sampler_id == 1)
+        .map(|t| t.provenance.model_version)
+        .collect();
+    assert_eq!(versions.len(), 100);
+    assert!(versions.iter().all(|v| *v >= Some(first)), "{versions:?}");
+    assert_no_leftovers(&run);
+    remote.assert_no_leftovers(&base);
+}

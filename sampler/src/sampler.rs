@@ -19,8 +19,45 @@ use metastep_common::{Error, Result};
 use std::collections::VecDeque;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
-/// A tuple unacknowledged this long is sent again.
+/// A tuple unacknowledged this long is sent again, at least: the delay grows with the
+/// round trip the acknowledgements show (a learner on another host, see [`RoundTrip`]).
 const RESEND_AFTER: Duration = Duration::from_millis(400);
+/// The longest resend delay, however slow the round trip.
+const RESEND_AFTER_MAX: Duration = Duration::from_secs(10);
+
+/// The smoothed time from a tuple's send to its acknowledgement (TCP's estimator, RFC 6298,
+/// with Karn's rule: a resent tuple gives no sample, as its acknowledgement may be the first
+/// send's), so that a learner behind a network link is not flooded with resends of tuples
+/// still on their way. On one host it stays far below [`RESEND_AFTER`].
+#[derive(Debug, Default, Clone, Copy)]
+struct RoundTrip {
+    smoothed: Option<Duration>,
+    variation: Duration,
+}
+
+impl RoundTrip {
+    fn sample(&mut self, rtt: Duration) {
+        match self.smoothed {
+            None => {
+                self.smoothed = Some(rtt);
+                self.variation = rtt / 2;
+            }
+            Some(s) => {
+                let diff = s.abs_diff(rtt);
+                self.variation = (self.variation * 3 + diff) / 4;
+                self.smoothed = Some((s * 7 + rtt) / 8);
+            }
+        }
+    }
+
+    /// How long an unacknowledged tuple waits before it is sent again.
+    fn resend_after(&self) -> Duration {
+        let rto = self
+            .smoothed
+            .map_or(Duration::ZERO, |s| s + self.variation * 4);
+        rto.clamp(RESEND_AFTER, RESEND_AFTER_MAX)
+    }
+}
 /// A sampler logs its progress this often (its log file shows a running job).
 const LOG_EVERY: Duration = Duration::from_secs(10);
 /// The learner is woken at most this often while tuples flow.
@@ -74,6 +111,8 @@ struct Pending {
     seq: u64,
     bytes: Vec<u8>,
     sent_at: Instant,
+    /// Sent more than once (its acknowledgement gives no round-trip sample).
+    resent: bool,
 }
 
 enum Rule {
@@ -125,6 +164,8 @@ struct Sampler<'a> {
     learner_dataset: u64,
     /// Tuples the model the rule acts with was fit with (the learner's dataset then).
     acting_dataset: u64,
+    /// Send-to-acknowledgement times, for the resend delay.
+    round_trip: RoundTrip,
 }
 
 /// The greedy rule of a model file, with its version.
@@ -182,6 +223,7 @@ pub fn run(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStats> {
         last_log: now,
         learner_dataset: 0,
         acting_dataset: 0,
+        round_trip: RoundTrip::default(),
     };
     let episodes = options
         .meta_episodes
@@ -449,6 +491,7 @@ impl Sampler<'_> {
             seq: self.next_seq,
             bytes,
             sent_at: Instant::now(),
+            resent: false,
         });
         self.next_seq += 1;
         self.stats.tuples_sent = self.next_seq;
@@ -474,20 +517,22 @@ impl Sampler<'_> {
                 self.announce_resume(from)?;
             }
         }
+        let resend_after = self.round_trip.resend_after();
         if self
             .outbox
             .front()
-            .is_some_and(|p| p.sent_at.elapsed() >= RESEND_AFTER)
+            .is_some_and(|p| p.sent_at.elapsed() >= resend_after)
         {
             self.tuples.update_connections();
             let now = Instant::now();
             for p in self
                 .outbox
                 .iter_mut()
-                .filter(|p| now - p.sent_at >= RESEND_AFTER)
+                .filter(|p| now - p.sent_at >= resend_after)
             {
                 self.tuples.send(&p.bytes)?;
                 p.sent_at = now;
+                p.resent = true;
                 self.stats.resends += 1;
             }
             self.wake_learner();
@@ -528,8 +573,12 @@ impl Sampler<'_> {
         }
         self.stats.tuples_acked = self.stats.tuples_acked.max(a.accepted);
         self.contiguous = self.contiguous.max(a.contiguous);
+        let now = Instant::now();
         while self.outbox.front().is_some_and(|p| p.seq < self.contiguous) {
-            self.outbox.pop_front();
+            let p = self.outbox.pop_front().expect("a front");
+            if !p.resent {
+                self.round_trip.sample(now - p.sent_at);
+            }
         }
         if first {
             self.write_stats()?; // shows the run is flowing without waiting a period
@@ -602,5 +651,33 @@ impl Sampler<'_> {
             &self.run.stats_path(Who::Sampler(self.stats.id)),
             &self.stats,
         )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_resend_delay_follows_a_slow_round_trip_and_never_drops_below_the_local_one() {
+        let mut rt = RoundTrip::default();
+        assert_eq!(rt.resend_after(), RESEND_AFTER);
+        // On one host acknowledgements come back in milliseconds: the floor holds.
+        for _ in 0..20 {
+            rt.sample(Duration::from_millis(3));
+        }
+        assert_eq!(rt.resend_after(), RESEND_AFTER);
+        // Behind a link of a few hundred milliseconds the delay grows past it ...
+        for _ in 0..50 {
+            rt.sample(Duration::from_millis(300));
+        }
+        let slow = rt.resend_after();
+        assert!(
+            slow > Duration::from_millis(300) && slow < Duration::from_secs(1),
+            "{slow:?}"
+        );
+        // ... and is capped, however slow.
+        rt.sample(Duration::from_secs(3600));
+        assert_eq!(rt.resend_after(), RESEND_AFTER_MAX);
     }
 }
