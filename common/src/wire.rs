@@ -564,7 +564,7 @@ mod frame_tests {
         let mut forged = frame.clone();
         forged[6..10].copy_from_slice(&u32::MAX.to_le_bytes());
         assert_eq!(decode_frame(&forged).unwrap_err().kind(), "invalid_content");
-        assert_eq!(decode_frame(&a).unwrap_err().kind(), "bad_magic");
+        assert_eq!(decode_frame(&[b'X'; 32]).unwrap_err().kind(), "bad_magic");
     }
 
     #[test]
