@@ -73,17 +73,5 @@ pub fn run(args: AttachArgs) -> anyhow::Result<()> {
         }
         std::thread::sleep(Duration::from_millis(100));
     }
-    let failed: Vec<String> = samplers
-        .iter_mut()
-        .filter_map(|p| {
-            p.proc
-                .poll()
-                .filter(|s| !s.success())
-                .map(|s| format!("sampler {} {}", p.id, children::describe(s)))
-        })
-        .collect();
-    if !failed.is_empty() {
-        bail!("{}", failed.join("; "));
-    }
-    Ok(())
+    children::check_samplers_ended_well(&mut samplers)
 }

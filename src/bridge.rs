@@ -721,19 +721,7 @@ fn supervise_remote(
     // The bridge forwards the samplers' last stats as it stops.
     bridge.terminate();
     bridge.wait_or_kill(Duration::from_secs(10));
-    let failed: Vec<String> = samplers
-        .iter_mut()
-        .filter_map(|p| {
-            p.proc
-                .poll()
-                .filter(|s| !s.success())
-                .map(|s| format!("sampler {} {}", p.id, children::describe(s)))
-        })
-        .collect();
-    if !failed.is_empty() {
-        bail!("{}", failed.join("; "));
-    }
-    Ok(())
+    children::check_samplers_ended_well(&mut samplers)
 }
 
 fn host_name() -> String {

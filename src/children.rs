@@ -181,6 +181,23 @@ impl OwnSampler {
     }
 }
 
+/// Fails naming each of `samplers` that has exited unsuccessfully (all have exited).
+pub fn check_samplers_ended_well(samplers: &mut [OwnSampler]) -> anyhow::Result<()> {
+    let failed: Vec<String> = samplers
+        .iter_mut()
+        .filter_map(|p| {
+            p.proc
+                .poll()
+                .filter(|s| !s.success())
+                .map(|s| format!("sampler {} {}", p.id, describe(s)))
+        })
+        .collect();
+    if !failed.is_empty() {
+        bail!("{}", failed.join("; "));
+    }
+    Ok(())
+}
+
 /// Times the learner or the evaluator is started again after it died, before the run fails.
 pub const MAX_RESTARTS: u32 = 3;
 

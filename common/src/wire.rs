@@ -309,25 +309,36 @@ pub enum Message {
     },
 }
 
-/// Encodes a control-plane message.
-pub fn encode_message(m: &Message) -> Vec<u8> {
+/// `magic`, the format version, then the bincode payload of `m`: the layout of messages
+/// and joins.
+fn encode_tagged<T: Serialize>(magic: &[u8; 4], m: &T) -> Vec<u8> {
     let mut out = Vec::with_capacity(64);
-    out.extend_from_slice(MESSAGE_MAGIC);
+    out.extend_from_slice(magic);
     out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
     out.extend_from_slice(&encode(m));
     out
 }
 
-/// Decodes a control-plane message.
-pub fn decode_message(bytes: &[u8]) -> Result<Message, WireError> {
+/// The value of an [`encode_tagged`] layout, at most [`MAX_MESSAGE_BYTES`].
+fn decode_tagged<T: DeserializeOwned>(magic: &[u8; 4], bytes: &[u8]) -> Result<T, WireError> {
     if bytes.len() > MAX_MESSAGE_BYTES {
         return Err(WireError::Oversized {
             len: bytes.len() as u64,
             limit: MAX_MESSAGE_BYTES,
         });
     }
-    check_magic(bytes, MESSAGE_MAGIC, TUPLE_HEADER)?;
-    let m: Message = decode::<_, MAX_MESSAGE_BYTES>(&bytes[TUPLE_HEADER..])?;
+    check_magic(bytes, magic, TUPLE_HEADER)?;
+    decode::<_, MAX_MESSAGE_BYTES>(&bytes[TUPLE_HEADER..])
+}
+
+/// Encodes a control-plane message.
+pub fn encode_message(m: &Message) -> Vec<u8> {
+    encode_tagged(MESSAGE_MAGIC, m)
+}
+
+/// Decodes a control-plane message.
+pub fn decode_message(bytes: &[u8]) -> Result<Message, WireError> {
+    let m: Message = decode_tagged(MESSAGE_MAGIC, bytes)?;
     if let Message::Score(s) = &m {
         if !(s.mean_j.is_finite() && s.final_j.is_finite()) {
             return Err(WireError::Invalid("non-finite score".into()));
@@ -509,23 +520,12 @@ pub enum JoinMessage {
 
 /// Encodes a join message.
 pub fn encode_join(m: &JoinMessage) -> Vec<u8> {
-    let mut out = Vec::with_capacity(256);
-    out.extend_from_slice(JOIN_MAGIC);
-    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-    out.extend_from_slice(&encode(m));
-    out
+    encode_tagged(JOIN_MAGIC, m)
 }
 
 /// Decodes a join message.
 pub fn decode_join(bytes: &[u8]) -> Result<JoinMessage, WireError> {
-    if bytes.len() > MAX_MESSAGE_BYTES {
-        return Err(WireError::Oversized {
-            len: bytes.len() as u64,
-            limit: MAX_MESSAGE_BYTES,
-        });
-    }
-    check_magic(bytes, JOIN_MAGIC, TUPLE_HEADER)?;
-    let m: JoinMessage = decode::<_, MAX_MESSAGE_BYTES>(&bytes[TUPLE_HEADER..])?;
+    let m: JoinMessage = decode_tagged(JOIN_MAGIC, bytes)?;
     if let JoinMessage::Request { samplers, .. } = &m {
         if *samplers == 0 || *samplers > crate::config::MAX_SAMPLERS {
             return Err(WireError::Invalid(format!(
