@@ -27,6 +27,10 @@ pub struct AttachArgs {
     #[cfg(feature = "remote")]
     #[command(flatten)]
     pub remote: crate::bridge::RemoteAttachArgs,
+    /// Without the feature `remote`: only to say how to get it.
+    #[cfg(not(feature = "remote"))]
+    #[arg(long, hide = true)]
+    pub connect: Option<String>,
 }
 
 /// Claims ids for the samplers, starts them and restarts any a signal kills, until all
@@ -43,6 +47,10 @@ pub fn run(args: AttachArgs) -> anyhow::Result<()> {
             args.samplers,
             args.meta_episodes,
         );
+    }
+    #[cfg(not(feature = "remote"))]
+    if args.connect.is_some() {
+        return Err(crate::cli::needs_remote_feature("--connect"));
     }
     let Some(dir) = &args.run else {
         bail!("--run DIR is needed: the running job's folder");

@@ -66,6 +66,19 @@ pub struct RunArgs {
     #[cfg(feature = "remote")]
     #[command(flatten)]
     pub listen: crate::bridge::ListenArgs,
+    /// Without the feature `remote`: only to say how to get it.
+    #[cfg(not(feature = "remote"))]
+    #[arg(long, hide = true)]
+    pub listen: Option<String>,
+}
+
+/// What a flag of the feature `remote` says in a build without it.
+#[cfg(not(feature = "remote"))]
+pub fn needs_remote_feature(flag: &str) -> anyhow::Error {
+    anyhow::anyhow!(
+        "{flag} needs samplers on other hosts, which this build leaves out: build with \
+         `cargo build --release --features remote`"
+    )
 }
 
 /// `--env` as a set of possible values: `--help` lists them, and a typo gets clap's
@@ -131,6 +144,10 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     #[cfg(feature = "remote")]
     args.listen
         .check(args.preset.is_some() || args.seeds.is_some())?;
+    #[cfg(not(feature = "remote"))]
+    if args.listen.is_some() {
+        return Err(needs_remote_feature("--listen"));
+    }
     if args.preset.is_some() || args.seeds.is_some() {
         let config = resolve_config(&args)?;
         let seeds = args.seeds.unwrap_or(DEFAULT_SEEDS) as usize;

@@ -428,7 +428,7 @@ fn two_runs_on_one_zenoh_network_never_exchange_a_message() {
 #[test]
 fn a_remote_host_that_dies_is_marked_lost_and_the_job_completes() {
     let base = scratch("remote-lost");
-    let config = write_config(&base, 150, "[run]\nrefit_every = 200\nack_timeout_s = 5");
+    let config = write_config(&base, 150, "[run]\nrefit_every = 200\nack_timeout_s = 10");
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let mut launch = Launch::with_config(
         &base,

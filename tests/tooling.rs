@@ -333,3 +333,29 @@ fn export_writes_the_tuples_fqi_reads_and_the_scores_in_long_format() {
         stderr(&out)
     );
 }
+
+/// A build without the feature `remote` says how to get it, instead of "unexpected argument".
+#[cfg(not(feature = "remote"))]
+#[test]
+fn the_remote_flags_name_the_feature_they_need() {
+    let base = scratch("no-remote");
+    for args in [
+        vec![
+            "run",
+            "--listen",
+            "tcp/127.0.0.1:1",
+            "--out",
+            base.to_str().unwrap(),
+        ],
+        vec!["attach", "--connect", "tcp/127.0.0.1:1"],
+    ] {
+        let out = metastep().args(&args).output().unwrap();
+        assert!(!out.status.success(), "{args:?}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains("--features remote"), "{args:?}: {err}");
+    }
+    assert!(
+        std::fs::read_dir(&base).unwrap().next().is_none(),
+        "no run folder made"
+    );
+}
