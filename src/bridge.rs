@@ -104,6 +104,8 @@ pub struct HeadBridgeStats {
     pub auth_refused: u64,
     /// Frames, stats and queries refused as malformed or forged.
     pub rejected: Rejects,
+    /// The hosts whose bridges were alive at the last look (every 500 ms).
+    pub alive: Vec<String>,
     /// Whether it is serving (false once the launcher stopped it).
     pub serving: bool,
 }
@@ -210,7 +212,7 @@ fn head_loop(
         head.take_stats(stats);
         if last_stats.elapsed() >= STATS_EVERY {
             last_stats = Instant::now();
-            head.watch_hosts(stats)?;
+            stats.alive = head.watch_hosts(stats)?;
             stats.auth_refused = remote::auth_refusals();
             write_json(&run.root().join("bridge.json"), stats)?;
         }
@@ -312,25 +314,76 @@ impl Head<'_> {
             Ok(t) => t,
             Err(e) => return refused(&format!("the head cannot read its config: {e}")),
         };
-        let mut ids = Vec::new();
-        for _ in 0..samplers {
-            match self.run.claim_sampler_id().and_then(|id| {
-                self.run
-                    .record_remote_sampler(id, &host, false)
-                    .map(|()| id)
-            }) {
+        let resume = match self.unfinished_of(&host, stats) {
+            Ok(r) => r,
+            Err(e) => {
+                return refused(&format!(
+                    "the head could not look up {host}'s samplers: {e}"
+                ))
+            }
+        };
+        let mut ids: Vec<u32> = resume
+            .iter()
+            .map(|(id, _)| *id)
+            .take(samplers as usize)
+            .collect();
+        let resume: Vec<(u32, String)> = resume.into_iter().take(ids.len()).collect();
+        while ids.len() < samplers as usize {
+            match self.run.claim_sampler_id() {
                 Ok(id) => ids.push(id),
                 Err(e) => return refused(&format!("the head could not claim an id: {e}")),
             }
         }
-        tracing::info!(%host, ?ids, "remote samplers joined");
-        stats.hosts.entry(host.clone()).or_default().extend(&ids);
+        for &id in &ids {
+            if let Err(e) = self.run.record_remote_sampler(id, &host, false) {
+                return refused(&format!("the head could not record sampler {id}: {e}"));
+            }
+        }
+        tracing::info!(%host, ?ids, resumed = resume.len(), "remote samplers joined");
+        let held = stats.hosts.entry(host.clone()).or_default();
+        held.extend(
+            ids.iter()
+                .filter(|id| !held.contains(id))
+                .collect::<Vec<_>>(),
+        );
         self.seen.insert(host, Instant::now());
         JoinMessage::Accepted {
             run_id: self.run.run_id().to_string(),
             config_toml,
             sampler_ids: ids,
+            resume,
         }
+    }
+
+    /// The samplers `host` held and left unfinished, with their last stats, when its
+    /// earlier bridge is gone (a host that joins again while its first attach still runs
+    /// gets new ids).
+    fn unfinished_of(
+        &self,
+        host: &str,
+        stats: &HeadBridgeStats,
+    ) -> anyhow::Result<Vec<(u32, String)>> {
+        let Some(held) = stats.hosts.get(host) else {
+            return Ok(Vec::new());
+        };
+        if self
+            .link
+            .alive_hosts(Duration::from_millis(200))?
+            .iter()
+            .any(|h| h == host)
+        {
+            return Ok(Vec::new());
+        }
+        let mut out = Vec::new();
+        for &id in held {
+            let path = self.run.stats_path(Who::Sampler(id));
+            let last = std::fs::read_to_string(&path).unwrap_or_default();
+            let finished = serde_json::from_str::<SamplerStats>(&last).is_ok_and(|s| s.finished);
+            if !finished {
+                out.push((id, last));
+            }
+        }
+        Ok(out)
     }
 
     /// Remote samplers' stats into the run folder, where the launcher and `status` read
@@ -359,8 +412,9 @@ impl Head<'_> {
     }
 
     /// Marks lost the unfinished samplers of a host whose bridge has not been alive for the
-    /// run's acknowledgement timeout: the launcher then stops waiting for them.
-    fn watch_hosts(&mut self, stats: &HeadBridgeStats) -> anyhow::Result<()> {
+    /// run's acknowledgement timeout: the launcher then stops waiting for them (until the
+    /// host joins again and resumes them). Returns the hosts alive now.
+    fn watch_hosts(&mut self, stats: &HeadBridgeStats) -> anyhow::Result<Vec<String>> {
         let alive = self.link.alive_hosts(Duration::from_millis(200))?;
         for host in &alive {
             self.seen.insert(host.clone(), Instant::now());
@@ -382,7 +436,7 @@ impl Head<'_> {
                 }
             }
         }
-        Ok(())
+        Ok(alive)
     }
 }
 
@@ -629,20 +683,32 @@ pub fn attach_remote(
         args.run_id.as_deref(),
     )?;
     let run_id = link.run_id().to_string();
-    let (config_toml, ids) = match link.join(&host, samplers as u32, Duration::from_secs(10))? {
-        JoinMessage::Accepted {
-            config_toml,
-            sampler_ids,
-            ..
-        } => (config_toml, sampler_ids),
-        JoinMessage::Refused { reason } => bail!("the head refused the join: {reason}"),
-        JoinMessage::Request { .. } => bail!("the head answered a join with a join"),
-    };
-    eprintln!("metastep attach: joined run {run_id} as {host} with samplers {ids:?}");
+    let (config_toml, ids, resume) =
+        match link.join(&host, samplers as u32, Duration::from_secs(10))? {
+            JoinMessage::Accepted {
+                config_toml,
+                sampler_ids,
+                resume,
+                ..
+            } => (config_toml, sampler_ids, resume),
+            JoinMessage::Refused { reason } => bail!("the head refused the join: {reason}"),
+            JoinMessage::Request { .. } => bail!("the head answered a join with a join"),
+        };
+    let resumed: Vec<u32> = resume.iter().map(|(id, _)| *id).collect();
+    eprintln!("metastep attach: joined run {run_id} as {host} with samplers {ids:?} (resuming {resumed:?})");
     let local_id = format!("{run_id}r{:x}", std::process::id());
     let root = metastep_common::run::unused_path(&args.workdir, &format!("{run_id}__{host}"));
     metastep_common::run::private_dir(&args.workdir)?;
     let mirror = RunDir::create_mirror(&root, &local_id, &config_toml)?;
+    // A resumed sampler continues its counts from its last stats on the head.
+    for (id, last) in &resume {
+        if !last.is_empty() {
+            metastep_common::run::write_atomic(
+                &mirror.stats_path(Who::Sampler(*id)),
+                last.as_bytes(),
+            )?;
+        }
+    }
     // A late joiner acts with the newest model from its start, as a local one does.
     if let Some(bytes) = link.ask("model", Vec::new(), Duration::from_secs(10))? {
         save_model(&mirror, &bytes)?;
@@ -652,7 +718,15 @@ pub fn attach_remote(
     ipc::check_shm_space(samplers, wire::max_tuple_bytes(config.meta_state_dim()))?;
     let bus = Bus::join(mirror.run_id(), "attach")?;
     let services = bus.create_services()?;
-    let result = supervise_remote(&mirror, &run_id, &host, &ids, link_args, meta_episodes);
+    let result = supervise_remote(
+        &mirror,
+        &run_id,
+        &host,
+        &ids,
+        &resumed,
+        link_args,
+        meta_episodes,
+    );
     drop(services);
     drop(bus);
     let removed = ipc::remove_run_files(mirror.run_id());
@@ -665,6 +739,7 @@ fn supervise_remote(
     run_id: &str,
     host: &str,
     ids: &[u32],
+    resumed: &[u32],
     link_args: &ConnectArgs,
     meta_episodes: Option<u64>,
 ) -> anyhow::Result<()> {
@@ -694,7 +769,10 @@ fn supervise_remote(
     let mut bridge = spawn_bridge()?;
     let mut samplers = ids
         .iter()
-        .map(|&id| OwnSampler::start(mirror, id, meta_episodes))
+        .map(|&id| match resumed.contains(&id) {
+            true => OwnSampler::resume_for(mirror, id, meta_episodes),
+            false => OwnSampler::start(mirror, id, meta_episodes),
+        })
         .collect::<anyhow::Result<Vec<_>>>()?;
     let mut bridge_restarts = 0u32;
     while !samplers.iter_mut().all(|p| p.proc.poll().is_some()) {

@@ -156,11 +156,16 @@ impl OwnSampler {
 
     /// Starts sampler `id` again, continuing its sequence where the learner says.
     pub fn resume(run: &RunDir, id: u32) -> anyhow::Result<Self> {
+        Self::resume_for(run, id, None)
+    }
+
+    /// [`OwnSampler::resume`] of a sampler that runs `meta_episodes` in all.
+    pub fn resume_for(run: &RunDir, id: u32, meta_episodes: Option<u64>) -> anyhow::Result<Self> {
         Ok(OwnSampler {
             id,
-            proc: spawn_sampler(run, id, None, true)?,
+            proc: spawn_sampler(run, id, meta_episodes, true)?,
             restarts: 0,
-            meta_episodes: None,
+            meta_episodes,
         })
     }
 

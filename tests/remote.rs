@@ -692,3 +692,43 @@ fn a_remote_that_joins_late_acts_with_the_newest_model_from_its_start() {
     assert_no_leftovers(&run);
     remote.assert_no_leftovers(&base);
 }
+
+#[test]
+fn a_remote_host_that_comes_back_resumes_its_samplers_and_the_budget_holds() {
+    let base = scratch("remote-back");
+    let (mut launch, run, endpoint) = head(&base, 150, 40, 2, &[]);
+    let first = Remote::start(&base, &endpoint, 2, 400, &[], &[]);
+    wait_until("remote tuples acknowledged on the head", || {
+        let s: SamplerStats = read_json(&run.stats_path(Who::Sampler(2))).ok()?;
+        (s.tuples_acked > 0 && !s.finished).then_some(())
+    });
+    drop(first); // the whole host: attach, bridge and samplers
+                 // Its bridge's liveliness token is gone before the host joins again.
+    wait_until("the head to see the host gone", || {
+        let b: serde_json::Value = read_json(&run.root().join("bridge.json")).ok()?;
+        let alive = b["alive"].as_array()?;
+        alive.is_empty().then_some(())
+    });
+    let again = base.join("again");
+    std::fs::create_dir_all(&again).unwrap();
+    let mut second = Remote::start(&again, &endpoint, 2, 400, &[], &[]);
+    assert!(second.wait().success(), "{}", second.log());
+    assert!(second.log().contains("resuming [1, 2]"), "{}", second.log());
+    assert!(launch.wait().success(), "{}", launch.log());
+    // The same two ids made exactly their budget across both hosts' lives.
+    assert_exact(&run, &[1, 2], 400 * 5);
+    assert_eq!(run.claimed_samplers().unwrap().len(), 3);
+    let logged = metastep_common::run::read_tuple_log(&run.tuple_log()).unwrap();
+    for id in [1, 2] {
+        let mut seqs: Vec<u64> = logged
+            .tuples
+            .iter()
+            .filter(|t| t.provenance.sampler_id == id)
+            .map(|t| t.provenance.seq)
+            .collect();
+        seqs.sort();
+        assert_eq!(seqs, (0..2000).collect::<Vec<_>>(), "sampler {id}");
+    }
+    assert_no_leftovers(&run);
+    second.assert_no_leftovers(&again);
+}

@@ -510,6 +510,10 @@ pub enum JoinMessage {
         config_toml: String,
         /// The ids claimed for the host, one per sampler.
         sampler_ids: Vec<u32>,
+        /// Of those, the ones the host held before and left unfinished (it was lost, or
+        /// restarted), each with its last stats as the head has them (JSON): the host
+        /// resumes them where the learner says their sequences stand.
+        resume: Vec<(u32, String)>,
     },
     /// The head will not take the host's samplers (the job is finishing, say).
     Refused {
