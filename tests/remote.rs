@@ -15,13 +15,25 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use support::*;
 
-/// A loopback TCP port no one listens on now (the kernel's pick, released at once).
+/// A loopback TCP port for a head to listen on: free now, and below the kernel's range of
+/// ephemeral ports, so that no connection's own end (the remotes' and other tests') can
+/// take it before the head binds it, as a port the kernel picked for `:0` could be. Each
+/// test of this binary takes the next one from a base of its own process.
 fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
+    static NEXT: std::sync::atomic::AtomicU16 = std::sync::atomic::AtomicU16::new(0);
+    let range = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range").unwrap();
+    let first_ephemeral: u16 = range.split_whitespace().next().unwrap().parse().unwrap();
+    let base = 20_000 + (std::process::id() % 400) as u16 * 16;
+    loop {
+        let port = base + NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        assert!(
+            port < first_ephemeral,
+            "no port left below the ephemeral range"
+        );
+        if std::net::TcpListener::bind(("127.0.0.1", port)).is_ok() {
+            return port;
+        }
+    }
 }
 
 /// iceoryx2's directory (node and service files), private to the remote's namespace.
