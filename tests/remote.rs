@@ -189,12 +189,24 @@ fn head(
     remote: u32,
     extra: &[&str],
 ) -> (Launch, RunDir, String) {
+    head_on("tcp", base, batch_size, meta_episodes, remote, extra)
+}
+
+/// [`head`] on a `scheme` endpoint (`tcp`, `tls`).
+fn head_on(
+    scheme: &str,
+    base: &Path,
+    batch_size: usize,
+    meta_episodes: u64,
+    remote: u32,
+    extra: &[&str],
+) -> (Launch, RunDir, String) {
     let config = write_config(
         base,
         batch_size,
         "[run]\nrefit_every = 200\nack_timeout_s = 120",
     );
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let endpoint = format!("{scheme}/127.0.0.1:{}", free_port());
     let remote = remote.to_string();
     let mut args = vec![
         "--samplers",
@@ -305,6 +317,43 @@ fn a_killed_remote_bridge_and_dropped_frames_lose_nothing_acknowledged() {
     remote.assert_no_leftovers(&base);
 }
 
+/// A remote presenting `bad` (flags of `attach`) cannot connect, is counted in the head's
+/// `bridge.json` and claims no id; then one presenting `good` joins with one sampler of 5
+/// meta-episodes, and the job completes with exact accounting.
+fn refused_then_admitted(
+    base: &Path,
+    mut launch: Launch,
+    run: &RunDir,
+    endpoint: &str,
+    bad: &[&str],
+    good: &[&str],
+) {
+    let bad_base = base.join("refused");
+    std::fs::create_dir_all(&bad_base).unwrap();
+    let mut refused = Remote::start(&bad_base, endpoint, 1, 5, bad, &[]);
+    assert!(
+        !refused.wait().success(),
+        "a wrong credential must be refused"
+    );
+    assert!(
+        refused.log().contains(&format!("connect to {endpoint}")),
+        "{}",
+        refused.log()
+    );
+    wait_until("the refusal counted", || {
+        let b: serde_json::Value = read_json(&run.root().join("bridge.json")).ok()?;
+        (b["auth_refused"].as_u64()? > 0).then_some(())
+    });
+    // No id was claimed for it: only the head's own sampler.
+    assert_eq!(run.claimed_samplers().unwrap().len(), 1);
+    let good_base = base.join("admitted");
+    std::fs::create_dir_all(&good_base).unwrap();
+    let mut admitted = Remote::start(&good_base, endpoint, 1, 5, good, &[]);
+    assert!(admitted.wait().success(), "{}", admitted.log());
+    assert!(launch.wait().success(), "{}", launch.log());
+    assert_exact(run, &[1], 5 * 5);
+}
+
 #[test]
 fn a_wrong_credential_is_refused_and_counted_and_the_right_one_joins() {
     let base = scratch("remote-auth");
@@ -313,52 +362,21 @@ fn a_wrong_credential_is_refused_and_counted_and_the_right_one_joins() {
     let (wrong, right) = (base.join("wrong.txt"), base.join("right.txt"));
     std::fs::write(&wrong, "alice:battery-staple\n").unwrap();
     std::fs::write(&right, "alice:right-horse\n").unwrap();
-    let (mut launch, run, endpoint) = head(
+    let (launch, run, endpoint) = head(
         &base,
         10,
         20,
         1,
         &["--credentials", dictionary.to_str().unwrap()],
     );
-    let mut refused = Remote::start(
+    refused_then_admitted(
         &base,
+        launch,
+        &run,
         &endpoint,
-        1,
-        5,
         &["--user-file", wrong.to_str().unwrap()],
-        &[],
-    );
-    assert!(
-        !refused.wait().success(),
-        "a wrong password must be refused"
-    );
-    assert!(
-        refused.log().contains(&format!("connect to {endpoint}")),
-        "{}",
-        refused.log()
-    );
-    let counted = wait_until("the refusal counted", || {
-        let b: serde_json::Value = read_json(&run.root().join("bridge.json")).ok()?;
-        let n = b["auth_refused"].as_u64()?;
-        (n > 0).then_some(n)
-    });
-    assert!(counted >= 1);
-    // No id was claimed for it: only the head's own sampler.
-    assert_eq!(run.claimed_samplers().unwrap().len(), 1);
-    drop(refused);
-    let base2 = base.join("second");
-    std::fs::create_dir_all(&base2).unwrap();
-    let mut admitted = Remote::start(
-        &base2,
-        &endpoint,
-        1,
-        5,
         &["--user-file", right.to_str().unwrap()],
-        &[],
     );
-    assert!(admitted.wait().success(), "{}", admitted.log());
-    assert!(launch.wait().success(), "{}", launch.log());
-    assert_exact(&run, &[1], 5 * 5);
 }
 
 #[test]
@@ -612,57 +630,22 @@ fn over_mutual_tls_a_trusted_remote_joins_and_a_foreign_certificate_is_refused()
     tls_config(&good_cfg, &ours, &ours, "connect", "remote");
     // Trusts the head, but presents a certificate of another authority.
     tls_config(&bad_cfg, &foreign, &ours, "connect", "remote");
-    let config = write_config(&base, 10, "[run]\nrefit_every = 200\nack_timeout_s = 120");
-    let endpoint = format!("tls/127.0.0.1:{}", free_port());
-    let mut launch = Launch::with_config(
+    let (launch, run, endpoint) = head_on(
+        "tls",
         &base,
-        &config,
+        10,
         20,
-        &[
-            "--samplers",
-            "1",
-            "--listen",
-            &endpoint,
-            "--zenoh-config",
-            head_cfg.to_str().unwrap(),
-            "--wait-for-remote",
-            "1",
-        ],
-    );
-    let run = launch.run_dir();
-    wait_until("the head's bridge", || {
-        run.root().join("bridge.json").exists().then_some(())
-    });
-    let bad_base = base.join("bad");
-    std::fs::create_dir_all(&bad_base).unwrap();
-    let mut bad = Remote::start(
-        &bad_base,
-        &endpoint,
         1,
-        5,
-        &["--zenoh-config", bad_cfg.to_str().unwrap()],
-        &[],
+        &["--zenoh-config", head_cfg.to_str().unwrap()],
     );
-    assert!(
-        !bad.wait().success(),
-        "a certificate of another authority must be refused"
-    );
-    wait_until("the refusal counted", || {
-        let b: serde_json::Value = read_json(&run.root().join("bridge.json")).ok()?;
-        (b["auth_refused"].as_u64()? > 0).then_some(())
-    });
-    assert_eq!(run.claimed_samplers().unwrap().len(), 1);
-    let mut good = Remote::start(
+    refused_then_admitted(
         &base,
+        launch,
+        &run,
         &endpoint,
-        1,
-        5,
+        &["--zenoh-config", bad_cfg.to_str().unwrap()],
         &["--zenoh-config", good_cfg.to_str().unwrap()],
-        &[],
     );
-    assert!(good.wait().success(), "{}", good.log());
-    assert!(launch.wait().success(), "{}", launch.log());
-    assert_exact(&run, &[1], 5 * 5);
 }
 
 #[test]
