@@ -108,6 +108,8 @@ pub struct HeadBridgeStats {
     pub alive: Vec<String>,
     /// Whether it is serving (false once the launcher stopped it).
     pub serving: bool,
+    /// Why it stopped serving before the launcher stopped it, if it did.
+    pub error: Option<String>,
 }
 
 /// The head's half, a thread of the launcher; stopped and joined on drop.
@@ -136,6 +138,7 @@ impl HeadBridge {
                 };
                 if let Err(e) = head_loop(&run, &link, &flag, &mut stats) {
                     tracing::error!(%e, "the head's bridge stopped");
+                    stats.error = Some(format!("{e:#}"));
                 }
                 stats.serving = false;
                 stats.auth_refused = remote::auth_refusals();
@@ -201,6 +204,12 @@ fn head_loop(
         model: None,
         seen: BTreeMap::new(),
     };
+    // The hosts of a resumed run hold their ids still (the claims are the record).
+    for (id, _) in run.claimed_samplers()? {
+        if let Some((host, _)) = run.remote_sampler(id) {
+            stats.hosts.entry(host).or_default().push(id);
+        }
+    }
     let mut last_stats = Instant::now();
     while !stop.load(Ordering::Relaxed) {
         listener.wait(POLL);
@@ -225,18 +234,33 @@ impl Head<'_> {
     fn forward_tuples(&mut self, stats: &mut HeadBridgeStats) -> anyhow::Result<()> {
         let mut failed = None;
         let n = Link::poll(&self.tuples_in, |host, frame| {
-            match wire::decode_frame(&frame) {
-                Ok(messages) => {
-                    stats.frames += 1;
-                    for m in messages {
-                        match self.tuples.send(m) {
-                            Ok(0) => stats.not_delivered += 1,
-                            Ok(_) => stats.forwarded += 1,
-                            Err(e) => failed = Some(e),
-                        }
+            let messages = match wire::decode_frame(&frame) {
+                Ok(m) => m,
+                Err(e) => return stats.rejected.record("bridge", e.kind(), &host, &e),
+            };
+            stats.frames += 1;
+            let held = stats.hosts.get(host).cloned().unwrap_or_default();
+            for m in messages {
+                // A host speaks only for the samplers it holds: anything else is forged.
+                match wire::sampler_of(m) {
+                    Ok(id) if held.contains(&id) => {}
+                    Ok(id) => {
+                        let why = format!("sampler {id} is not one of the host's");
+                        stats
+                            .rejected
+                            .record("bridge", "foreign_sampler", &host, &why);
+                        continue;
+                    }
+                    Err(e) => {
+                        stats.rejected.record("bridge", e.kind(), &host, &e);
+                        continue;
                     }
                 }
-                Err(e) => stats.rejected.record("bridge", e.kind(), &host, &e),
+                match self.tuples.send(m) {
+                    Ok(0) => stats.not_delivered += 1,
+                    Ok(_) => stats.forwarded += 1,
+                    Err(e) => failed = Some(e),
+                }
             }
         });
         if let Some(e) = failed {
@@ -551,16 +575,13 @@ pub fn bridge(args: BridgeArgs) -> anyhow::Result<()> {
         let stopping = bus.wait(&listener, POLL).is_err();
         let mut batch: Vec<Vec<u8>> = Vec::new();
         tuples.drain(|bytes, _| batch.push(bytes.to_vec()))?;
-        for chunk in batch.chunks(FRAME_TUPLES) {
+        for frame in wire::encode_frames(&batch, FRAME_TUPLES) {
             frames += 1;
             if knob.is_some_and(|k| frames % k == 0) {
                 dropped += 1;
                 continue;
             }
-            link.put(
-                &tuples_key,
-                wire::encode_frame(chunk.iter().map(Vec::as_slice)),
-            )?;
+            link.put(&tuples_key, frame)?;
         }
         relay_acks(&acks_in, &acks, &mut rejected)?;
         relay_models(&mirror, &models_in, &models, &mut rejected)?;

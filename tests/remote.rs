@@ -727,3 +727,31 @@ fn a_remote_host_that_comes_back_resumes_its_samplers_and_the_budget_holds() {
     assert_no_leftovers(&run);
     second.assert_no_leftovers(&again);
 }
+
+#[test]
+fn a_remote_cannot_speak_for_a_sampler_it_does_not_hold_and_garbage_is_counted() {
+    use metastep_common::ipc::remote::{Credentials, Link};
+    use metastep_common::wire;
+    let base = scratch("remote-forged");
+    let (mut launch, run, endpoint) = head(&base, 10, 20, 1, &[]);
+    // A host that never joined puts, on the run's own key, a well-formed tuple of the
+    // head's sampler 0 and bytes that are no message at all.
+    let link = Link::connect(&endpoint, &Credentials::default(), Some(run.run_id())).unwrap();
+    let forged = wire::encode_tuple(&nav2d_tuple(0, 0));
+    let frame = wire::encode_frame([forged.as_slice(), b"not a message at all".as_slice()]);
+    link.put("tuples/intruder", frame).unwrap();
+    link.put("tuples/intruder", b"not a frame".to_vec())
+        .unwrap();
+    let kinds = wait_until("the forged payloads counted", || {
+        let b: serde_json::Value = read_json(&run.root().join("bridge.json")).ok()?;
+        let kinds = b["rejected"]["by_kind"].clone();
+        (kinds["foreign_sampler"] == 1 && kinds["bad_magic"] == 2).then_some(kinds)
+    });
+    link.close();
+    // A real remote completes the job: nothing forged is in its dataset.
+    let mut remote = Remote::start(&base, &endpoint, 1, 5, &[], &[]);
+    assert!(remote.wait().success(), "{}", remote.log());
+    assert!(launch.wait().success(), "{}", launch.log());
+    let s = assert_exact(&run, &[1], 5 * 5);
+    assert_eq!(s.learner.tuples_accepted, 20 * 5 + 5 * 5, "{kinds}");
+}

@@ -438,6 +438,49 @@ pub fn encode_frame<'a>(messages: impl IntoIterator<Item = &'a [u8]>) -> Vec<u8>
     out
 }
 
+/// Packs `messages` into as few frames as fit [`MAX_FRAME_BYTES`] and `max_messages` each,
+/// in order.
+pub fn encode_frames(messages: &[Vec<u8>], max_messages: usize) -> Vec<Vec<u8>> {
+    let mut frames = Vec::new();
+    let mut start = 0;
+    while start < messages.len() {
+        let (mut end, mut bytes) = (start, FRAME_HEADER);
+        while end < messages.len()
+            && end - start < max_messages
+            && (end == start || bytes + 4 + messages[end].len() <= MAX_FRAME_BYTES)
+        {
+            bytes += 4 + messages[end].len();
+            end += 1;
+        }
+        frames.push(encode_frame(messages[start..end].iter().map(Vec::as_slice)));
+        start = end;
+    }
+    frames
+}
+
+/// The sampler a payload of the `tuples` service speaks for: a tuple's, or a sampler
+/// message's (resume, round done). What a bridge checks against the ids a host holds.
+pub fn sampler_of(bytes: &[u8]) -> Result<u32, WireError> {
+    if bytes.starts_with(TUPLE_MAGIC) {
+        return Ok(decode_tuple(bytes)?.provenance.sampler_id);
+    }
+    match decode_message(bytes)? {
+        Message::Resume { sampler_id, .. } | Message::RoundDone { sampler_id, .. } => {
+            Ok(sampler_id)
+        }
+        other => Err(WireError::Invalid(format!(
+            "{} is not a sampler's message",
+            match other {
+                Message::Acks(_) => "an acknowledgement table",
+                Message::Control(_) => "a control message",
+                Message::Score(_) => "a score",
+                Message::ModelReady { .. } => "a model notice",
+                _ => "this",
+            }
+        ))),
+    }
+}
+
 /// The messages of a bridge frame, each still encoded (the reader decodes and counts each
 /// as it would a message of its own transport). A frame whose lengths do not add up is
 /// refused whole.
@@ -569,6 +612,26 @@ mod frame_tests {
         forged[6..10].copy_from_slice(&u32::MAX.to_le_bytes());
         assert_eq!(decode_frame(&forged).unwrap_err().kind(), "invalid_content");
         assert_eq!(decode_frame(&[b'X'; 32]).unwrap_err().kind(), "bad_magic");
+    }
+
+    #[test]
+    fn frames_split_by_count_and_by_bytes_and_keep_the_order() {
+        let messages: Vec<Vec<u8>> = (0..10u8).map(|i| vec![i; 1000]).collect();
+        let by_count = encode_frames(&messages, 4);
+        assert_eq!(by_count.len(), 3);
+        let back: Vec<Vec<u8>> = by_count
+            .iter()
+            .flat_map(|f| decode_frame(f).unwrap().into_iter().map(<[u8]>::to_vec))
+            .collect();
+        assert_eq!(back, messages);
+        // Large messages: each frame stays within the limit a reader accepts.
+        let large: Vec<Vec<u8>> = (0..100).map(|_| vec![1u8; MAX_TUPLE_BYTES]).collect();
+        let frames = encode_frames(&large, usize::MAX);
+        assert!(frames.len() > 1);
+        assert!(frames
+            .iter()
+            .all(|f| f.len() <= MAX_FRAME_BYTES && decode_frame(f).is_ok()));
+        assert!(encode_frames(&[], 4).is_empty());
     }
 
     #[test]
