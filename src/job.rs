@@ -98,6 +98,14 @@ pub struct Extras {
 }
 
 impl Extras {
+    /// Whether the job listens for remote samplers.
+    fn listens(&self) -> bool {
+        #[cfg(feature = "remote")]
+        return self.listen.listen.is_some();
+        #[cfg(not(feature = "remote"))]
+        false
+    }
+
     /// Remote samplers the sampling phase waits for.
     fn wait_for_remote(&self) -> usize {
         #[cfg(feature = "remote")]
@@ -177,7 +185,9 @@ fn supervise(
     progress: &mut Progress,
 ) -> anyhow::Result<()> {
     let tuple_bytes = wire::max_tuple_bytes(config.meta_state_dim());
-    let (reserved, free) = ipc::check_shm_space(config.run.samplers, tuple_bytes)?;
+    // The head's bridge publishes remote tuples as one more sampler would.
+    let publishers = config.run.samplers + usize::from(extras.listens());
+    let (reserved, free) = ipc::check_shm_space(publishers, tuple_bytes)?;
     eprintln!(
         "metastep: shared memory: the run reserves {:.1} MiB of /dev/shm ({} MiB free)",
         reserved as f64 / f64::from(1 << 20),
