@@ -17,11 +17,12 @@
 
 use clap::Parser;
 use metastep::report::plot::{self, Series};
-use metastep_common::config::Config;
-use metastep_common::env::EnvKind;
-use metastep_common::fqi::FqiModel;
-use metastep_common::tuple::Dataset;
-use metastep_common::{pipeline, wire};
+use metastep_common::wire;
+use metastep_method::config::Config;
+use metastep_method::env::EnvKind;
+use metastep_method::fqi::FqiModel;
+use metastep_method::pipeline;
+use metastep_method::tuple::Dataset;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 use std::time::Instant;

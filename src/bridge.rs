@@ -23,7 +23,7 @@ use clap::Args;
 use metastep_common::ipc::remote::{self, Credentials, Inbox, Link};
 use metastep_common::ipc::{self, Bus, Receiver, Rejects, Role, Sender};
 use metastep_common::run::{read_json, write_json, RunDir, SamplerStats, Who};
-use metastep_common::wire::{self, JoinMessage, Message};
+use metastep_common::wire::{self, JoinMessage, ModelNotice};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -142,7 +142,7 @@ impl HeadBridge {
                 }
                 stats.serving = false;
                 stats.auth_refused = remote::auth_refusals();
-                let _ = write_json(&run.root().join("bridge.json"), &stats);
+                let _ = write_json(&run.bridge_path(), &stats);
                 link.close();
             })
             .context("starting the bridge thread")?;
@@ -223,7 +223,7 @@ fn head_loop(
             last_stats = Instant::now();
             stats.alive = head.watch_hosts(stats)?;
             stats.auth_refused = remote::auth_refusals();
-            write_json(&run.root().join("bridge.json"), stats)?;
+            write_json(&run.bridge_path(), stats)?;
         }
     }
     Ok(())
@@ -295,9 +295,7 @@ impl Head<'_> {
     fn forward_models(&mut self, stats: &mut HeadBridgeStats) -> anyhow::Result<()> {
         let newest = self.models.newest_model(self.model, &mut stats.rejected)?;
         if let Some(version) = newest.version {
-            let path = self.run.model_path(version);
-            let bytes =
-                std::fs::read(&path).with_context(|| format!("reading {}", path.display()))?;
+            let bytes = self.run.model_bytes(version)?;
             self.link.put("models", bytes)?;
             self.model = Some(version);
         }
@@ -306,7 +304,7 @@ impl Head<'_> {
 
     fn newest_model_file(&self) -> Option<Vec<u8>> {
         let version = self.run.latest_model_version()?;
-        std::fs::read(self.run.model_path(version)).ok()
+        self.run.model_bytes(version).ok()
     }
 
     /// A join: ids claimed in the run folder, recorded as the host's; refused once the job
@@ -639,13 +637,13 @@ fn relay_models(
     let mut failed = None;
     Link::poll(inbox, |_, bytes| match save_model(mirror, &bytes) {
         Ok(notice) => newest = Some(notice),
-        Err(e) if e.downcast_ref::<metastep_common::WireError>().is_some() => {
+        Err(e @ metastep_common::Error::Wire(_)) => {
             rejected.record("models", "invalid_model", &"the head", &e)
         }
         Err(e) => failed = Some(e),
     });
     if let Some(e) = failed {
-        return Err(e);
+        return Err(e.into());
     }
     if let Some(notice) = newest {
         models.update_connections();
@@ -656,12 +654,11 @@ fn relay_models(
 }
 
 /// Writes a model file from the head into `mirror` and returns its notice.
-pub fn save_model(mirror: &RunDir, bytes: &[u8]) -> anyhow::Result<Message> {
-    let blob = wire::decode_model(bytes)?;
-    metastep_common::run::write_atomic(&mirror.model_path(blob.version), bytes)?;
-    Ok(Message::ModelReady {
-        version: blob.version,
-        dataset_size: blob.dataset_size,
+pub fn save_model(mirror: &RunDir, bytes: &[u8]) -> metastep_common::Result<ModelNotice> {
+    let (version, dataset_size) = mirror.save_model_bytes(bytes)?;
+    Ok(ModelNotice {
+        version,
+        dataset_size,
     })
 }
 

@@ -4,10 +4,10 @@
 use crate::experiment::{self, ExperimentDir};
 use crate::{job, report, run_report};
 use clap::Args;
-use metastep_common::config::{self, Config, ConfigFile, Explore};
-use metastep_common::env::EnvKind;
 use metastep_common::run::RunDir;
 use metastep_common::Error;
+use metastep_method::config::{self, Config, ConfigFile, Explore};
+use metastep_method::env::EnvKind;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -204,7 +204,7 @@ fn finish_experiment(dir: &ExperimentDir, started: Instant) -> anyhow::Result<()
         "experiment {} done in {:.0} s\n  report: {}",
         dir.root().display(),
         started.elapsed().as_secs_f64(),
-        dir.root().join("report.md").display()
+        dir.root().join(metastep_common::run::REPORT_FILE).display()
     );
     Ok(())
 }
@@ -226,6 +226,9 @@ pub fn report(args: ReportArgs) -> anyhow::Result<()> {
         let run = RunDir::open(&args.run)?;
         run_report::write_report(&run)?;
     }
-    println!("{}", args.run.join("report.md").display());
+    println!(
+        "{}",
+        args.run.join(metastep_common::run::REPORT_FILE).display()
+    );
     Ok(())
 }

@@ -12,7 +12,7 @@ use crate::experiment::{csv_bytes, ExperimentDir};
 use anyhow::Context;
 use clap::Args;
 use metastep_common::run::{private_dir, read_scores, read_tuple_log, write_atomic, RunDir};
-use metastep_common::tuple::Dataset;
+use metastep_method::tuple::Dataset;
 use std::path::{Path, PathBuf};
 
 /// `metastep export`.

@@ -8,13 +8,13 @@ use crate::children::{self, OwnSampler, Proc, Supervised, MAX_RESTARTS};
 use crate::progress::Progress;
 use crate::summary::{print_summary, summarize};
 use anyhow::{bail, Context};
-use metastep_common::config::Config;
 use metastep_common::ipc::{self, Bus, Listener, Receiver, Role, Sender};
 use metastep_common::run::{
     read_json, write_json, LearnerStats, RunDir, SamplerStats, Summary, Who,
 };
-use metastep_common::wire::{self, Control, Message};
+use metastep_common::wire::{self, Control};
 use metastep_common::Error;
+use metastep_method::config::Config;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -24,14 +24,14 @@ const FINISH_TIMEOUT: Duration = Duration::from_secs(900);
 /// Records this process as the launcher of the run or experiment folder `root`.
 pub fn record_launcher(root: &Path) -> anyhow::Result<()> {
     Ok(write_json(
-        &root.join("launcher.json"),
+        &root.join(metastep_common::run::LAUNCHER_FILE),
         &std::process::id(),
     )?)
 }
 
 /// The launcher recorded in the folder at `root`, if it still runs.
 pub fn live_launcher(root: &Path) -> Option<u32> {
-    read_json::<u32>(&root.join("launcher.json"))
+    read_json::<u32>(&root.join(metastep_common::run::LAUNCHER_FILE))
         .ok()
         .filter(|&p| children::alive(p))
 }
@@ -331,8 +331,7 @@ impl<'a> Job<'a> {
     }
 
     fn send(&self, control: Control) -> anyhow::Result<()> {
-        self.control
-            .send(&wire::encode_message(&Message::Control(control)))?;
+        self.control.send(&wire::encode_message(&control))?;
         self.control.wake();
         Ok(())
     }

@@ -4,7 +4,7 @@
 
 use indicatif::{ProgressBar, ProgressStyle};
 use metastep_common::ipc::{self, Rejects};
-use metastep_common::wire::{self, Message};
+use metastep_common::wire::{self, AckTable, ScoreReport};
 use std::io::IsTerminal;
 use std::time::{Duration, Instant};
 
@@ -86,21 +86,13 @@ impl Progress {
 
     /// Reads what arrived and updates the bar.
     pub fn read(&mut self, acks: &ipc::Receiver, scores: &ipc::Receiver) -> anyhow::Result<()> {
-        acks.drain_messages("acks", &mut self.rejected, |m| match m {
-            Message::Acks(t) => {
-                self.acked = t.entries.iter().map(|e| e.accepted).sum();
-                self.dataset = t.dataset_size;
-                self.model = t.model_version;
-                true
-            }
-            _ => false,
+        acks.drain_messages("acks", &mut self.rejected, |t: AckTable| {
+            self.acked = t.entries.iter().map(|e| e.accepted).sum();
+            self.dataset = t.dataset_size;
+            self.model = t.model_version;
         })?;
-        scores.drain_messages("scores", &mut self.rejected, |m| match m {
-            Message::Score(s) => {
-                self.score = Some(s);
-                true
-            }
-            _ => false,
+        scores.drain_messages("scores", &mut self.rejected, |s: ScoreReport| {
+            self.score = Some(s);
         })?;
         self.bar.set_position(self.acked);
         let score = self

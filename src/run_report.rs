@@ -109,7 +109,7 @@ pub fn write_report(run: &RunDir) -> Result<()> {
     if write_metrics_plot(run)? {
         md += "\n![refit latency, policy lag and throughput over the run](plots/metrics.png)\n";
     }
-    Ok(write_atomic(&run.root().join("report.md"), md.as_bytes())?)
+    Ok(write_atomic(&run.report_path(), md.as_bytes())?)
 }
 
 /// `plots/metrics.png` from `metrics.csv`, over the run's wall time: each refit's latency

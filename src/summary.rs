@@ -1,11 +1,11 @@
 //! The run's accounting (`summary.json`), gathered from every process's stats file, and
 //! the lines the launcher prints of it.
 
-use metastep_common::config::Config;
 use metastep_common::ipc::Rejects;
 use metastep_common::run::{
     read_json, EvaluatorStats, LearnerStats, RunDir, SamplerStats, Summary, Who,
 };
+use metastep_method::config::Config;
 
 /// The accounting of `run` from its processes' stats files; what is missing or unfinished
 /// is listed under `problems`.
@@ -103,5 +103,5 @@ pub fn print_summary(run: &RunDir, s: &Summary) {
             s.evaluator.versions_scored, l.version, l.mean_j, l.final_j
         );
     }
-    println!("  report: {}", run.root().join("report.md").display());
+    println!("  report: {}", run.report_path().display());
 }

@@ -2,9 +2,9 @@
 
 use metastep::experiment::{ExperimentDir, ExperimentInfo, SeedScores};
 use metastep::report::{write_experiment_report, Estimate};
-use metastep_common::config::Config;
-use metastep_common::env::EnvKind;
-use metastep_common::pipeline::Curve;
+use metastep_method::config::Config;
+use metastep_method::env::EnvKind;
+use metastep_method::pipeline::Curve;
 use std::path::PathBuf;
 
 fn temp_dir(name: &str) -> PathBuf {

@@ -3,15 +3,15 @@
 
 mod support;
 
-use metastep_common::config::{Config, Explore};
-use metastep_common::fqi::FqiModel;
-use metastep_common::pipeline::{self, EpisodeStreams};
-use metastep_common::rng::{self, purpose};
 use metastep_common::run::tfevents::read_event_file;
 use metastep_common::run::{read_metrics, read_scores, read_tuple_log, RunDir};
-use metastep_common::schedule::{EpsilonGreedy, Greedy, Uniform};
-use metastep_common::tuple::Dataset;
 use metastep_common::wire;
+use metastep_method::config::{Config, Explore};
+use metastep_method::fqi::FqiModel;
+use metastep_method::pipeline::{self, EpisodeStreams};
+use metastep_method::rng::{self, purpose};
+use metastep_method::schedule::{EpsilonGreedy, Greedy, Uniform};
+use metastep_method::tuple::Dataset;
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::Arc;
 use support::*;
@@ -565,7 +565,7 @@ fn a_run_with_fsync_durability_acknowledges_every_tuple_it_logged() {
     let config: Config = run.config().unwrap();
     assert_eq!(
         config.run.durability,
-        metastep_common::config::Durability::Fsync
+        metastep_method::config::Durability::Fsync
     );
     assert_eq!(read_tuple_log(&run.tuple_log()).unwrap().tuples.len(), 300);
     assert_no_leftovers(&run);

@@ -3,10 +3,10 @@
 
 mod support;
 
-use metastep_common::config::Durability;
 use metastep_common::ipc::Bus;
 use metastep_common::run::read_tuple_log;
 use metastep_common::wire;
+use metastep_method::config::Durability;
 use std::time::{Duration, Instant};
 use support::*;
 
@@ -87,7 +87,7 @@ fn a_learner_killed_during_the_final_refit_is_restarted_and_the_run_completes() 
     let k = s.learner.model_versions;
     let mut sizes = Vec::new();
     for v in 1..=k {
-        let blob = metastep_common::run::read_model(&run.model_path(v)).unwrap();
+        let blob = run.load_model(v).unwrap();
         assert_eq!(blob.version, v);
         sizes.push(blob.dataset_size);
     }
@@ -212,7 +212,8 @@ fn garbage_from_a_foreign_publisher_is_counted_by_kind_and_source() {
     nan.reward = f64::NAN;
     let mut wrong_version = good.clone();
     wrong_version[4] = 77;
-    let mut oversized_prefix = good[..6].to_vec();
+    // The 18-byte header (magic, format, sampler, sequence), then a vector length far past the bytes.
+    let mut oversized_prefix = good[..18].to_vec();
     oversized_prefix.extend_from_slice(&[0xfd, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x7f]);
     let payloads: Vec<(&str, Vec<u8>)> = vec![
         ("bad_magic", b"random bytes, not ours".to_vec()),
@@ -428,7 +429,7 @@ fn chaos_ten_sampler_kills_and_a_learner_kill_keep_the_accounting_exact() {
         18000,
     );
     flowing(&run);
-    let mut rng = metastep_common::rng::derive(2026, &[]);
+    let mut rng = metastep_method::rng::derive(2026, &[]);
     for k in 0..11 {
         if k == 6 {
             let learner = wait_until("the learner's pid", || pid_of("learner", &run));
@@ -489,7 +490,7 @@ fn a_run_whose_launcher_was_killed_resumes() {
 /// The run made exactly `budget` tuples (3000 meta-episodes of 5 meta-steps in the heavy
 /// config), each (sampler, meta-episode, meta-step) once, and each sampler's sequence numbers
 /// dense from 0: an interrupted meta-episode was made again without sending a step twice.
-fn assert_the_budget_holds_exactly(tuples: &[metastep_common::tuple::MetaTuple], budget: usize) {
+fn assert_the_budget_holds_exactly(tuples: &[metastep_method::tuple::MetaTuple], budget: usize) {
     assert_eq!(tuples.len(), budget, "tuples in the log");
     let steps: std::collections::BTreeSet<_> = tuples
         .iter()
@@ -589,9 +590,9 @@ fn a_resume_waits_for_the_interrupted_runs_processes_to_end() {
 
 #[test]
 fn a_run_whose_launcher_died_before_starting_samplers_resumes_with_all_of_them() {
-    use metastep_common::config::Config;
-    use metastep_common::env::EnvKind;
     use metastep_common::run::RunDir;
+    use metastep_method::config::Config;
+    use metastep_method::env::EnvKind;
     // A run folder as a launcher leaves it when it dies right after making it: no sampler
     // has claimed an id yet.
     let base = scratch("resume-unstarted");
@@ -615,9 +616,9 @@ fn a_run_whose_launcher_died_before_starting_samplers_resumes_with_all_of_them()
 
 #[test]
 fn corrupt_files_and_bad_config_are_errors_that_name_them() {
-    use metastep_common::config::Config;
-    use metastep_common::env::EnvKind;
     use metastep_common::run::{RunDir, TupleLog};
+    use metastep_method::config::Config;
+    use metastep_method::env::EnvKind;
     let base = scratch("corrupt");
     let config = Config::for_env(EnvKind::Nav2d);
     let run = RunDir::create(&base, "t", &config).unwrap();
@@ -755,9 +756,9 @@ fn a_killed_attached_sampler_is_restarted_by_attach() {
 
 #[test]
 fn a_torn_last_record_is_cut_off_and_counted_when_the_learner_starts() {
-    use metastep_common::config::Config;
-    use metastep_common::env::EnvKind;
     use metastep_common::run::{LearnerStats, RunDir, TupleLog, Who};
+    use metastep_method::config::Config;
+    use metastep_method::env::EnvKind;
     let base = scratch("torn");
     let run = RunDir::create(&base, "t", &Config::for_env(EnvKind::Nav2d)).unwrap();
     let mut log = TupleLog::open(&run.tuple_log(), Durability::Os).unwrap();
@@ -806,7 +807,7 @@ fn a_forged_model_notice_is_counted_and_acts_on_nothing() {
     flowing(&run);
     let intruder = Bus::join(run.run_id(), "intruder").unwrap();
     let models = intruder.model_sender().unwrap();
-    let notice = wire::encode_message(&wire::Message::ModelReady {
+    let notice = wire::encode_message(&wire::ModelNotice {
         version: 999,
         dataset_size: 1,
     });

@@ -5,7 +5,7 @@ mod support;
 
 use metastep::experiment::ExperimentDir;
 use metastep_common::run::{read_scores, read_tuple_log, RunDir};
-use metastep_common::tuple::Dataset;
+use metastep_method::tuple::Dataset;
 use support::*;
 
 fn stdout(out: &std::process::Output) -> String {

@@ -6,9 +6,9 @@
 mod support;
 
 use criterion::{criterion_group, criterion_main, BenchmarkId, Criterion, Throughput};
-use metastep_common::config::Durability;
 use metastep_common::run::TupleLog;
 use metastep_common::wire;
+use metastep_method::config::Durability;
 use support::tuple;
 
 fn durability(c: &mut Criterion) {

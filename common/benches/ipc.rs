@@ -8,7 +8,7 @@ mod support;
 use criterion::measurement::WallTime;
 use criterion::{criterion_group, criterion_main, BenchmarkGroup, Criterion, Throughput};
 use metastep_common::ipc::{self, Bus};
-use metastep_common::wire::{self, Message};
+use metastep_common::wire::{self, ModelNotice};
 use std::time::Duration;
 use support::tuple;
 
@@ -59,7 +59,7 @@ fn models(g: &mut BenchmarkGroup<'_, WallTime>, run_id: &str, learner: &Bus) {
     std::fs::create_dir_all(&folder).unwrap();
     let file = folder.join("v1.bin");
     metastep_common::run::write_atomic(&file, &vec![7u8; 10 << 20]).unwrap();
-    let notice = wire::encode_message(&Message::ModelReady {
+    let notice = wire::encode_message(&ModelNotice {
         version: 1,
         dataset_size: 10_000,
     });
@@ -98,7 +98,7 @@ fn models(g: &mut BenchmarkGroup<'_, WallTime>, run_id: &str, learner: &Bus) {
                         while got == 0 {
                             got = rx
                                 .drain(|bytes, _| {
-                                    assert!(wire::decode_message(bytes).is_ok());
+                                    assert!(wire::decode_message::<ModelNotice>(bytes).is_ok());
                                     let model = std::fs::read(&file).unwrap();
                                     assert_eq!(model.len(), 10 << 20);
                                 })

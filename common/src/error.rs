@@ -1,35 +1,20 @@
-//! Error types of the method library, in one place so that every module can name them and
-//! none has to import another for them.
+//! Error types of the processes' contract, in one place so that every module can name them
+//! and none has to import another for them.
 //!
-//! Every failure a caller can act on is a variant here: a config field out of range names the
-//! field and its allowed range, a non-finite estimate names the quantity, so that processes can
-//! count and skip bad meta-steps instead of crashing; a damaged file names the file and the
-//! line (text) or byte offset (binary).
+//! Every failure a caller can act on is a variant here: the method's own errors (a config
+//! field out of range, a non-finite estimate) come wrapped in [`Error::Method`], so that
+//! processes can count and skip bad meta-steps instead of crashing; a damaged file names the
+//! file and the line (text) or byte offset (binary).
 
 use std::path::{Path, PathBuf};
 
-/// Errors raised by `metastep-common`.
+/// Errors raised by `metastep-common` and the processes.
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    /// A configuration value is outside its allowed range.
-    #[error("invalid config: `{field}` {message}")]
-    Config {
-        /// Dotted path of the field, e.g. `fqi.lambda`.
-        field: String,
-        /// What is allowed, e.g. "must be in (0.5, 1], got 0.4".
-        message: String,
-    },
-    /// An estimate (return, gradient, Fisher matrix, meta reward) was NaN or infinite.
-    ///
-    /// The meta-step that produced it is discarded; no tuple carries a non-finite value.
-    #[error("non-finite {what} in meta-step")]
-    NonFinite {
-        /// Which quantity, e.g. "gradient".
-        what: &'static str,
-    },
-    /// Dimensions that must agree do not (e.g. a meta state against a model's feature count).
-    #[error("shape mismatch: {0}")]
-    Shape(String),
+    /// The method refused (a setting out of range, a non-finite estimate, dimensions that
+    /// disagree) or could not read one of its files.
+    #[error(transparent)]
+    Method(#[from] metastep_method::Error),
     /// An inter-process call failed.
     #[error(transparent)]
     Ipc(#[from] IpcError),
@@ -93,12 +78,10 @@ pub enum Error {
 }
 
 impl Error {
-    /// A config error for `field`.
+    /// A config error for `field` (the method's own kind, so that every bad setting ends
+    /// the process with the same exit code).
     pub fn config(field: impl Into<String>, message: impl Into<String>) -> Self {
-        Error::Config {
-            field: field.into(),
-            message: message.into(),
-        }
+        Error::Method(metastep_method::Error::config(field, message))
     }
 
     /// Wraps an I/O error on `path`: `.map_err(Error::io(&path))`.

@@ -1,59 +1,18 @@
 //! # metastep-common
 //!
-//! The method of metastep and the contract its processes share: learning the step size of
-//! natural policy gradient by meta reinforcement learning ("Meta Learning the Step Size in
-//! Policy Gradient Methods", Chapters 4–5), the byte formats ([`wire`]), every inter-process
-//! call ([`ipc`]) and the run folder ([`run`]). The processes themselves live in the crates
-//! `metastep-sampler`, `metastep-learner` and `metastep-evaluator`. The data path is one line:
-//!
-//! sampler ([`pipeline::generate`], [`npg::MetaEpisode`]) → [`tuple::MetaTuple`] →
-//! [`tuple::Dataset`] → [`fqi::FqiModel::fit`] → greedy rule ([`schedule::Greedy`]) →
-//! [`pipeline::evaluate`].
-//!
-//! ```
-//! use metastep_common::{config::Config, env::EnvKind, fqi::FqiModel, pipeline, schedule, tuple::Dataset};
-//! use std::sync::Arc;
-//!
-//! let mut config = Config::for_env(EnvKind::Nav2d);
-//! config.data.meta_episodes = 8;
-//! config.data.meta_horizon = 3;
-//! config.npg.batch_size = 5;
-//! config.fqi.iterations = 2;
-//! config.fqi.trees.n_trees = 5;
-//! config.eval.contexts = 2;
-//! config.eval.meta_horizon = 3;
-//! config.validate()?;
-//!
-//! let generated = pipeline::generate(&config, 0, 0..config.data.meta_episodes as u64);
-//! let data = Dataset::from_tuples(&generated.tuples)?;
-//! let model = Arc::new(FqiModel::fit(&data, &config.fqi, (config.meta.h_min, config.meta.h_max), config.seed)?);
-//! let greedy = schedule::Greedy::last(model);
-//! let fixed = schedule::Fixed(5.0);
-//! let eval = pipeline::evaluate(&config, &[&greedy, &fixed]);
-//! assert_eq!(eval.curves[0].returns.len(), 2);
-//! println!("{}", eval.table());
-//! # Ok::<(), metastep_common::Error>(())
-//! ```
+//! The contract metastep's processes share, over the method of `metastep-method`: the byte
+//! formats ([`wire`]), the delivery protocol's two halves ([`delivery`]), every inter-process
+//! call ([`ipc`]), the run folder ([`run`]) and the plumbing every process binary uses
+//! ([`process`]). The processes themselves live in the
+//! crates `metastep-sampler`, `metastep-learner` and `metastep-evaluator`, which depend on
+//! this crate and on the method, never on each other.
 #![warn(missing_docs)]
 
-mod check;
-pub mod config;
-pub mod env;
+pub mod delivery;
 mod error;
-pub mod fqi;
 pub mod ipc;
-pub mod matrix;
-pub mod npg;
-pub mod optimum;
-pub mod pipeline;
-pub mod policy;
 pub mod process;
-pub mod rng;
 pub mod run;
-pub mod schedule;
-pub mod task;
-pub mod trees;
-pub mod tuple;
 pub mod wire;
 
 pub use error::{Error, IpcError, Result, WireError};

@@ -69,9 +69,18 @@ pub fn init_logging() {
 /// field, or the config file and line of a TOML error), 130 for a stop by SIGINT or SIGTERM (as shells report Ctrl-C), 1 for everything
 /// else.
 pub fn exit_code(error: &anyhow::Error) -> u8 {
-    match error.downcast_ref::<Error>() {
-        Some(Error::Config { .. }) => 2,
-        Some(Error::Stopped) => 130,
+    use metastep_method::Error as MethodError;
+    // The method's error reaches here bare (a config validated at the edge) or wrapped.
+    let method =
+        error
+            .downcast_ref::<MethodError>()
+            .or_else(|| match error.downcast_ref::<Error>() {
+                Some(Error::Method(m)) => Some(m),
+                _ => None,
+            });
+    match (method, error.downcast_ref::<Error>()) {
+        (Some(MethodError::Config { .. }), _) => 2,
+        (_, Some(Error::Stopped)) => 130,
         _ => 1,
     }
 }

@@ -5,10 +5,15 @@
 //! its input as untrusted: lengths are checked against limits before anything is allocated,
 //! and decoded values are validated (finite, consistent dimensions).
 //!
-//! Layouts (little-endian), four in all:
-//! - tuple: `b"MSTT"`, format `u16`, then the bincode payload (at most [`MAX_TUPLE_BYTES`]).
-//! - message (acknowledgements, control, scores): `b"MSTM"`, format `u16`, then the bincode
-//!   payload of a [`Message`] (at most [`MAX_MESSAGE_BYTES`]).
+//! Layouts (little-endian):
+//! - tuple: `b"MSTT"`, format `u16`, sampler id `u32`, sequence number `u64`, then the
+//!   bincode payload (at most [`MAX_TUPLE_BYTES`]); the header names who sent it, so that a
+//!   bridge checks a payload's sampler without decoding it ([`sampler_of`]).
+//! - sampler notice (a resume, a round's end; on the tuples service beside the tuples):
+//!   `b"MSTU"`, format `u16`, sampler id `u32`, then the bincode payload of a [`Notice`].
+//! - message of one service ([`ServiceMessage`]: acknowledgement tables, model notices,
+//!   control, scores): the service's own magic, format `u16`, then the bincode payload (at
+//!   most [`MAX_MESSAGE_BYTES`]). Bytes sent on the wrong service fail the magic check.
 //! - model: `b"MSTQ"`, format `u16`, model version `u64`, dataset size `u64`, payload length
 //!   `u64`, CRC-32 of the payload `u32`, then the payload.
 //! - tuple-log record (the learner's `tuples.log`): payload length `u32`, CRC-32 of the
@@ -18,18 +23,18 @@
 //!   `b"MSTJ"`, format `u16`, then the bincode payload of a [`JoinMessage`].
 
 use crate::error::WireError;
-use crate::fqi::FqiModel;
-use crate::tuple::MetaTuple;
+use metastep_method::fqi::FqiModel;
+use metastep_method::tuple::MetaTuple;
 use serde::Deserialize;
 use serde::{de::DeserializeOwned, Serialize};
 
 const TUPLE_MAGIC: &[u8; 4] = b"MSTT";
-const MESSAGE_MAGIC: &[u8; 4] = b"MSTM";
+const NOTICE_MAGIC: &[u8; 4] = b"MSTU";
 /// Largest control-plane message accepted (acknowledgement tables, control, scores).
 pub const MAX_MESSAGE_BYTES: usize = 64 * 1024;
 const MODEL_MAGIC: &[u8; 4] = b"MSTQ";
 /// Format version of the tuple, message and model layouts.
-pub const FORMAT_VERSION: u16 = 3;
+pub const FORMAT_VERSION: u16 = 4;
 /// Largest encoded tuple accepted.
 pub const MAX_TUPLE_BYTES: usize = 64 * 1024;
 /// Largest model payload accepted.
@@ -37,7 +42,12 @@ pub const MAX_MODEL_BYTES: usize = 512 * 1024 * 1024;
 /// Unacknowledged tuples a sampler keeps before it waits for the learner; the learner
 /// judges how far ahead of its acknowledgements a sampler can be from it.
 pub const MAX_OUTBOX: usize = 50_000;
-const TUPLE_HEADER: usize = 6;
+/// Magic and format version: the start of every layout.
+const TAG: usize = 6;
+/// A tuple's header: the tag, its sampler and its sequence number.
+const TUPLE_HEADER: usize = TAG + 4 + 8;
+/// A sampler notice's header: the tag and its sampler.
+const NOTICE_HEADER: usize = TAG + 4;
 const MODEL_HEADER: usize = 4 + 2 + 8 + 8 + 8 + 4;
 
 fn encode<T: Serialize>(value: &T) -> Vec<u8> {
@@ -53,6 +63,14 @@ fn decode<T: DeserializeOwned, const LIMIT: usize>(bytes: &[u8]) -> Result<T, Wi
         return Err(WireError::Trailing(bytes.len() - used));
     }
     Ok(value)
+}
+
+fn u32_at(bytes: &[u8], i: usize) -> u32 {
+    u32::from_le_bytes(bytes[i..i + 4].try_into().expect("4 bytes"))
+}
+
+fn u64_at(bytes: &[u8], i: usize) -> u64 {
+    u64::from_le_bytes(bytes[i..i + 8].try_into().expect("8 bytes"))
 }
 
 fn check_magic(bytes: &[u8], magic: &[u8; 4], header: usize) -> Result<(), WireError> {
@@ -81,6 +99,8 @@ pub fn encode_tuple(t: &MetaTuple) -> Vec<u8> {
     let mut out = Vec::with_capacity(TUPLE_HEADER + 16 * t.x.len() + 64);
     out.extend_from_slice(TUPLE_MAGIC);
     out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    out.extend_from_slice(&t.provenance.sampler_id.to_le_bytes());
+    out.extend_from_slice(&t.provenance.seq.to_le_bytes());
     out.extend_from_slice(&encode(t));
     out
 }
@@ -88,7 +108,7 @@ pub fn encode_tuple(t: &MetaTuple) -> Vec<u8> {
 /// The most bytes a tuple with a meta state of `dim` features encodes to (every integer at
 /// its widest): what a tuple slot of shared memory must hold.
 pub fn max_tuple_bytes(dim: usize) -> usize {
-    use crate::tuple::Provenance;
+    use metastep_method::tuple::Provenance;
     encode_tuple(&MetaTuple {
         x: vec![0.0; dim],
         h: 0.0,
@@ -117,11 +137,11 @@ pub fn max_ack_bytes(samplers: usize) -> usize {
         next_episode: u64::MAX,
         last_step: u32::MAX,
     };
-    encode_message(&Message::Acks(AckTable {
+    encode_message(&AckTable {
         entries: vec![entry; samplers],
         dataset_size: u64::MAX,
         model_version: Some(u64::MAX),
-    }))
+    })
     .len()
 }
 
@@ -137,6 +157,13 @@ pub fn decode_tuple(bytes: &[u8]) -> Result<MetaTuple, WireError> {
     let t: MetaTuple = decode::<_, MAX_TUPLE_BYTES>(&bytes[TUPLE_HEADER..])?;
     t.validate()
         .map_err(|e| WireError::Invalid(e.to_string()))?;
+    let (sampler_id, seq) = (u32_at(bytes, TAG), u64_at(bytes, TAG + 4));
+    if (sampler_id, seq) != (t.provenance.sampler_id, t.provenance.seq) {
+        return Err(WireError::Invalid(format!(
+            "header names sampler {sampler_id} seq {seq}, payload sampler {} seq {}",
+            t.provenance.sampler_id, t.provenance.seq
+        )));
+    }
     Ok(t)
 }
 
@@ -169,18 +196,16 @@ pub fn encode_model(blob: &ModelBlob) -> Vec<u8> {
 /// The header of a model blob, `(model version, dataset size)`, without decoding the model.
 pub fn model_header(bytes: &[u8]) -> Result<(u64, u64), WireError> {
     check_magic(bytes, MODEL_MAGIC, MODEL_HEADER)?;
-    let u64_at = |i: usize| u64::from_le_bytes(bytes[i..i + 8].try_into().expect("8 bytes"));
-    Ok((u64_at(6), u64_at(14)))
+    Ok((u64_at(bytes, 6), u64_at(bytes, 14)))
 }
 
 /// Decodes and checks a model blob: magic, version, length, checksum, then the payload.
 pub fn decode_model(bytes: &[u8]) -> Result<ModelBlob, WireError> {
     check_magic(bytes, MODEL_MAGIC, MODEL_HEADER)?;
-    let u64_at = |i: usize| u64::from_le_bytes(bytes[i..i + 8].try_into().expect("8 bytes"));
-    let version = u64_at(6);
-    let dataset_size = u64_at(14);
-    let len = u64_at(22);
-    let crc = u32::from_le_bytes(bytes[30..34].try_into().expect("4 bytes"));
+    let version = u64_at(bytes, 6);
+    let dataset_size = u64_at(bytes, 14);
+    let len = u64_at(bytes, 22);
+    let crc = u32_at(bytes, 30);
     if len > MAX_MODEL_BYTES as u64 {
         return Err(WireError::Oversized {
             len,
@@ -269,44 +294,137 @@ pub enum Control {
     },
 }
 
-/// A control-plane message.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub enum Message {
-    /// Acknowledgements.
-    Acks(AckTable),
-    /// A control command.
-    Control(Control),
-    /// A score.
-    Score(ScoreReport),
+/// Model `version`, fit on `dataset_size` tuples, is in the run folder (`models/`, written
+/// durably before this is sent): models travel as files, so that shared memory holds only
+/// small messages whatever the model size.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ModelNotice {
+    /// The model version.
+    pub version: u64,
+    /// Tuples it was fit on.
+    pub dataset_size: u64,
+}
+
+/// What a sampler tells the learner besides its tuples (on the same service, so that it
+/// arrives in order with them); the sampler is named in the header.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub enum Notice {
     /// A restarted sampler continues at `from_seq`: the sequence numbers below it that the
     /// learner does not hold died with the sampler's outbox and will never come.
     Resume {
-        /// The sampler.
-        sampler_id: u32,
         /// Its next sequence number.
         from_seq: u64,
     },
-    /// Model `version`, fit on `dataset_size` tuples, is in the run folder (`models/`,
-    /// written atomically before this is sent): models travel as files, so that shared
-    /// memory holds only small messages whatever the model size.
-    ModelReady {
-        /// The model version.
-        version: u64,
-        /// Tuples it was fit on.
-        dataset_size: u64,
-    },
-    /// A sampler has made every meta-episode of round `round` (collection in rounds): its
+    /// The sampler has made every meta-episode of round `round` (collection in rounds): its
     /// tuples of that round are the sequence numbers below `next_seq`. Sent again while the
     /// sampler waits for the round's model, so that a lost one or a restarted learner
     /// costs a resend, not a stall.
     RoundDone {
-        /// The sampler.
-        sampler_id: u32,
         /// The round finished (1 is the first).
         round: u64,
         /// Its next sequence number.
         next_seq: u64,
     },
+}
+
+/// A sampler's notice with the sampler it speaks for.
+pub fn encode_notice(sampler_id: u32, notice: &Notice) -> Vec<u8> {
+    let mut out = Vec::with_capacity(32);
+    out.extend_from_slice(NOTICE_MAGIC);
+    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    out.extend_from_slice(&sampler_id.to_le_bytes());
+    out.extend_from_slice(&encode(notice));
+    out
+}
+
+/// Decodes a sampler's notice: the sampler and what it says.
+pub fn decode_notice(bytes: &[u8]) -> Result<(u32, Notice), WireError> {
+    if bytes.len() > MAX_MESSAGE_BYTES {
+        return Err(WireError::Oversized {
+            len: bytes.len() as u64,
+            limit: MAX_MESSAGE_BYTES,
+        });
+    }
+    check_magic(bytes, NOTICE_MAGIC, NOTICE_HEADER)?;
+    let notice = decode::<_, MAX_MESSAGE_BYTES>(&bytes[NOTICE_HEADER..])?;
+    Ok((u32_at(bytes, TAG), notice))
+}
+
+/// What a payload of the tuples service is, read from its header alone.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Uplink {
+    /// A meta-tuple of this sampler, with its sequence number.
+    Tuple {
+        /// The sampler.
+        sampler_id: u32,
+        /// Its sequence number.
+        seq: u64,
+    },
+    /// A notice of this sampler.
+    Notice {
+        /// The sampler.
+        sampler_id: u32,
+    },
+}
+
+impl Uplink {
+    /// The sampler the payload speaks for.
+    pub fn sampler_id(self) -> u32 {
+        match self {
+            Uplink::Tuple { sampler_id, .. } | Uplink::Notice { sampler_id } => sampler_id,
+        }
+    }
+}
+
+/// Reads the header of a payload of the tuples service (its magic, format and sampler),
+/// without decoding the payload.
+pub fn uplink_of(bytes: &[u8]) -> Result<Uplink, WireError> {
+    if bytes.starts_with(NOTICE_MAGIC) {
+        check_magic(bytes, NOTICE_MAGIC, NOTICE_HEADER)?;
+        return Ok(Uplink::Notice {
+            sampler_id: u32_at(bytes, TAG),
+        });
+    }
+    check_magic(bytes, TUPLE_MAGIC, TUPLE_HEADER)?;
+    Ok(Uplink::Tuple {
+        sampler_id: u32_at(bytes, TAG),
+        seq: u64_at(bytes, TAG + 4),
+    })
+}
+
+/// A message of one service, with the service's own magic: a reader decodes only the kind
+/// its service carries, and bytes sent on another service are refused by the magic check
+/// (counted as `bad_magic`).
+pub trait ServiceMessage: Serialize + DeserializeOwned {
+    /// The first four bytes of every message of this kind.
+    const MAGIC: &'static [u8; 4];
+    /// What decoding alone cannot check (finite values).
+    fn check(&self) -> Result<(), WireError> {
+        Ok(())
+    }
+}
+
+impl ServiceMessage for AckTable {
+    const MAGIC: &'static [u8; 4] = b"MSTA";
+}
+
+impl ServiceMessage for ModelNotice {
+    const MAGIC: &'static [u8; 4] = b"MSTN";
+}
+
+impl ServiceMessage for Control {
+    const MAGIC: &'static [u8; 4] = b"MSTC";
+}
+
+impl ServiceMessage for ScoreReport {
+    const MAGIC: &'static [u8; 4] = b"MSTS";
+    fn check(&self) -> Result<(), WireError> {
+        if self.mean_j.is_finite() && self.final_j.is_finite() {
+            Ok(())
+        } else {
+            Err(WireError::Invalid("non-finite score".into()))
+        }
+    }
 }
 
 /// `magic`, the format version, then the bincode payload of `m`: the layout of messages
@@ -327,23 +445,19 @@ fn decode_tagged<T: DeserializeOwned>(magic: &[u8; 4], bytes: &[u8]) -> Result<T
             limit: MAX_MESSAGE_BYTES,
         });
     }
-    check_magic(bytes, magic, TUPLE_HEADER)?;
-    decode::<_, MAX_MESSAGE_BYTES>(&bytes[TUPLE_HEADER..])
+    check_magic(bytes, magic, TAG)?;
+    decode::<_, MAX_MESSAGE_BYTES>(&bytes[TAG..])
 }
 
-/// Encodes a control-plane message.
-pub fn encode_message(m: &Message) -> Vec<u8> {
-    encode_tagged(MESSAGE_MAGIC, m)
+/// Encodes a message of its service.
+pub fn encode_message<M: ServiceMessage>(m: &M) -> Vec<u8> {
+    encode_tagged(M::MAGIC, m)
 }
 
-/// Decodes a control-plane message.
-pub fn decode_message(bytes: &[u8]) -> Result<Message, WireError> {
-    let m: Message = decode_tagged(MESSAGE_MAGIC, bytes)?;
-    if let Message::Score(s) = &m {
-        if !(s.mean_j.is_finite() && s.final_j.is_finite()) {
-            return Err(WireError::Invalid("non-finite score".into()));
-        }
-    }
+/// Decodes and checks a message of its service.
+pub fn decode_message<M: ServiceMessage>(bytes: &[u8]) -> Result<M, WireError> {
+    let m: M = decode_tagged(M::MAGIC, bytes)?;
+    m.check()?;
     Ok(m)
 }
 
@@ -458,27 +572,10 @@ pub fn encode_frames(messages: &[Vec<u8>], max_messages: usize) -> Vec<Vec<u8>> 
     frames
 }
 
-/// The sampler a payload of the `tuples` service speaks for: a tuple's, or a sampler
-/// message's (resume, round done). What a bridge checks against the ids a host holds.
+/// The sampler a payload of the `tuples` service speaks for (a tuple's, or a notice's),
+/// from its header: what a bridge checks against the ids a host holds.
 pub fn sampler_of(bytes: &[u8]) -> Result<u32, WireError> {
-    if bytes.starts_with(TUPLE_MAGIC) {
-        return Ok(decode_tuple(bytes)?.provenance.sampler_id);
-    }
-    match decode_message(bytes)? {
-        Message::Resume { sampler_id, .. } | Message::RoundDone { sampler_id, .. } => {
-            Ok(sampler_id)
-        }
-        other => Err(WireError::Invalid(format!(
-            "{} is not a sampler's message",
-            match other {
-                Message::Acks(_) => "an acknowledgement table",
-                Message::Control(_) => "a control message",
-                Message::Score(_) => "a score",
-                Message::ModelReady { .. } => "a model notice",
-                _ => "this",
-            }
-        ))),
-    }
+    uplink_of(bytes).map(Uplink::sampler_id)
 }
 
 /// The messages of a bridge frame, each still encoded (the reader decodes and counts each
@@ -574,7 +671,7 @@ pub fn encode_join(m: &JoinMessage) -> Vec<u8> {
 pub fn decode_join(bytes: &[u8]) -> Result<JoinMessage, WireError> {
     let m: JoinMessage = decode_tagged(JOIN_MAGIC, bytes)?;
     if let JoinMessage::Request { samplers, .. } = &m {
-        if *samplers == 0 || *samplers > crate::config::MAX_SAMPLERS {
+        if *samplers == 0 || *samplers > metastep_method::config::MAX_SAMPLERS {
             return Err(WireError::Invalid(format!(
                 "a join for {samplers} samplers"
             )));
@@ -589,10 +686,7 @@ mod frame_tests {
 
     #[test]
     fn a_frame_carries_its_messages_and_refuses_damage() {
-        let a = encode_message(&Message::Resume {
-            sampler_id: 3,
-            from_seq: 9,
-        });
+        let a = encode_notice(3, &Notice::Resume { from_seq: 9 });
         let b = vec![7u8; 300];
         let frame = encode_frame([a.as_slice(), b.as_slice()]);
         assert_eq!(

@@ -1,11 +1,11 @@
 //! Round trips and rejection of bad bytes for every format of the `wire` module.
 
-use metastep_common::config::{FqiConfig, FqiTarget, MetaReward};
-use metastep_common::fqi::FqiModel;
-use metastep_common::trees::{ExtraTreesParams, MinSamplesSplit};
-use metastep_common::tuple::{Dataset, MetaTuple, Provenance};
-use metastep_common::wire::{self, ModelBlob};
+use metastep_common::wire::{self, ModelBlob, SamplerAck};
 use metastep_common::WireError;
+use metastep_method::config::{FqiConfig, FqiTarget, MetaReward};
+use metastep_method::fqi::FqiModel;
+use metastep_method::trees::{ExtraTreesParams, MinSamplesSplit};
+use metastep_method::tuple::{Dataset, MetaTuple, Provenance};
 use proptest::prelude::*;
 
 fn sample_tuple() -> MetaTuple {
@@ -122,62 +122,115 @@ fn tuple_rejections_say_why() {
         Err(WireError::Invalid(_))
     ));
     // A vector length prefix claiming far more elements than the bytes hold.
-    let mut lying = good[..6].to_vec();
+    let mut lying = good[..18].to_vec();
     lying.extend_from_slice(&[0xfd, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x0f]);
     assert!(wire::decode_tuple(&lying).is_err());
 }
 
 #[test]
-fn message_round_trips() {
-    use metastep_common::wire::{AckTable, Control, Message, SamplerAck, ScoreReport};
-    for m in [
-        Message::Acks(AckTable {
-            entries: vec![SamplerAck {
-                sampler_id: 3,
-                contiguous: 10,
-                accepted: 12,
-                next_seq: 14,
-                next_episode: 2,
-                last_step: 4,
-            }],
-            dataset_size: 40,
-            model_version: Some(2),
-        }),
-        Message::Control(Control::EvaluatorFinish {
-            final_version: Some(4),
-        }),
-        Message::Control(Control::LearnerFinish),
-        Message::Score(ScoreReport {
-            version: 1,
-            dataset_size: 9,
-            mean_j: -3.5,
-            final_j: -2.0,
-        }),
-        Message::Resume {
-            sampler_id: 1,
-            from_seq: 77,
-        },
-        Message::RoundDone {
+fn each_services_messages_round_trip_and_other_services_bytes_are_refused() {
+    use metastep_common::wire::{AckTable, Control, ModelNotice, Notice, ScoreReport, Uplink};
+    let table = AckTable {
+        entries: vec![SamplerAck {
             sampler_id: 3,
+            contiguous: 10,
+            accepted: 12,
+            next_seq: 14,
+            next_episode: 2,
+            last_step: 4,
+        }],
+        dataset_size: 40,
+        model_version: Some(2),
+    };
+    let acks = wire::encode_message(&table);
+    assert_eq!(wire::decode_message::<AckTable>(&acks).unwrap(), table);
+    for c in [
+        Control::EvaluatorFinish {
+            final_version: Some(4),
+        },
+        Control::LearnerFinish,
+    ] {
+        assert_eq!(
+            wire::decode_message::<Control>(&wire::encode_message(&c)).unwrap(),
+            c
+        );
+    }
+    let score = ScoreReport {
+        version: 1,
+        dataset_size: 9,
+        mean_j: -3.5,
+        final_j: -2.0,
+    };
+    let scores = wire::encode_message(&score);
+    assert_eq!(wire::decode_message::<ScoreReport>(&scores).unwrap(), score);
+    let notice = ModelNotice {
+        version: 7,
+        dataset_size: 700,
+    };
+    let models = wire::encode_message(&notice);
+    assert_eq!(
+        wire::decode_message::<ModelNotice>(&models).unwrap(),
+        notice
+    );
+    for n in [
+        Notice::Resume { from_seq: 77 },
+        Notice::RoundDone {
             round: 2,
             next_seq: 1250,
         },
     ] {
-        assert_eq!(wire::decode_message(&wire::encode_message(&m)).unwrap(), m);
+        let bytes = wire::encode_notice(5, &n);
+        assert_eq!(wire::decode_notice(&bytes).unwrap(), (5, n));
+        assert_eq!(
+            wire::uplink_of(&bytes).unwrap(),
+            Uplink::Notice { sampler_id: 5 }
+        );
+        assert_eq!(wire::sampler_of(&bytes).unwrap(), 5);
     }
-    let nan = Message::Score(ScoreReport {
-        version: 1,
-        dataset_size: 9,
+    let nan = ScoreReport {
         mean_j: f64::NAN,
-        final_j: 0.0,
-    });
+        ..score
+    };
     assert!(matches!(
-        wire::decode_message(&wire::encode_message(&nan)),
+        wire::decode_message::<ScoreReport>(&wire::encode_message(&nan)),
         Err(WireError::Invalid(_))
     ));
+    // Bytes of one service read on another are refused by their magic, whatever they are.
+    let tuple = wire::encode_tuple(&sample_tuple());
+    for other in [&acks, &scores, &tuple] {
+        assert!(matches!(
+            wire::decode_message::<ModelNotice>(other),
+            Err(WireError::BadMagic(_))
+        ));
+    }
     assert!(matches!(
-        wire::decode_message(&wire::encode_tuple(&sample_tuple())),
+        wire::decode_message::<AckTable>(&models),
         Err(WireError::BadMagic(_))
+    ));
+    assert!(matches!(
+        wire::uplink_of(&acks),
+        Err(WireError::BadMagic(_))
+    ));
+}
+
+#[test]
+fn a_tuples_header_names_its_sampler_and_must_agree_with_its_payload() {
+    use metastep_common::wire::Uplink;
+    let t = sample_tuple();
+    let mut bytes = wire::encode_tuple(&t);
+    assert_eq!(
+        wire::uplink_of(&bytes).unwrap(),
+        Uplink::Tuple {
+            sampler_id: 3,
+            seq: 1234
+        }
+    );
+    // A header that claims another sampler than the payload is forged.
+    bytes[6..10].copy_from_slice(&4u32.to_le_bytes());
+    assert_eq!(wire::sampler_of(&bytes).unwrap(), 4);
+    assert!(matches!(
+        wire::decode_tuple(&bytes),
+        Err(WireError::Invalid(_))
     ));
 }
 
@@ -218,15 +271,21 @@ proptest! {
     fn random_bytes_never_panic(bytes in proptest::collection::vec(any::<u8>(), 0..512)) {
         let _ = wire::decode_tuple(&bytes);
         let _ = wire::decode_model(&bytes);
-        let _ = wire::decode_message(&bytes);
+        let _ = wire::decode_message::<metastep_common::wire::AckTable>(&bytes);
+        let _ = wire::decode_notice(&bytes);
+        let _ = wire::uplink_of(&bytes);
         let _ = wire::model_header(&bytes);
     }
 
     #[test]
     fn random_bytes_after_a_message_header_never_panic(tail in proptest::collection::vec(any::<u8>(), 0..512)) {
-        let mut m = b"MSTM\x01\x00".to_vec();
+        // Headers of the current format, so that the decoders get past the version check.
+        let mut m = b"MSTA".to_vec();
+        m.extend_from_slice(&wire::FORMAT_VERSION.to_le_bytes());
         m.extend_from_slice(&tail);
-        let _ = wire::decode_message(&m);
+        let _ = wire::decode_message::<metastep_common::wire::AckTable>(&m);
+        m[..4].copy_from_slice(b"MSTU");
+        let _ = wire::decode_notice(&m);
     }
 
     #[test]
@@ -234,17 +293,20 @@ proptest! {
         let path = std::env::temp_dir().join(format!("metastep-fuzz-log-{}", std::process::id()));
         std::fs::write(&path, &bytes).unwrap();
         let _ = metastep_common::run::read_tuple_log(&path);
-        let _ = metastep_common::matrix::Matrix::read_csv(&path);
-        let _ = metastep_common::tuple::Dataset::read_csv(&path);
+        let _ = metastep_method::matrix::Matrix::read_csv(&path);
+        let _ = metastep_method::tuple::Dataset::read_csv(&path);
         std::fs::remove_file(&path).unwrap();
     }
 
     #[test]
     fn random_bytes_after_a_valid_header_never_panic(tail in proptest::collection::vec(any::<u8>(), 0..512)) {
-        let mut t = b"MSTT\x01\x00".to_vec();
+        let version = wire::FORMAT_VERSION.to_le_bytes();
+        let mut t = b"MSTT".to_vec();
+        t.extend_from_slice(&version);
         t.extend_from_slice(&tail);
         let _ = wire::decode_tuple(&t);
-        let mut m = b"MSTQ\x01\x00".to_vec();
+        let mut m = b"MSTQ".to_vec();
+        m.extend_from_slice(&version);
         m.extend_from_slice(&[0u8; 16]);
         m.extend_from_slice(&(tail.len() as u64).to_le_bytes());
         m.extend_from_slice(&crc32fast::hash(&tail).to_le_bytes());

@@ -2,16 +2,15 @@
 //! contexts, and the fixed-α and α/t baselines once, all with the same seeds (common random
 //! numbers), into `scores.csv`.
 
-use metastep_common::config::Config;
 use metastep_common::ipc::{Bus, Listener, Receiver, Role, Sender};
-use metastep_common::pipeline::{self, Curve};
 use metastep_common::run::{
-    read_json, write_json, EvaluatorStats, Metrics, RunDir, ScoreRow, ScoresCsv, Who,
+    read_json, write_json, EvaluatorStats, GreedyModel, Metrics, RunDir, ScoreRow, ScoresCsv, Who,
 };
-use metastep_common::schedule::{Decreasing, Fixed, Greedy, StepSizeRule};
-use metastep_common::wire::{self, Control, Message, ModelBlob, ScoreReport};
+use metastep_common::wire::{self, Control, ScoreReport};
 use metastep_common::Result;
-use std::sync::Arc;
+use metastep_method::config::Config;
+use metastep_method::pipeline::{self, Curve};
+use metastep_method::schedule::{Decreasing, Fixed, StepSizeRule};
 use std::time::{Duration, Instant};
 
 /// What the launcher's finish request said, once it came.
@@ -130,21 +129,18 @@ impl Evaluator<'_> {
         loop {
             self.bus.wait(&self.listener, Duration::from_millis(200))?;
             self.control
-                .drain_messages("control", &mut self.stats.rejected, |m| match m {
-                    Message::Control(Control::EvaluatorFinish { final_version }) => {
+                .drain_messages("control", &mut self.stats.rejected, |c: Control| {
+                    if let Control::EvaluatorFinish { final_version } = c {
                         finish = Finish::After(final_version);
-                        true
                     }
-                    Message::Control(_) => true,
-                    _ => false,
                 })?;
             let newest = self
                 .models
                 .newest_model(self.last_version, &mut self.stats.rejected)?;
             self.stats.versions_skipped += newest.skipped;
             if let Some(version) = newest.version {
-                match self.run.load_model(version) {
-                    Ok(blob) => self.score(blob)?,
+                match self.run.greedy_rule(version) {
+                    Ok(model) => self.score(model)?,
                     // A forged notice, or a file damaged since: counted, not scored.
                     Err(e) => {
                         let source = "the models/ folder";
@@ -159,48 +155,33 @@ impl Evaluator<'_> {
                     // The launcher names the final version: scored even if its notice was
                     // lost (the learner has exited).
                     tracing::info!(version, "final model named by the launcher");
-                    self.score(self.run.load_model(version)?)?;
+                    self.score(self.run.greedy_rule(version)?)?;
                 }
                 return Ok(());
             }
         }
     }
 
-    fn score(&mut self, blob: ModelBlob) -> Result<()> {
+    fn score(&mut self, model: GreedyModel) -> Result<()> {
         let started = Instant::now();
-        let greedy = Greedy {
-            model: Arc::new(blob.model),
-            iteration: self.config.fqi.iterations - 1,
-            version: Some(blob.version),
-        };
-        let eval = pipeline::evaluate(self.config, &[&greedy]);
-        let row = score_row(
-            "fqi",
-            Some(blob.version),
-            Some(blob.dataset_size),
-            &eval.curves[0],
-        );
+        let eval = pipeline::evaluate(self.config, &[&model.rule]);
+        let (version, dataset_size) = (model.version(), model.dataset_size);
+        let row = score_row("fqi", Some(version), Some(dataset_size), &eval.curves[0]);
         self.csv.append(&row)?;
         let report = ScoreReport {
-            version: blob.version,
-            dataset_size: blob.dataset_size,
+            version,
+            dataset_size,
             mean_j: row.mean_j,
             final_j: row.final_j,
         };
-        tracing::info!(
-            version = blob.version,
-            row.mean_j,
-            row.final_j,
-            "model scored"
-        );
-        self.scores
-            .send(&wire::encode_message(&Message::Score(report.clone())))?;
+        tracing::info!(version, row.mean_j, row.final_j, "model scored");
+        self.scores.send(&wire::encode_message(&report))?;
         self.scores.wake();
         self.stats.versions_scored += 1;
-        let (m, v) = (&mut self.metrics, blob.version);
+        let (m, v) = (&mut self.metrics, version);
         m.scalar("mean_j", v, row.mean_j);
         m.scalar("final_j", v, row.final_j);
-        m.scalar("dataset_size", v, blob.dataset_size as f64);
+        m.scalar("dataset_size", v, dataset_size as f64);
         m.scalar("score_seconds", v, started.elapsed().as_secs_f64());
         m.scalar("versions_skipped", v, self.stats.versions_skipped as f64);
         m.flush();
@@ -213,7 +194,7 @@ impl Evaluator<'_> {
             self.stats.best = Some(report.clone());
         }
         self.stats.latest = Some(report);
-        self.last_version = Some(blob.version);
+        self.last_version = Some(version);
         self.stats.seconds = self.started.elapsed().as_secs_f64();
         write_json(&self.run.stats_path(Who::Evaluator), &self.stats)
     }

@@ -5,18 +5,19 @@
 //! survives a crash of the learner. Refits run on a worker thread while the loop keeps
 //! receiving and acknowledging.
 
-use crate::seq::SeqState;
-use metastep_common::config::Config;
-use metastep_common::fqi::{FqiModel, IterationStats};
+use metastep_common::delivery::SeqState;
 use metastep_common::ipc::{Bus, Listener, Receiver, Role, Sender};
-use metastep_common::rng;
 use metastep_common::run::{
-    read_json, read_tuple_log, write_durable, write_json, LearnerStats, Metrics, RateMeter, RunDir,
-    TupleLog, Who,
+    read_json, read_tuple_log, write_json, LearnerStats, Metrics, RateMeter, RunDir, TupleLog, Who,
 };
-use metastep_common::tuple::Dataset;
-use metastep_common::wire::{self, AckTable, Control, DecodedLog, Message, ModelBlob, MAX_OUTBOX};
+use metastep_common::wire::{
+    self, AckTable, Control, DecodedLog, ModelBlob, ModelNotice, Notice, Uplink, MAX_OUTBOX,
+};
 use metastep_common::{Error, Result};
+use metastep_method::config::Config;
+use metastep_method::fqi::{FqiModel, IterationStats};
+use metastep_method::rng;
+use metastep_method::tuple::Dataset;
 use std::collections::BTreeMap;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -35,7 +36,7 @@ const STATS_EVERY: Duration = Duration::from_secs(1);
 
 /// A refit running on its worker thread, while the loop keeps receiving and acknowledging.
 struct Fit {
-    handle: JoinHandle<Result<(FqiModel, Vec<IterationStats>)>>,
+    handle: JoinHandle<metastep_method::Result<(FqiModel, Vec<IterationStats>)>>,
     dataset_size: usize,
     started: Instant,
 }
@@ -43,7 +44,7 @@ struct Fit {
 impl Fit {
     /// Waits for the worker: the fit's own outcome (a fit can fail for want of data), or an
     /// error if the worker panicked (a bug, reported as such).
-    fn join(self) -> Result<Result<(FqiModel, Vec<IterationStats>)>> {
+    fn join(self) -> Result<metastep_method::Result<(FqiModel, Vec<IterationStats>)>> {
         self.handle
             .join()
             .map_err(|_| Error::Panicked("the refit worker"))
@@ -174,8 +175,10 @@ impl Learner<'_> {
             .model_versions
             .max(self.run.latest_model_version().unwrap_or(0));
         if stats.model_versions > 0 {
-            let bytes =
-                std::fs::read(self.run.model_path(stats.model_versions)).unwrap_or_default();
+            let bytes = self
+                .run
+                .model_bytes(stats.model_versions)
+                .unwrap_or_default();
             self.last_fit_size = wire::model_header(&bytes).map_or(0, |h| h.1 as usize);
         }
         tracing::info!(
@@ -258,8 +261,15 @@ impl Learner<'_> {
             if failure.is_some() {
                 return;
             }
-            if take_sampler_message(bytes, seqs, rounds_done) {
-                return;
+            match wire::uplink_of(bytes) {
+                Ok(Uplink::Tuple { .. }) => {}
+                Ok(Uplink::Notice { .. }) => {
+                    return match wire::decode_notice(bytes) {
+                        Ok((id, notice)) => take_notice(id, notice, seqs, rounds_done),
+                        Err(e) => stats.rejected.record("tuples", e.kind(), &source, &e),
+                    };
+                }
+                Err(e) => return stats.rejected.record("tuples", e.kind(), &source, &e),
             }
             let tuple = match wire::decode_tuple(bytes) {
                 Ok(t) if t.x.len() == dim => t,
@@ -290,7 +300,7 @@ impl Learner<'_> {
                 stats.duplicates += 1;
                 return;
             }
-            if let Err(e) = log.append(bytes).and_then(|()| dataset.push(&tuple)) {
+            if let Err(e) = log.append(bytes).and_then(|()| Ok(dataset.push(&tuple)?)) {
                 failure = Some(e);
                 return;
             }
@@ -314,8 +324,7 @@ impl Learner<'_> {
             dataset_size: self.dataset.len() as u64,
             model_version: (self.stats.model_versions > 0).then_some(self.stats.model_versions),
         };
-        self.acks
-            .send(&wire::encode_message(&Message::Acks(table)))?;
+        self.acks.send(&wire::encode_message(&table))?;
         self.acks.wake();
         Ok(())
     }
@@ -323,12 +332,8 @@ impl Learner<'_> {
     fn read_control(&mut self) -> Result<()> {
         let mut finish = false;
         self.control
-            .drain_messages("control", &mut self.stats.rejected, |m| match m {
-                Message::Control(c) => {
-                    finish |= c == Control::LearnerFinish;
-                    true
-                }
-                _ => false,
+            .drain_messages("control", &mut self.stats.rejected, |c: Control| {
+                finish |= c == Control::LearnerFinish;
             })?;
         if finish && !self.finishing {
             tracing::info!(tuples = self.dataset.len(), "finish requested");
@@ -378,7 +383,7 @@ impl Learner<'_> {
         if let Ok((_, report)) = &fitted {
             self.record_fit(self.stats.model_versions + 1, size, seconds, report);
         }
-        self.publish_model(fitted.map(|(model, _)| model), size)
+        self.publish_model(fitted.map(|(model, _)| model).map_err(Error::from), size)
     }
 
     /// The metrics of refit `version`: how long it took, and each FQI iteration's Bellman
@@ -423,17 +428,15 @@ impl Learner<'_> {
         };
         self.stats.refits += 1;
         let version = self.stats.model_versions + 1;
-        let bytes = wire::encode_model(&ModelBlob {
+        let bytes = self.run.save_model(&ModelBlob {
             version,
             dataset_size: dataset_size as u64,
             model,
-        });
-        write_durable(&self.run.model_path(version), &bytes)?;
-        self.models
-            .send(&wire::encode_message(&Message::ModelReady {
-                version,
-                dataset_size: dataset_size as u64,
-            }))?;
+        })?;
+        self.models.send(&wire::encode_message(&ModelNotice {
+            version,
+            dataset_size: dataset_size as u64,
+        }))?;
         self.models.wake();
         self.stats.model_versions = version;
         self.stats.model_bytes = bytes.len() as u64;
@@ -468,34 +471,25 @@ impl Learner<'_> {
     }
 }
 
-/// A sampler's message on the tuples service (a resume, the end of a round), taken into
-/// the learner's state; false when `bytes` are not one (a tuple, or garbage).
-fn take_sampler_message(
-    bytes: &[u8],
+/// A sampler's notice on the tuples service (a resume, the end of a round), taken into the
+/// learner's state.
+fn take_notice(
+    sampler_id: u32,
+    notice: Notice,
     seqs: &mut BTreeMap<u32, SeqState>,
     rounds_done: &mut BTreeMap<u32, (u64, u64)>,
-) -> bool {
-    match wire::decode_message(bytes) {
-        Ok(Message::Resume {
-            sampler_id,
-            from_seq,
-        }) => {
+) {
+    match notice {
+        Notice::Resume { from_seq } => {
             tracing::info!(sampler_id, from_seq, "sampler resumed");
             seqs.entry(sampler_id).or_default().resume_at(from_seq);
-            true
         }
-        Ok(Message::RoundDone {
-            sampler_id,
-            round,
-            next_seq,
-        }) => {
+        Notice::RoundDone { round, next_seq } => {
             let latest = rounds_done.entry(sampler_id).or_insert((round, next_seq));
             if round >= latest.0 {
                 *latest = (round, next_seq);
             }
-            true
         }
-        _ => false,
     }
 }
 

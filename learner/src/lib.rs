@@ -1,11 +1,10 @@
 //! `metastep-learner`: keeps the run's dataset, refits double-clipped FQI as it grows, and
 //! publishes each new Q-model.
 //!
-//! The loop is [`learner::run`], the per-sampler dedup `seq::SeqState`; this file is the
-//! process's command line.
+//! The loop is [`learner::run`] (the per-sampler dedup is the receiver half of
+//! `metastep_common::delivery`); this file is the process's command line.
 
 pub mod learner;
-mod seq;
 
 use clap::Parser;
 use metastep_common::run::RunDir;

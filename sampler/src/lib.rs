@@ -8,8 +8,8 @@ pub mod sampler;
 pub use sampler::SamplerOptions;
 
 use clap::Parser;
-use metastep_common::config::Explore;
 use metastep_common::run::RunDir;
+use metastep_method::config::Explore;
 use std::path::PathBuf;
 
 /// Runs one sampler of a run.

@@ -1,63 +1,23 @@
 //! The sampler process: meta-episodes on tasks of the CMDP, each meta-tuple published as soon
 //! as it is made, kept in an outbox until the learner acknowledges it.
 //!
-//! Delivery: every tuple carries the sampler's dense sequence number. The learner
-//! acknowledges, per sampler, how many tuples from 0 it holds without a gap; the sampler drops
-//! those from its outbox and resends what stays unacknowledged for a while. iceoryx2 loses a
-//! new publisher's first samples until the learner has connected to it, and discards when the
-//! learner's buffer is full: both are repaired by the resend, and neither ever blocks.
+//! Delivery is the sender half of `metastep_common::delivery`: every tuple carries the
+//! sampler's dense sequence number and stays in the [`Outbox`] until the learner's table
+//! acknowledges it; what stays unacknowledged for a while is sent again. The meta-episodes are
+//! the method's own loop (`pipeline::run_meta_episode_with`); this process publishes each
+//! meta-step from its hook.
 
-use metastep_common::config::{Config, Explore};
+use metastep_common::delivery::{Outbox, RESEND_AFTER};
 use metastep_common::ipc::{Bus, Listener, Receiver, Role, Sender};
-use metastep_common::npg::MetaEpisode;
-use metastep_common::pipeline::EpisodeStreams;
 use metastep_common::run::{read_json, write_json, Metrics, RateMeter, RunDir, SamplerStats, Who};
-use metastep_common::schedule::{EpsilonGreedy, Greedy, MetaStateRule, Uniform};
-use metastep_common::tuple::Provenance;
-use metastep_common::wire::{self, Message, ModelBlob, SamplerAck, MAX_OUTBOX};
+use metastep_common::wire::{self, AckTable, Notice, SamplerAck, MAX_OUTBOX};
 use metastep_common::{Error, Result};
-use std::collections::VecDeque;
-use std::sync::Arc;
+use metastep_method::config::{Config, Explore};
+use metastep_method::npg::MetaStep;
+use metastep_method::pipeline::{self, EpisodeStreams, MetaStepHook};
+use metastep_method::schedule::{EpsilonGreedy, StepChoice, StepSizeRule, Uniform};
+use metastep_method::tuple::Provenance;
 use std::time::{Duration, Instant};
-/// A tuple unacknowledged this long is sent again, at least: the delay grows with the
-/// round trip the acknowledgements show (a learner on another host, see [`RoundTrip`]).
-const RESEND_AFTER: Duration = Duration::from_millis(400);
-/// The longest resend delay, however slow the round trip.
-const RESEND_AFTER_MAX: Duration = Duration::from_secs(10);
-
-/// The smoothed time from a tuple's send to its acknowledgement (TCP's estimator, RFC 6298,
-/// with Karn's rule: a resent tuple gives no sample, as its acknowledgement may be the first
-/// send's), so that a learner behind a network link is not flooded with resends of tuples
-/// still on their way. On one host it stays far below [`RESEND_AFTER`].
-#[derive(Debug, Default, Clone, Copy)]
-struct RoundTrip {
-    smoothed: Option<Duration>,
-    variation: Duration,
-}
-
-impl RoundTrip {
-    fn sample(&mut self, rtt: Duration) {
-        match self.smoothed {
-            None => {
-                self.smoothed = Some(rtt);
-                self.variation = rtt / 2;
-            }
-            Some(s) => {
-                let diff = s.abs_diff(rtt);
-                self.variation = (self.variation * 3 + diff) / 4;
-                self.smoothed = Some((s * 7 + rtt) / 8);
-            }
-        }
-    }
-
-    /// How long an unacknowledged tuple waits before it is sent again.
-    fn resend_after(&self) -> Duration {
-        let rto = self
-            .smoothed
-            .map_or(Duration::ZERO, |s| s + self.variation * 4);
-        rto.clamp(RESEND_AFTER, RESEND_AFTER_MAX)
-    }
-}
 /// A sampler logs its progress this often (its log file shows a running job).
 const LOG_EVERY: Duration = Duration::from_secs(10);
 /// The learner is woken at most this often while tuples flow.
@@ -107,21 +67,13 @@ struct Start {
     replayed_steps: u32,
 }
 
-struct Pending {
-    seq: u64,
-    bytes: Vec<u8>,
-    sent_at: Instant,
-    /// Sent more than once (its acknowledgement gives no round-trip sample).
-    resent: bool,
-}
-
 enum Rule {
     Uniform(Uniform),
     EpsilonGreedy(EpsilonGreedy),
 }
 
 impl Rule {
-    fn as_rule(&self) -> &dyn MetaStateRule {
+    fn as_rule(&self) -> &dyn StepSizeRule {
         match self {
             Rule::Uniform(u) => u,
             Rule::EpsilonGreedy(e) => e,
@@ -137,7 +89,7 @@ struct Sampler<'a> {
     acks: Receiver,
     models: Receiver,
     listener: Listener,
-    outbox: VecDeque<Pending>,
+    outbox: Outbox,
     stats: SamplerStats,
     rule: Rule,
     started: Instant,
@@ -149,10 +101,6 @@ struct Sampler<'a> {
     last_heard: Instant,
     /// Under rounds, the model version the rule acts with (0: none yet).
     round_model: u64,
-    /// The sequence number of the next tuple.
-    next_seq: u64,
-    /// Every sequence number below this may leave the outbox.
-    contiguous: u64,
     /// What the last acknowledgement table said of this sampler.
     heard: Heard,
     /// A resume announcement not yet taken into account by the learner.
@@ -164,15 +112,6 @@ struct Sampler<'a> {
     learner_dataset: u64,
     /// Tuples the model the rule acts with was fit with (the learner's dataset then).
     acting_dataset: u64,
-    /// Send-to-acknowledgement times, for the resend delay.
-    round_trip: RoundTrip,
-}
-
-/// The greedy rule of a model file, with its version.
-fn greedy_of(blob: ModelBlob) -> Greedy {
-    let mut g = Greedy::last(Arc::new(blob.model));
-    g.version = Some(blob.version);
-    g
 }
 
 /// Runs a sampler of the run in `run` until its meta-episodes are done and acknowledged,
@@ -202,7 +141,7 @@ pub fn run(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStats> {
         models: bus.model_receiver()?,
         listener: bus.listener(Role::Samplers)?,
         bus,
-        outbox: VecDeque::new(),
+        outbox: Outbox::default(),
         stats: SamplerStats {
             id: options.id,
             ..SamplerStats::default()
@@ -214,8 +153,6 @@ pub fn run(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStats> {
         last_progress: now,
         last_heard: now,
         round_model: 0,
-        next_seq: 0,
-        contiguous: 0,
         heard: Heard::Nothing,
         resume_pending: None,
         metrics: Metrics::open(run, &format!("sampler/{}", options.id)),
@@ -223,7 +160,6 @@ pub fn run(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStats> {
         last_log: now,
         learner_dataset: 0,
         acting_dataset: 0,
-        round_trip: RoundTrip::default(),
     };
     let episodes = options
         .meta_episodes
@@ -300,10 +236,9 @@ impl Sampler<'_> {
             replayed = start.replayed_steps,
             "resuming"
         );
-        self.next_seq = next_seq;
+        self.outbox = Outbox::resume_at(next_seq, entry.map_or(0, |a| a.contiguous));
         self.stats.tuples_sent = next_seq;
         self.stats.meta_episodes = start.episode;
-        self.contiguous = entry.map_or(0, |a| a.contiguous);
         self.announce_resume(next_seq)?;
         Ok(start)
     }
@@ -316,10 +251,7 @@ impl Sampler<'_> {
     }
 
     fn announce_resume(&mut self, from_seq: u64) -> Result<()> {
-        let bytes = wire::encode_message(&Message::Resume {
-            sampler_id: self.stats.id,
-            from_seq,
-        });
+        let bytes = wire::encode_notice(self.stats.id, &Notice::Resume { from_seq });
         self.tuples.send(&bytes)?;
         self.wake_learner();
         self.resume_pending = Some((from_seq, Instant::now()));
@@ -329,9 +261,7 @@ impl Sampler<'_> {
     /// Makes meta-episodes `episodes`, sending each tuple; the first `replayed` steps of the
     /// first one were sent by the sampler before this one and are made again, not sent.
     fn produce(&mut self, episodes: std::ops::Range<u64>, mut replayed: u32) -> Result<()> {
-        let id = self.stats.id;
         for e in episodes {
-            let skip = std::mem::take(&mut replayed) as usize;
             if let Some(version) = self
                 .config
                 .run
@@ -339,47 +269,28 @@ impl Sampler<'_> {
             {
                 self.enter_round(version)?;
             }
-            let streams = EpisodeStreams::new(self.config, id, e);
-            let mut rule_rng = streams.rule_rng;
-            let mut ep = match MetaEpisode::start(self.config, streams.context, streams.env_rng) {
-                Ok(ep) => ep,
-                Err(err) => {
-                    tracing::warn!(episode = e, %err, "meta-episode failed to start");
-                    self.stats.failed_episodes += 1;
-                    continue;
-                }
+            let streams = EpisodeStreams::new(self.config, self.stats.id, e);
+            let (config, horizon) = (self.config, self.config.data.meta_horizon);
+            let mut publish = Publish {
+                sampler: self,
+                episode: e,
+                skip: std::mem::take(&mut replayed) as usize,
             };
-            for t in 1..=self.config.data.meta_horizon {
-                let choice = self
-                    .rule
-                    .as_rule()
-                    .choose(t, &ep.meta_state(), &mut rule_rng);
-                let step = match ep.step(choice.h) {
-                    Ok(step) => step,
-                    Err(err) => {
-                        tracing::warn!(episode = e, step = t, %err, "meta-episode cut short");
-                        self.stats.failed_episodes += 1;
-                        break;
-                    }
-                };
-                if t <= skip {
-                    continue; // sent before the restart: the learner holds it
-                }
-                self.stats.guarded += u64::from(step.guarded);
-                let tuple = step.into_tuple(Provenance {
-                    sampler_id: id,
-                    meta_episode: e,
-                    step: (t - 1) as u32,
-                    seq: self.next_seq,
-                    model_version: choice.model_version,
-                });
-                self.publish(wire::encode_tuple(&tuple))?;
-                self.service()?;
-                while self.outbox.len() >= MAX_OUTBOX {
-                    self.wait_for_acks()?;
-                }
+            let trace = pipeline::run_meta_episode_with(
+                config,
+                config.task(),
+                streams,
+                horizon,
+                &mut publish,
+            )?;
+            if let Some(err) = trace.error {
+                tracing::warn!(episode = e, steps = trace.steps.len(), %err, "meta-episode cut short");
+                self.stats.failed_episodes += 1;
             }
-            self.stats.meta_episodes += 1;
+            // A meta-episode that could not start (no estimate at θ₀) is not counted as made.
+            if !trace.returns.is_empty() {
+                self.stats.meta_episodes += 1;
+            }
         }
         Ok(())
     }
@@ -431,11 +342,11 @@ impl Sampler<'_> {
         let mut said: Option<Instant> = None;
         while !path.exists() {
             if said.is_none_or(|at| at.elapsed() >= RESEND_AFTER) {
-                let bytes = wire::encode_message(&Message::RoundDone {
-                    sampler_id: self.stats.id,
+                let notice = Notice::RoundDone {
                     round: version,
-                    next_seq: self.next_seq,
-                });
+                    next_seq: self.outbox.next_seq(),
+                };
+                let bytes = wire::encode_notice(self.stats.id, &notice);
                 self.tuples.send(&bytes)?;
                 self.wake_learner();
                 said = Some(Instant::now());
@@ -450,11 +361,11 @@ impl Sampler<'_> {
                 )));
             }
         }
-        let blob = self.run.load_model(version)?;
+        let model = self.run.greedy_rule(version)?;
         tracing::info!(version, round = version + 1, "round model loaded");
         if let Rule::EpsilonGreedy(eg) = &mut self.rule {
-            self.acting_dataset = blob.dataset_size;
-            eg.greedy = Some(greedy_of(blob));
+            self.acting_dataset = model.dataset_size;
+            eg.greedy = Some(model.rule);
         }
         self.round_model = version;
         Ok(())
@@ -485,16 +396,31 @@ impl Sampler<'_> {
         Ok(())
     }
 
-    fn publish(&mut self, bytes: Vec<u8>) -> Result<()> {
-        self.tuples.send(&bytes)?;
-        self.outbox.push_back(Pending {
-            seq: self.next_seq,
-            bytes,
-            sent_at: Instant::now(),
-            resent: false,
+    /// Sends meta-step `step` of meta-episode `episode` as the next tuple of the sequence,
+    /// and keeps it until it is acknowledged (waiting while the outbox is full).
+    fn publish(
+        &mut self,
+        episode: u64,
+        step: u32,
+        choice: &StepChoice,
+        made: &MetaStep,
+    ) -> Result<()> {
+        self.stats.guarded += u64::from(made.guarded);
+        let tuple = made.clone().into_tuple(Provenance {
+            sampler_id: self.stats.id,
+            meta_episode: episode,
+            step,
+            seq: self.outbox.next_seq(),
+            model_version: choice.model_version,
         });
-        self.next_seq += 1;
-        self.stats.tuples_sent = self.next_seq;
+        let bytes = wire::encode_tuple(&tuple);
+        self.tuples.send(&bytes)?;
+        self.outbox.sent(bytes, Instant::now());
+        self.stats.tuples_sent = self.outbox.next_seq();
+        self.service()?;
+        while self.outbox.len() >= MAX_OUTBOX {
+            self.wait_for_acks()?;
+        }
         Ok(())
     }
 
@@ -511,30 +437,19 @@ impl Sampler<'_> {
         self.read_acks()?;
         self.read_models()?;
         if let Some((from, at)) = self.resume_pending {
-            if self.contiguous >= from {
+            if self.outbox.contiguous() >= from {
                 self.resume_pending = None;
             } else if at.elapsed() >= RESEND_AFTER {
                 self.announce_resume(from)?;
             }
         }
-        let resend_after = self.round_trip.resend_after();
-        if self
-            .outbox
-            .front()
-            .is_some_and(|p| p.sent_at.elapsed() >= resend_after)
-        {
+        let now = Instant::now();
+        if self.outbox.resend_is_due(now) {
             self.tuples.update_connections();
-            let now = Instant::now();
-            for p in self
+            let tuples = &mut self.tuples;
+            self.stats.resends += self
                 .outbox
-                .iter_mut()
-                .filter(|p| now - p.sent_at >= resend_after)
-            {
-                self.tuples.send(&p.bytes)?;
-                p.sent_at = now;
-                p.resent = true;
-                self.stats.resends += 1;
-            }
+                .resend_due(now, |bytes| tuples.send(bytes).map(drop))?;
             self.wake_learner();
         }
         if self.last_wake.elapsed() >= WAKE_EVERY {
@@ -551,14 +466,10 @@ impl Sampler<'_> {
         let mut latest: Option<Heard> = None;
         let mut learner_dataset = None;
         self.acks
-            .drain_messages("acks", &mut self.stats.rejected, |m| match m {
-                Message::Acks(table) => {
-                    learner_dataset = Some(table.dataset_size);
-                    let entry = table.entries.iter().find(|a| a.sampler_id == id);
-                    latest = Some(entry.map_or(Heard::Unknown, |&a| Heard::Acked(a)));
-                    true
-                }
-                _ => false,
+            .drain_messages("acks", &mut self.stats.rejected, |table: AckTable| {
+                learner_dataset = Some(table.dataset_size);
+                let entry = table.entries.iter().find(|a| a.sampler_id == id);
+                latest = Some(entry.map_or(Heard::Unknown, |&a| Heard::Acked(a)));
             })?;
         self.learner_dataset = learner_dataset.unwrap_or(self.learner_dataset);
         let Some(heard) = latest else { return Ok(()) };
@@ -568,18 +479,11 @@ impl Sampler<'_> {
             return Ok(());
         };
         let first = self.stats.tuples_acked == 0 && a.accepted > 0;
-        if a.accepted > self.stats.tuples_acked || a.contiguous > self.contiguous {
+        let grew = self.outbox.acknowledged(a.contiguous, Instant::now());
+        if a.accepted > self.stats.tuples_acked || grew {
             self.last_progress = Instant::now();
         }
         self.stats.tuples_acked = self.stats.tuples_acked.max(a.accepted);
-        self.contiguous = self.contiguous.max(a.contiguous);
-        let now = Instant::now();
-        while self.outbox.front().is_some_and(|p| p.seq < self.contiguous) {
-            let p = self.outbox.pop_front().expect("a front");
-            if !p.resent {
-                self.round_trip.sample(now - p.sent_at);
-            }
-        }
         if first {
             self.write_stats()?; // shows the run is flowing without waiting a period
         }
@@ -625,11 +529,11 @@ impl Sampler<'_> {
         let Rule::EpsilonGreedy(eg) = &mut self.rule else {
             return;
         };
-        match self.run.load_model(version) {
-            Ok(blob) => {
+        match self.run.greedy_rule(version) {
+            Ok(model) => {
                 tracing::info!(version, "{why}");
-                self.acting_dataset = blob.dataset_size;
-                eg.greedy = Some(greedy_of(blob));
+                self.acting_dataset = model.dataset_size;
+                eg.greedy = Some(model.rule);
                 self.stats.latest_model_version = Some(version);
             }
             Err(e) => {
@@ -654,30 +558,26 @@ impl Sampler<'_> {
     }
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
+/// The sampler's hook into the meta-episode loop: its rule chooses, and each meta-step is
+/// published (a replayed one, sent before a restart, is made again and not sent).
+struct Publish<'s, 'a> {
+    sampler: &'s mut Sampler<'a>,
+    episode: u64,
+    skip: usize,
+}
 
-    #[test]
-    fn the_resend_delay_follows_a_slow_round_trip_and_never_drops_below_the_local_one() {
-        let mut rt = RoundTrip::default();
-        assert_eq!(rt.resend_after(), RESEND_AFTER);
-        // On one host acknowledgements come back in milliseconds: the floor holds.
-        for _ in 0..20 {
-            rt.sample(Duration::from_millis(3));
+impl MetaStepHook for Publish<'_, '_> {
+    type Error = Error;
+
+    fn rule(&self) -> &dyn StepSizeRule {
+        self.sampler.rule.as_rule()
+    }
+
+    fn on_step(&mut self, t: usize, choice: &StepChoice, step: &MetaStep) -> Result<()> {
+        if t <= self.skip {
+            return Ok(()); // sent before the restart: the learner holds it
         }
-        assert_eq!(rt.resend_after(), RESEND_AFTER);
-        // Behind a link of a few hundred milliseconds the delay grows past it ...
-        for _ in 0..50 {
-            rt.sample(Duration::from_millis(300));
-        }
-        let slow = rt.resend_after();
-        assert!(
-            slow > Duration::from_millis(300) && slow < Duration::from_secs(1),
-            "{slow:?}"
-        );
-        // ... and is capped, however slow.
-        rt.sample(Duration::from_secs(3600));
-        assert_eq!(rt.resend_after(), RESEND_AFTER_MAX);
+        self.sampler
+            .publish(self.episode, (t - 1) as u32, choice, step)
     }
 }

@@ -3,13 +3,13 @@
 //! what the report derives from them.
 
 use super::score::SeedScores;
-use metastep_common::config::Config;
-use metastep_common::optimum::Optimum;
-use metastep_common::pipeline::{Curve, Split};
 use metastep_common::run::{
     private_dir, read_config, read_json, write_atomic, write_config, write_json,
 };
 use metastep_common::{Error, Result};
+use metastep_method::config::Config;
+use metastep_method::optimum::Optimum;
+use metastep_method::pipeline::{Curve, Split};
 use serde::{Deserialize, Serialize};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -135,7 +135,7 @@ impl ExperimentDir {
     pub fn is_complete(&self) -> Result<bool> {
         let info = self.info()?;
         let all = (0..info.seeds).all(|s| info.scored.contains(&s));
-        Ok(all && self.root.join("report.md").is_file())
+        Ok(all && self.root.join(metastep_common::run::REPORT_FILE).is_file())
     }
 
     /// `evaluations.csv`.

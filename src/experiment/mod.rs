@@ -23,10 +23,10 @@ pub use score::{
 
 use crate::job;
 use anyhow::Context;
-use metastep_common::config::{Config, Explore, OptimumConfig};
-use metastep_common::optimum;
-use metastep_common::pipeline::{self, Split};
 use metastep_common::run::{read_json, RunDir, Summary};
+use metastep_method::config::{Config, Explore, OptimumConfig};
+use metastep_method::optimum;
+use metastep_method::pipeline::{self, Split};
 use std::path::Path;
 use std::time::Instant;
 
@@ -198,7 +198,7 @@ fn find_optima(dir: &ExperimentDir, config: &Config, search: &OptimumConfig) -> 
             let context = pipeline::held_out_context_in(&cfg, Split::Test, k);
             optimum::best_linear_policy(&cfg, search, &context, k as u64)
         })
-        .collect::<metastep_common::Result<Vec<_>>>()?;
+        .collect::<metastep_method::Result<Vec<_>>>()?;
     dir.write_optimum(&optima)?;
     eprintln!(
         "metastep: best linear policy of each of {} test contexts found in {:.0} s (mean J {:.3})",

@@ -11,17 +11,17 @@
 //! from an independent scoring batch), and the experiment folder (`ExperimentDir`) appends
 //! the rows, a seed at a time, so that a crash loses at most the seed in progress.
 
-use metastep_common::config::{Config, FqiTarget, MetaReward, MetaStateKind};
-use metastep_common::fqi::FqiModel;
-use metastep_common::pipeline::{self, Curve, Split};
-use metastep_common::rng::{self, purpose, Rng};
-use metastep_common::run::{read_json, read_model, read_tuple_log, RunDir, Summary};
-use metastep_common::schedule::{
+use metastep_common::run::{read_json, read_tuple_log, RunDir, Summary};
+use metastep_common::Result;
+use metastep_method::config::{Config, FqiTarget, MetaReward, MetaStateKind};
+use metastep_method::fqi::FqiModel;
+use metastep_method::pipeline::{self, Curve, Split};
+use metastep_method::rng::{self, purpose, Rng};
+use metastep_method::schedule::{
     self, Decreasing, Fixed, Greedy, Hoof, MetaStateRule, Oracle, StepChoice, StepSizeRule,
     TrustRegion,
 };
-use metastep_common::tuple::Dataset;
-use metastep_common::{Error, Result};
+use metastep_method::tuple::Dataset;
 use std::sync::Arc;
 
 /// The thesis's method: the greedy rule of FQI fit on the run's tuples with the thesis's
@@ -108,16 +108,17 @@ pub struct LoadedRun {
 pub fn load_run(run: &RunDir) -> Result<LoadedRun> {
     let summary: Summary = read_json(&run.summary_path())?;
     let version = summary.learner.model_versions;
-    let blob = read_model(&run.model_path(version))?;
+    let blob = run.load_model(version)?;
     let log = read_tuple_log(&run.tuple_log())?;
     let data = Dataset::from_tuples(&log.tuples)?.canonical();
     if blob.dataset_size != data.len() as u64 {
-        return Err(Error::Shape(format!(
+        return Err(metastep_method::Error::Shape(format!(
             "{}: the final model was fit on {} tuples, the log holds {}",
             run.root().display(),
             blob.dataset_size,
             data.len()
-        )));
+        ))
+        .into());
     }
     Ok(LoadedRun {
         data,
@@ -344,7 +345,7 @@ impl Ablations<'_> {
             }
             None => self.data,
         };
-        FqiModel::fit(data, &fqi, self.range(), self.fit_seed(12))
+        Ok(FqiModel::fit(data, &fqi, self.range(), self.fit_seed(12))?)
     }
 
     /// The columns of the thesis's meta state within the run's, when the run's carries

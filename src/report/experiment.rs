@@ -22,10 +22,10 @@ use crate::experiment::{
     csv_bytes, fqi_iteration, ExperimentDir, ExperimentInfo, EVALUATIONS_HEADER,
     EVALUATIONS_HEADER_V1, FQI_RESIDUAL, FQI_THESIS, ORACLE,
 };
-use metastep_common::config::Config;
-use metastep_common::pipeline::{mean_after_start, Split};
 use metastep_common::run::write_atomic;
 use metastep_common::Error;
+use metastep_method::config::Config;
+use metastep_method::pipeline::{mean_after_start, Split};
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 use std::path::Path;
@@ -503,7 +503,7 @@ pub fn write_experiment_report(root: &Path) -> Result<()> {
     report.write_csvs()?;
     let plots = report.write_plots()?;
     Ok(write_atomic(
-        &root.join("report.md"),
+        &root.join(metastep_common::run::REPORT_FILE),
         report.markdown(&plots).as_bytes(),
     )?)
 }

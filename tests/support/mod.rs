@@ -273,15 +273,15 @@ impl Drop for Reaped {
 }
 
 /// A valid Nav2D meta-tuple (meta state of 14 features) of `sampler_id` with sequence `seq`.
-pub fn nav2d_tuple(sampler_id: u32, seq: u64) -> metastep_common::tuple::MetaTuple {
-    metastep_common::tuple::MetaTuple {
+pub fn nav2d_tuple(sampler_id: u32, seq: u64) -> metastep_method::tuple::MetaTuple {
+    metastep_method::tuple::MetaTuple {
         x: vec![0.5; 14],
         h: 1.0,
         x_next: vec![0.5; 14],
         reward: 0.0,
         j_next: -1.0,
         guarded: false,
-        provenance: metastep_common::tuple::Provenance {
+        provenance: metastep_method::tuple::Provenance {
             sampler_id,
             meta_episode: 0,
             step: (seq % 1000) as u32,

@@ -1,6 +1,6 @@
 //! What the benches share.
 
-use metastep_common::tuple::{MetaTuple, Provenance};
+use metastep_method::tuple::{MetaTuple, Provenance};
 
 /// A Nav2D-sized meta-tuple (14 features) of sampler 0 with sequence number `seq`.
 pub fn tuple(seq: u64) -> MetaTuple {

@@ -34,7 +34,7 @@ pub mod remote;
 pub use rejects::Rejects;
 
 use crate::error::IpcError;
-use crate::wire::{self, Message};
+use crate::wire::{self, ModelNotice, ServiceMessage};
 use crate::{Error, Result};
 use iceoryx2::port::listener::Listener as IoxListener;
 use iceoryx2::port::notifier::Notifier;
@@ -71,7 +71,7 @@ pub struct Limits {
 impl Default for Limits {
     fn default() -> Self {
         Limits {
-            max_samplers: crate::config::MAX_SAMPLERS as usize,
+            max_samplers: metastep_method::config::MAX_SAMPLERS as usize,
         }
     }
 }
@@ -238,7 +238,7 @@ pub fn shm_reserved(samplers: usize, tuple_bytes: usize) -> u64 {
 
 /// The slot an acknowledgement table needs: one entry for every sampler a run admits.
 fn ack_slice() -> usize {
-    wire::max_ack_bytes(crate::config::MAX_SAMPLERS as usize)
+    wire::max_ack_bytes(metastep_method::config::MAX_SAMPLERS as usize)
 }
 
 /// Sets iceoryx2's own log level to the most verbose level `hint` asks for (warnings at
@@ -723,26 +723,16 @@ impl Receiver {
         Ok(n)
     }
 
-    /// Decodes every waiting control-plane message of `service` and hands it to `take`,
-    /// which says whether it was of a kind this reader expects; undecodable and unexpected
-    /// ones are counted in `rejects`.
-    pub fn drain_messages(
+    /// Decodes every waiting message of `service` (of the one kind it carries) and hands it
+    /// to `take`; undecodable ones, and those of another service, are counted in `rejects`.
+    pub fn drain_messages<M: ServiceMessage>(
         &self,
         service: &str,
         rejects: &mut Rejects,
-        mut take: impl FnMut(Message) -> bool,
+        mut take: impl FnMut(M),
     ) -> Result<usize, IpcError> {
-        self.drain(|bytes, source| match wire::decode_message(bytes) {
-            Ok(m) => {
-                if !take(m) {
-                    rejects.record(
-                        service,
-                        "wrong_message",
-                        &source,
-                        &"a message of another service",
-                    );
-                }
-            }
+        self.drain(|bytes, source| match wire::decode_message::<M>(bytes) {
+            Ok(m) => take(m),
             Err(e) => rejects.record(service, e.kind(), &source, &e),
         })
     }
@@ -756,15 +746,11 @@ impl Receiver {
         rejects: &mut Rejects,
     ) -> Result<NewestModel, IpcError> {
         let mut out = NewestModel::default();
-        self.drain_messages("models", rejects, |m| match m {
-            Message::ModelReady { version, .. } => {
-                if Some(version) > after {
-                    out.skipped += 1;
-                    out.version = out.version.max(Some(version));
-                }
-                true
+        self.drain_messages("models", rejects, |m: ModelNotice| {
+            if Some(m.version) > after {
+                out.skipped += 1;
+                out.version = out.version.max(Some(m.version));
             }
-            _ => false,
         })?;
         out.skipped = out.skipped.saturating_sub(1);
         Ok(out)

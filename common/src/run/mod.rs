@@ -24,12 +24,38 @@ pub use scores::{read_scores, ScoreRow, ScoresCsv};
 pub use stats::{EvaluatorStats, LearnerStats, SamplerStats, Segment, Summary};
 pub use tuple_log::{read_tuple_log, TupleLog};
 
-use crate::config::Config;
 use crate::wire::{self, ModelBlob};
 use crate::{Error, Result};
+use metastep_method::config::Config;
+use metastep_method::schedule::Greedy;
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 use std::fs::OpenOptions;
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// The report of a run or an experiment folder.
+pub const REPORT_FILE: &str = "report.md";
+/// The process id of the launcher that runs a run or an experiment folder.
+pub const LAUNCHER_FILE: &str = "launcher.json";
+
+/// A model file's greedy rule: the step-size rule h* = argmax_h Q(x, h) of its last FQI
+/// iteration (versioned, so that tuples record which model chose them).
+#[derive(Debug, Clone)]
+pub struct GreedyModel {
+    /// The rule.
+    pub rule: Greedy,
+    /// Tuples the learner held when it fit the model.
+    pub dataset_size: u64,
+}
+
+impl GreedyModel {
+    /// The model's version.
+    pub fn version(&self) -> u64 {
+        self.rule
+            .version
+            .expect("a model file's rule carries its version")
+    }
+}
 
 /// A run's folder.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -181,6 +207,21 @@ impl RunDir {
         read_config(&self.config_path())
     }
 
+    /// `report.md`: the run's report (scores, accounting, metrics plot).
+    pub fn report_path(&self) -> PathBuf {
+        self.root.join(REPORT_FILE)
+    }
+
+    /// `launcher.json`: the process id of the launcher that runs the job.
+    pub fn launcher_path(&self) -> PathBuf {
+        self.root.join(LAUNCHER_FILE)
+    }
+
+    /// `bridge.json`: what the head's bridge to remote hosts counted.
+    pub fn bridge_path(&self) -> PathBuf {
+        self.root.join("bridge.json")
+    }
+
     /// The append-only tuple log.
     pub fn tuple_log(&self) -> PathBuf {
         self.root.join("tuples.log")
@@ -201,19 +242,58 @@ impl RunDir {
         self.root.join("models").join(format!("v{version}.bin"))
     }
 
-    /// Model `version` from `models/`, as a notice of the models service names it (the
-    /// learner writes the file atomically before it sends the notice).
-    pub fn load_model(&self, version: u64) -> Result<ModelBlob> {
+    /// Writes a model file durably (fsynced, then renamed, then the folder synced), so that
+    /// a model announced is whole on disk after any crash. The one write path of model
+    /// files: the learner's own models and those a remote host's mirror receives.
+    pub fn save_model(&self, blob: &ModelBlob) -> Result<Vec<u8>> {
+        let bytes = wire::encode_model(blob);
+        self.save_model_bytes(&bytes)?;
+        Ok(bytes)
+    }
+
+    /// As [`RunDir::save_model`], for a model file's bytes as they arrived (a remote host's
+    /// mirror): they are decoded and checked first, so that no damaged file is written.
+    /// Returns the model's version and the dataset size it was fit on.
+    pub fn save_model_bytes(&self, bytes: &[u8]) -> Result<(u64, u64)> {
+        let blob = wire::decode_model(bytes)?;
+        write_durable(&self.model_path(blob.version), bytes)?;
+        Ok((blob.version, blob.dataset_size))
+    }
+
+    /// The bytes of model file `version`, checked to hold that version (its header, not its
+    /// payload: what forwards the file whole, such as the bridge, leaves the payload to the
+    /// reader). The one read path of model files.
+    pub fn model_bytes(&self, version: u64) -> Result<Vec<u8>> {
         let path = self.model_path(version);
-        let blob = read_model(&path)?;
-        if blob.version != version {
+        let bytes = std::fs::read(&path).map_err(Error::io(&path))?;
+        let (held, _) = wire::model_header(&bytes).map_err(|e| Error::corrupt(&path, None, e))?;
+        if held != version {
             return Err(Error::corrupt(
                 &path,
                 None,
-                format!("holds model version {}, not {version}", blob.version),
+                format!("holds model version {held}, not {version}"),
             ));
         }
-        Ok(blob)
+        Ok(bytes)
+    }
+
+    /// Model `version` from `models/`, as a notice of the models service names it (the
+    /// learner writes the file durably before it sends the notice).
+    pub fn load_model(&self, version: u64) -> Result<ModelBlob> {
+        let bytes = self.model_bytes(version)?;
+        wire::decode_model(&bytes).map_err(|e| Error::corrupt(&self.model_path(version), None, e))
+    }
+
+    /// The greedy rule of model `version` (h* = argmax_h Q of its last FQI iteration), with
+    /// the dataset size it was fit on: what the evaluator scores and ε-greedy acts with.
+    pub fn greedy_rule(&self, version: u64) -> Result<GreedyModel> {
+        let blob = self.load_model(version)?;
+        let mut rule = Greedy::last(Arc::new(blob.model));
+        rule.version = Some(blob.version);
+        Ok(GreedyModel {
+            rule,
+            dataset_size: blob.dataset_size,
+        })
     }
 
     /// Removes the temporary files of model writes that never completed (a learner killed
@@ -562,13 +642,6 @@ pub fn toml_line(text: &str, error: &toml::de::Error) -> usize {
     })
 }
 
-/// Reads a model file (`models/v{N}.bin`): the error names the file, and what is wrong with
-/// its bytes.
-pub fn read_model(path: &Path) -> Result<ModelBlob> {
-    let bytes = std::fs::read(path).map_err(Error::io(path))?;
-    wire::decode_model(&bytes).map_err(|e| Error::corrupt(path, None, e))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -576,7 +649,7 @@ mod tests {
     #[test]
     fn sampler_ids_are_claimed_once() {
         let base = std::env::temp_dir().join(format!("metastep-claim-{}", std::process::id()));
-        let config = Config::for_env(crate::env::EnvKind::Nav2d);
+        let config = Config::for_env(metastep_method::env::EnvKind::Nav2d);
         let run = RunDir::create(&base, "t", &config).unwrap();
         assert_eq!(run.claim_sampler_id().unwrap(), 0);
         assert_eq!(run.claim_sampler_id().unwrap(), 1);

@@ -1,8 +1,8 @@
 //! The learner's tuple log file (`tuples.log`); its record layout is [`crate::wire`]'s.
 
-use crate::config::Durability;
 use crate::wire;
 use crate::{Error, Result};
+use metastep_method::config::Durability;
 use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Read, Write};
 use std::path::{Path, PathBuf};
@@ -67,8 +67,8 @@ pub fn read_tuple_log(path: &Path) -> Result<wire::DecodedLog> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::tuple::MetaTuple;
-    use crate::tuple::Provenance;
+    use metastep_method::tuple::MetaTuple;
+    use metastep_method::tuple::Provenance;
 
     fn tuple(seq: u64) -> MetaTuple {
         MetaTuple {

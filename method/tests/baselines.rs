@@ -1,12 +1,12 @@
 //! The rules that look past the meta state: the lookahead oracle, the HOOF-style rule and
 //! the trust-region step, and the independent scoring of an evaluation.
 
-use metastep_common::config::Config;
-use metastep_common::env::EnvKind;
-use metastep_common::npg::MetaEpisode;
-use metastep_common::pipeline::{self, EpisodeStreams};
-use metastep_common::rng::derive;
-use metastep_common::schedule::{grid, Fixed, Hoof, Oracle, StepSizeRule, TrustRegion};
+use metastep_method::config::Config;
+use metastep_method::env::EnvKind;
+use metastep_method::npg::MetaEpisode;
+use metastep_method::pipeline::{self, EpisodeStreams};
+use metastep_method::rng::derive;
+use metastep_method::schedule::{grid, Fixed, Hoof, Oracle, StepSizeRule, TrustRegion};
 
 fn config() -> Config {
     let mut c = Config::for_env(EnvKind::Nav2d);

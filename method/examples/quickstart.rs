@@ -6,16 +6,16 @@
 //! cargo run --release -p metastep-common --example quickstart
 //! ```
 
-use metastep_common::config::Config;
-use metastep_common::env::EnvKind;
-use metastep_common::fqi::FqiModel;
-use metastep_common::pipeline;
-use metastep_common::schedule::{Decreasing, Fixed, Greedy, StepSizeRule};
-use metastep_common::tuple::Dataset;
+use metastep_method::config::Config;
+use metastep_method::env::EnvKind;
+use metastep_method::fqi::FqiModel;
+use metastep_method::pipeline;
+use metastep_method::schedule::{Decreasing, Fixed, Greedy, StepSizeRule};
+use metastep_method::tuple::Dataset;
 use std::sync::Arc;
 use std::time::Instant;
 
-fn main() -> Result<(), metastep_common::Error> {
+fn main() -> Result<(), metastep_method::Error> {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),

@@ -2,7 +2,7 @@
 //! the seed's context variation. Every state must match bit for bit and every termination
 //! exactly. Set `METASTEP_CARTPOLE_FIXTURE` to check another recording of the same format.
 
-use metastep_common::env::{cartpole, CartPole};
+use metastep_method::env::{cartpole, CartPole};
 use serde::Deserialize;
 use std::path::PathBuf;
 

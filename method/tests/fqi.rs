@@ -1,10 +1,10 @@
 //! Double-clipped FQI on meta-MDPs whose optimal Q is known, and the exact max over h.
 
-use metastep_common::config::{FqiConfig, FqiTarget, MetaReward};
-use metastep_common::fqi::{FqiModel, PieceScratch};
-use metastep_common::rng::derive;
-use metastep_common::trees::{ExtraTreesParams, MinSamplesSplit};
-use metastep_common::tuple::{Dataset, MetaTuple, Provenance};
+use metastep_method::config::{FqiConfig, FqiTarget, MetaReward};
+use metastep_method::fqi::{FqiModel, PieceScratch};
+use metastep_method::rng::derive;
+use metastep_method::trees::{ExtraTreesParams, MinSamplesSplit};
+use metastep_method::tuple::{Dataset, MetaTuple, Provenance};
 use rand::Rng;
 
 fn tuple(episode: u64, step: u32, x: f64, h: f64, reward: f64, x_next: f64) -> MetaTuple {
@@ -262,7 +262,7 @@ fn the_residual_target_keeps_q_steep_in_h_where_the_thesis_target_goes_flat() {
         assert!(er < 0.1, "seed {seed}: greedy error {er}");
         // Both estimate about the same value of a state after 4 iterations: at most
         // V_4(x) = 0.1·x·(1 + γ̃ + γ̃² + γ̃³) = 0.3439·x, less what the clipping's min takes.
-        let x = metastep_common::matrix::Matrix::from_row_major(1, 1, vec![5.0]);
+        let x = metastep_method::matrix::Matrix::from_row_major(1, 1, vec![5.0]);
         let (vt, vr) = (t.values(&x)[0], r.values(&x)[0]);
         eprintln!("seed {seed}: V(5) {vt:.3} (thesis) {vr:.3} (residual)");
         assert!(

@@ -11,10 +11,10 @@
 //! is accepted for the protocol's sake and not used.
 
 use clap::Parser;
-use metastep_common::config::{FqiConfig, FqiTarget, MetaReward};
-use metastep_common::fqi::FqiModel;
-use metastep_common::trees::{ExtraTreesParams, MinSamplesSplit};
-use metastep_common::tuple::Dataset;
+use metastep_method::config::{FqiConfig, FqiTarget, MetaReward};
+use metastep_method::fqi::FqiModel;
+use metastep_method::trees::{ExtraTreesParams, MinSamplesSplit};
+use metastep_method::tuple::Dataset;
 use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;

@@ -3,13 +3,13 @@
 //! a 30-point grid, and the FQI loop. Single thread unless a name says otherwise. See BENCHMARKS.md.
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion, Throughput};
-use metastep_common::config::{FqiConfig, FqiTarget, MetaReward};
-use metastep_common::env::{self, cartpole, EnvKind, EnvParams};
-use metastep_common::fqi::{FqiModel, PieceScratch};
-use metastep_common::matrix::Matrix;
-use metastep_common::rng::{derive, Rng};
-use metastep_common::trees::{ExtraTrees, ExtraTreesParams, MinSamplesSplit};
-use metastep_common::tuple::{Dataset, MetaTuple, Provenance};
+use metastep_method::config::{FqiConfig, FqiTarget, MetaReward};
+use metastep_method::env::{self, cartpole, EnvKind, EnvParams};
+use metastep_method::fqi::{FqiModel, PieceScratch};
+use metastep_method::matrix::Matrix;
+use metastep_method::rng::{derive, Rng};
+use metastep_method::trees::{ExtraTrees, ExtraTreesParams, MinSamplesSplit};
+use metastep_method::tuple::{Dataset, MetaTuple, Provenance};
 use rand::Rng as _;
 use rand_distr::{Distribution, StandardNormal};
 use smartcore::ensemble::extra_trees_regressor::{

@@ -8,8 +8,8 @@
 //! prediction a line and prints `{"fit_s": …, "predict_s": …}` (CSV parsing excluded).
 
 use clap::Parser;
-use metastep_common::matrix::Matrix;
-use metastep_common::trees::{ExtraTrees, ExtraTreesParams, MinSamplesSplit};
+use metastep_method::matrix::Matrix;
+use metastep_method::trees::{ExtraTrees, ExtraTreesParams, MinSamplesSplit};
 use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;

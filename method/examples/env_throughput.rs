@@ -8,8 +8,8 @@
 //! line, timed inside the process.
 
 use clap::Parser;
-use metastep_common::env::{self, cartpole, EnvKind, EnvParams};
-use metastep_common::rng;
+use metastep_method::env::{self, cartpole, EnvKind, EnvParams};
+use metastep_method::rng;
 use std::time::Instant;
 
 #[derive(Parser)]

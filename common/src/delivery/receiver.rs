@@ -1,7 +1,7 @@
-//! What the learner knows of each sampler's sequence: dedup by sequence number, and the
-//! contiguous prefix it acknowledges.
+//! The receiver half: what the learner knows of each sampler's sequence, dedup by sequence
+//! number, and the contiguous prefix it acknowledges.
 
-use metastep_common::wire::SamplerAck;
+use crate::wire::SamplerAck;
 use std::collections::BTreeSet;
 
 /// What the learner knows of one sampler's sequence.
@@ -45,6 +45,8 @@ impl SeqState {
         }
     }
 
+    /// The acknowledgement of this sequence for sampler `sampler_id`: its contiguous prefix,
+    /// what was accepted, and where a restarted sampler continues.
     pub fn ack(&self, sampler_id: u32) -> SamplerAck {
         SamplerAck {
             sampler_id,

@@ -1,15 +1,15 @@
 //! The in-process pipeline: determinism, held-out contexts, common random numbers, and how a
 //! meta-episode that hits a non-finite estimate is reported.
 
-use metastep_common::config::Config;
-use metastep_common::env::{ActionSpace, ContextSpace, Env, EnvKind, Transition};
-use metastep_common::npg::MetaEpisode;
-use metastep_common::pipeline;
-use metastep_common::policy::LinearGaussian;
-use metastep_common::rng::{derive, Rng};
-use metastep_common::schedule::{Decreasing, Fixed, MetaStateRule, StepChoice};
-use metastep_common::task::Task;
-use metastep_common::Error;
+use metastep_method::config::Config;
+use metastep_method::env::{ActionSpace, ContextSpace, Env, EnvKind, Transition};
+use metastep_method::npg::MetaEpisode;
+use metastep_method::pipeline;
+use metastep_method::policy::LinearGaussian;
+use metastep_method::rng::{derive, Rng};
+use metastep_method::schedule::{Decreasing, Fixed, MetaStateRule, StepChoice};
+use metastep_method::task::Task;
+use metastep_method::Error;
 
 fn small(env: EnvKind) -> Config {
     let mut c = Config::for_env(env);

@@ -9,7 +9,7 @@
 use crate::config::Config;
 use crate::npg::MetaEpisode;
 use crate::rng::{self, purpose, Rng};
-use crate::schedule::{StepSizeRule, Uniform};
+use crate::schedule::{StepChoice, StepSizeRule, Uniform};
 use crate::task::Task;
 use crate::tuple::{MetaTuple, Provenance};
 use crate::Error;
@@ -161,6 +161,59 @@ pub fn run_meta_episode_on(
     rule: &dyn StepSizeRule,
     meta_horizon: usize,
 ) -> Trace {
+    match run_meta_episode_with(config, task, streams, meta_horizon, &mut RuleOnly(rule)) {
+        Ok(trace) => trace,
+        Err(never) => match never {},
+    }
+}
+
+/// What the caller of a meta-episode sees of it, step by step (the hook of
+/// [`run_meta_episode_with`]): the rule is asked for before every step, so that a caller may
+/// change it between steps (a sampler's ε-greedy rule takes each new model as it arrives),
+/// and each meta-step made is handed over as soon as it is made (a sampler publishes it).
+pub trait MetaStepHook {
+    /// What the hook can fail with; an error ends the meta-episode and is returned.
+    type Error;
+    /// The rule that chooses the next step.
+    fn rule(&self) -> &dyn StepSizeRule;
+    /// Meta-step `t` (1-based) was made with `choice`.
+    fn on_step(
+        &mut self,
+        t: usize,
+        choice: &StepChoice,
+        step: &crate::npg::MetaStep,
+    ) -> Result<(), Self::Error>;
+}
+
+/// A rule and nothing else: the trace is all the caller wants.
+struct RuleOnly<'r>(&'r dyn StepSizeRule);
+
+impl MetaStepHook for RuleOnly<'_> {
+    type Error = std::convert::Infallible;
+    fn rule(&self) -> &dyn StepSizeRule {
+        self.0
+    }
+    fn on_step(
+        &mut self,
+        _: usize,
+        _: &StepChoice,
+        _: &crate::npg::MetaStep,
+    ) -> Result<(), Self::Error> {
+        Ok(())
+    }
+}
+
+/// The meta-episode loop, the one every caller runs (generation, evaluation, the sampler
+/// process, experiments): up to `meta_horizon` meta-steps on the task of `streams.context`,
+/// the rule and each step through `hook`. A non-finite estimate ends the meta-episode early
+/// and is recorded in the trace; an error of the hook ends it and is returned.
+pub fn run_meta_episode_with<H: MetaStepHook + ?Sized>(
+    config: &Config,
+    task: Task,
+    streams: EpisodeStreams,
+    meta_horizon: usize,
+    hook: &mut H,
+) -> Result<Trace, H::Error> {
     let EpisodeStreams {
         context,
         env_rng,
@@ -179,7 +232,7 @@ pub fn run_meta_episode_on(
         Ok(ep) => ep,
         Err(e) => {
             trace.error = Some(e);
-            return trace;
+            return Ok(trace);
         }
     };
     // Scores J(θ_t) from the scoring stream, if there is one; false on a non-finite score.
@@ -198,14 +251,16 @@ pub fn run_meta_episode_on(
     };
     trace.returns.push(ep.estimate().j);
     if !score(&mut ep, &mut trace) {
-        return trace;
+        return Ok(trace);
     }
     for t in 1..=meta_horizon {
-        let step = rule
+        let made = hook
+            .rule()
             .choose_at(t, &mut ep, &mut rule_rng)
-            .and_then(|choice| ep.step(choice.h));
-        match step {
-            Ok(s) => {
+            .and_then(|choice| Ok((ep.step(choice.h)?, choice)));
+        match made {
+            Ok((s, choice)) => {
+                hook.on_step(t, &choice, &s)?;
                 trace.returns.push(s.j_next);
                 trace.steps.push(s);
                 trace.extra_trajectories.push(ep.extra_trajectories());
@@ -219,7 +274,7 @@ pub fn run_meta_episode_on(
             break;
         }
     }
-    trace
+    Ok(trace)
 }
 
 /// What Phase 1 produced.
