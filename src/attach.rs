@@ -21,22 +21,15 @@ pub struct AttachArgs {
     /// Meta-episodes each added sampler runs (default: the run's per-sampler share).
     #[arg(long)]
     pub meta_episodes: Option<u64>,
-    #[cfg(feature = "remote")]
     #[command(flatten)]
     pub link: crate::bridge::ConnectArgs,
-    #[cfg(feature = "remote")]
     #[command(flatten)]
     pub remote: crate::bridge::RemoteAttachArgs,
-    /// Without the feature `remote`: only to say how to get it.
-    #[cfg(not(feature = "remote"))]
-    #[arg(long, hide = true)]
-    pub connect: Option<String>,
 }
 
 /// Claims ids for the samplers, starts them and restarts any a signal kills, until all
 /// have ended.
 pub fn run(args: AttachArgs) -> anyhow::Result<()> {
-    #[cfg(feature = "remote")]
     if args.link.connect.is_some() {
         if args.run.is_some() {
             bail!("--run and --connect: give one (a local folder, or a head's endpoint)");
@@ -47,10 +40,6 @@ pub fn run(args: AttachArgs) -> anyhow::Result<()> {
             args.samplers,
             args.meta_episodes,
         );
-    }
-    #[cfg(not(feature = "remote"))]
-    if args.connect.is_some() {
-        return Err(crate::cli::needs_remote_feature("--connect"));
     }
     let Some(dir) = &args.run else {
         bail!("--run DIR is needed: the running job's folder");

@@ -2,7 +2,7 @@
 //! either), `attach` and `report`; the process subcommands are the process crates' own.
 
 use crate::experiment::{self, ExperimentDir};
-use crate::{job, report, run_report};
+use crate::{job, report};
 use clap::Args;
 use metastep_common::run::RunDir;
 use metastep_common::Error;
@@ -63,22 +63,8 @@ pub struct RunArgs {
     /// report means with 95% confidence intervals; 10 with a preset, else a single run.
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=100))]
     pub seeds: Option<u32>,
-    #[cfg(feature = "remote")]
     #[command(flatten)]
     pub listen: crate::bridge::ListenArgs,
-    /// Without the feature `remote`: only to say how to get it.
-    #[cfg(not(feature = "remote"))]
-    #[arg(long, hide = true)]
-    pub listen: Option<String>,
-}
-
-/// What a flag of the feature `remote` says in a build without it.
-#[cfg(not(feature = "remote"))]
-pub fn needs_remote_feature(flag: &str) -> anyhow::Error {
-    anyhow::anyhow!(
-        "{flag} needs samplers on other hosts, which this build leaves out: build with \
-         `cargo build --release --features remote`"
-    )
 }
 
 /// `--env` as a set of possible values: `--help` lists them, and a typo gets clap's
@@ -141,13 +127,8 @@ pub fn resolve_config(args: &RunArgs) -> anyhow::Result<Config> {
 /// `metastep run`: a single run, an experiment, or the resume of either.
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let started = Instant::now();
-    #[cfg(feature = "remote")]
     args.listen
         .check(args.preset.is_some() || args.seeds.is_some())?;
-    #[cfg(not(feature = "remote"))]
-    if args.listen.is_some() {
-        return Err(needs_remote_feature("--listen"));
-    }
     if args.preset.is_some() || args.seeds.is_some() {
         let config = resolve_config(&args)?;
         let seeds = args.seeds.unwrap_or(DEFAULT_SEEDS) as usize;
@@ -185,16 +166,14 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         }
     };
     let extras = job::Extras {
-        #[cfg(feature = "remote")]
         listen: args.listen.clone(),
     };
-    job::run_job_with(&run, &config, resume, &extras)
-        .map(|_| ())
-        .inspect_err(|e| {
-            if job::is_stop(e) {
-                job::say_how_to_resume(run.root());
-            }
-        })
+    let summary = job::run_job_with(&run, &config, resume, &extras).inspect_err(|e| {
+        if job::is_stop(e) {
+            job::say_how_to_resume(run.root());
+        }
+    })?;
+    crate::summary::report_and_print(&run, &summary)
 }
 
 /// Writes the report of an experiment whose seeds are all scored, and says where it is.
@@ -224,7 +203,7 @@ pub fn report(args: ReportArgs) -> anyhow::Result<()> {
         report::write_experiment_report(&args.run)?;
     } else {
         let run = RunDir::open(&args.run)?;
-        run_report::write_report(&run)?;
+        report::write_run_report(&run)?;
     }
     println!(
         "{}",

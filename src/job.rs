@@ -6,7 +6,7 @@
 
 use crate::children::{self, OwnSampler, Proc, Supervised, MAX_RESTARTS};
 use crate::progress::Progress;
-use crate::summary::{print_summary, summarize};
+use crate::summary::summarize;
 use anyhow::{bail, Context};
 use metastep_common::ipc::{self, Bus, Listener, Receiver, Role, Sender};
 use metastep_common::run::{
@@ -84,7 +84,8 @@ pub fn prepare_resume(run: &RunDir) -> anyhow::Result<Config> {
 }
 
 /// Runs the job of `run` to its end: every process started, supervised and reaped, the
-/// run's shared memory removed, `summary.json` and `report.md` written.
+/// run's shared memory removed, `summary.json` written. The caller writes the run's report
+/// and prints the summary ([`crate::summary::report_and_print`]).
 pub fn run_job(run: &RunDir, config: &Config, resume: bool) -> anyhow::Result<Summary> {
     run_job_with(run, config, resume, &Extras::default())
 }
@@ -93,26 +94,7 @@ pub fn run_job(run: &RunDir, config: &Config, resume: bool) -> anyhow::Result<Su
 #[derive(Debug, Clone, Default)]
 pub struct Extras {
     /// Listen for samplers on other hosts (`metastep run --listen`).
-    #[cfg(feature = "remote")]
     pub listen: crate::bridge::ListenArgs,
-}
-
-impl Extras {
-    /// Whether the job listens for remote samplers.
-    fn listens(&self) -> bool {
-        #[cfg(feature = "remote")]
-        return self.listen.listen.is_some();
-        #[cfg(not(feature = "remote"))]
-        false
-    }
-
-    /// Remote samplers the sampling phase waits for.
-    fn wait_for_remote(&self) -> usize {
-        #[cfg(feature = "remote")]
-        return self.listen.wait_for_remote;
-        #[cfg(not(feature = "remote"))]
-        0
-    }
 }
 
 /// [`run_job`] with the [`Extras`] of the command line.
@@ -147,8 +129,6 @@ pub fn run_job_with(
     let summary = summarize(run, config, progress.rejected);
     write_json(&run.summary_path(), &summary)?;
     result?;
-    crate::run_report::write_report(run)?;
-    print_summary(run, &summary);
     // A sampler that ended early (killed, say) costs only its unsent tuples: the run
     // completes and says so. The learner and the evaluator must finish.
     for p in &summary.problems {
@@ -186,7 +166,7 @@ fn supervise(
 ) -> anyhow::Result<()> {
     let tuple_bytes = wire::max_tuple_bytes(config.meta_state_dim());
     // The head's bridge publishes remote tuples as one more sampler would.
-    let publishers = config.run.samplers + usize::from(extras.listens());
+    let publishers = config.run.samplers + usize::from(extras.listen.listens());
     let (reserved, free) = ipc::check_shm_space(publishers, tuple_bytes)?;
     eprintln!(
         "metastep: shared memory: the run reserves {:.1} MiB of /dev/shm ({} MiB free)",
@@ -197,15 +177,13 @@ fn supervise(
     bus.cleanup_dead_nodes();
     let _services = bus.create_services()?;
     // Ended (and its thread joined) before the run's shared memory is removed.
-    #[cfg(feature = "remote")]
     let _bridge = extras
         .listen
-        .listen
-        .is_some()
+        .listens()
         .then(|| crate::bridge::HeadBridge::start(run, &extras.listen))
         .transpose()?;
     let mut job = Job::start(run, config, &bus, resume)?;
-    job.wait_for_remote = extras.wait_for_remote();
+    job.wait_for_remote = extras.listen.wait_for_remote();
     match job.sample(progress) {
         Err(e) if matches!(e.downcast_ref::<Error>(), Some(Error::Stopped)) => {
             progress.bar.abandon_with_message("stopping");

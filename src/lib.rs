@@ -9,15 +9,14 @@
 //! - [`cli`]: `metastep run|attach|report` and the resolved configuration;
 //! - [`job`]: one run of the process system: start, supervise, finish, resume;
 //! - [`attach`]: more samplers for a running job; [`children`]: the child processes;
-//! - `bridge` (feature `remote`): samplers on other hosts, through zenoh;
+//! - [`bridge`] (feature `remote`; a stub without it): samplers on other hosts, through zenoh;
 //! - [`progress`], [`summary`]: what the launcher shows and the run's accounting;
 //! - [`status`]: what a running (or finished) run or experiment is doing, from its folder;
 //! - [`compare`], [`export`]: experiments or runs side by side; a run's data as plain CSV;
 //! - [`experiment`]: K runs of a preset, every method scored on the same contexts;
-//! - [`run_report`], [`report`]: the reports of a run and of an experiment, with its plots.
+//! - [`report`]: the reports of a run and of an experiment, with their plots.
 
 pub mod attach;
-#[cfg(feature = "remote")]
 pub mod bridge;
 pub mod children;
 pub mod cli;
@@ -27,6 +26,5 @@ pub mod export;
 pub mod job;
 pub mod progress;
 pub mod report;
-pub mod run_report;
 pub mod status;
 pub mod summary;

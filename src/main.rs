@@ -38,8 +38,7 @@ enum Command {
     Learner(metastep_learner::Args),
     /// Be the evaluator process of a run.
     Evaluator(metastep_evaluator::Args),
-    /// Be the remote half of the zenoh bridge (`attach --connect` starts it).
-    #[cfg(feature = "remote")]
+    /// Be the remote half of the zenoh bridge (`attach --connect` starts it; feature `remote`).
     Bridge(metastep::bridge::BridgeArgs),
 }
 
@@ -62,7 +61,6 @@ fn main() -> ExitCode {
         Command::Sampler(args) => ("metastep sampler", metastep_sampler::run(args)),
         Command::Learner(args) => ("metastep learner", metastep_learner::run(args)),
         Command::Evaluator(args) => ("metastep evaluator", metastep_evaluator::run(args)),
-        #[cfg(feature = "remote")]
         Command::Bridge(args) => ("metastep bridge", metastep::bridge::bridge(args)),
     };
     process::finish(name, result)

@@ -105,3 +105,11 @@ pub fn print_summary(run: &RunDir, s: &Summary) {
     }
     println!("  report: {}", run.report_path().display());
 }
+
+/// What the command line does once a run's job has returned: the run's `report.md`, then
+/// the accounting on standard output.
+pub fn report_and_print(run: &RunDir, summary: &Summary) -> anyhow::Result<()> {
+    crate::report::write_run_report(run)?;
+    print_summary(run, summary);
+    Ok(())
+}

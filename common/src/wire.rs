@@ -73,23 +73,31 @@ fn u64_at(bytes: &[u8], i: usize) -> u64 {
     u64::from_le_bytes(bytes[i..i + 8].try_into().expect("8 bytes"))
 }
 
+/// Checks the magic, then the format version, then that the header of `header` bytes is
+/// whole: bytes of another kind are refused as such (`bad_magic`), however short.
 fn check_magic(bytes: &[u8], magic: &[u8; 4], header: usize) -> Result<(), WireError> {
-    if bytes.len() < header {
-        return Err(WireError::Truncated {
-            got: bytes.len(),
-            need: header,
-        });
-    }
-    let got: [u8; 4] = bytes[..4].try_into().expect("4 bytes");
+    let truncated = |need: usize| WireError::Truncated {
+        got: bytes.len(),
+        need,
+    };
+    let got: [u8; 4] = bytes
+        .get(..4)
+        .ok_or_else(|| truncated(header))?
+        .try_into()
+        .expect("4 bytes");
     if &got != magic {
         return Err(WireError::BadMagic(got));
     }
-    let version = u16::from_le_bytes([bytes[4], bytes[5]]);
+    let version = bytes.get(4..TAG).ok_or_else(|| truncated(header))?;
+    let version = u16::from_le_bytes([version[0], version[1]]);
     if version != FORMAT_VERSION {
         return Err(WireError::Version {
             got: version,
             reads: FORMAT_VERSION,
         });
+    }
+    if bytes.len() < header {
+        return Err(truncated(header));
     }
     Ok(())
 }
@@ -379,6 +387,13 @@ impl Uplink {
 /// Reads the header of a payload of the tuples service (its magic, format and sampler),
 /// without decoding the payload.
 pub fn uplink_of(bytes: &[u8]) -> Result<Uplink, WireError> {
+    // The tuples service's largest payload is a tuple; a notice is far smaller.
+    if bytes.len() > MAX_TUPLE_BYTES {
+        return Err(WireError::Oversized {
+            len: bytes.len() as u64,
+            limit: MAX_TUPLE_BYTES,
+        });
+    }
     if bytes.starts_with(NOTICE_MAGIC) {
         check_magic(bytes, NOTICE_MAGIC, NOTICE_HEADER)?;
         return Ok(Uplink::Notice {
@@ -743,9 +758,9 @@ mod frame_tests {
             decode_join(&encode_join(&zero)).unwrap_err().kind(),
             "invalid_content"
         );
-        assert_eq!(
-            decode_join(b"MSTJ\x03\x00junk").unwrap_err().kind(),
-            "undecodable"
-        );
+        let mut junk = b"MSTJ".to_vec();
+        junk.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+        junk.extend_from_slice(b"junk");
+        assert_eq!(decode_join(&junk).unwrap_err().kind(), "undecodable");
     }
 }

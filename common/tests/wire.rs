@@ -109,6 +109,11 @@ fn tuple_rejections_say_why() {
         wire::decode_tuple(&huge),
         Err(WireError::Oversized { .. })
     ));
+    // Read from the header alone, the size is checked first too.
+    assert!(matches!(
+        wire::uplink_of(&huge),
+        Err(WireError::Oversized { .. })
+    ));
     let mut nan = sample_tuple();
     nan.reward = f64::NAN;
     assert!(matches!(
@@ -258,8 +263,11 @@ fn model_rejections_say_why() {
         wire::decode_model(&oversized),
         Err(WireError::Oversized { .. })
     ));
+    // A model's tag of the current format with nothing after it: its header is cut short.
+    let mut tag = b"MSTQ".to_vec();
+    tag.extend_from_slice(&wire::FORMAT_VERSION.to_le_bytes());
     assert!(matches!(
-        wire::decode_model(b"MSTT\x01\x00"),
+        wire::decode_model(&tag),
         Err(WireError::Truncated { .. })
     ));
 }

@@ -242,7 +242,8 @@ fn complete_run(
         } else {
             eprintln!("metastep: resuming {}", run.root().display());
             let config = job::prepare_resume(&run)?;
-            job::run_job(&run, &config, true)?;
+            let summary = job::run_job(&run, &config, true)?;
+            crate::summary::report_and_print(&run, &summary)?;
         }
         return Ok(run);
     }
@@ -262,6 +263,7 @@ fn complete_run(
         (Arm::Explore, None) => unreachable!("a seed's main run is recorded first"),
     }
     dir.write_info(info)?;
-    job::run_job(&run, cfg, false)?;
+    let summary = job::run_job(&run, cfg, false)?;
+    crate::summary::report_and_print(&run, &summary)?;
     Ok(run)
 }

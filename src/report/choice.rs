@@ -2,7 +2,7 @@
 //! iteration, which fixed α, which trust-region δ, which HOOF bound. The report shows the
 //! chosen row of each family on the test contexts, which no choice looked at.
 
-use super::experiment::MethodStats;
+use super::method_stats::MethodStats;
 use super::stats::Estimate;
 
 /// A family of rows of which an experiment reports one, chosen on validation.

@@ -1,13 +1,21 @@
-//! The report of an experiment ([`write_experiment_report`]), rebuilt from its CSVs alone
-//! (so that `metastep report --run DIR` gives the same files long after the run), with its
-//! plots and statistics. A single run's report is [`crate::run_report`].
+//! The reports, each rebuilt from its folder's CSVs alone (so that `metastep report --run
+//! DIR` gives the same files long after the run): a single run's ([`write_run_report`]) and
+//! an experiment's ([`write_experiment_report`]) with its plots and statistics.
+//!
+//! An experiment's report is read (`read`: the raw CSVs), summarized over seeds
+//! (`method_stats`, `stats`), chosen on validation (`choice`), then drawn and written
+//! (`experiment`: its CSVs, `figures`, `markdown`); each step depends only on those before.
 
 mod choice;
 mod experiment;
+mod method_stats;
 pub mod plot;
+mod read;
+mod run;
 mod stats;
 
 pub use experiment::{chosen_curves, write_experiment_report, ChosenCurves};
+pub use run::{checkpoints, write_run_report};
 pub use stats::Estimate;
 
 use std::path::PathBuf;

@@ -1,8 +1,8 @@
 //! `report.md` of a single run, rebuilt from its `scores.csv` and `summary.json` alone, so
 //! that `metastep report --run DIR` gives the same file long after the run.
 
-use crate::report::plot::{self, Series};
-use crate::report::Result;
+use super::plot::{self, Series};
+use super::Result;
 use metastep_common::run::{
     private_dir, read_json, read_metrics, read_scores, write_atomic, MetricRow, RunDir, Summary,
 };
@@ -35,7 +35,7 @@ fn provenance(run: &RunDir) -> String {
 }
 
 /// Writes `report.md` of `run`.
-pub fn write_report(run: &RunDir) -> Result<()> {
+pub fn write_run_report(run: &RunDir) -> Result<()> {
     let rows = read_scores(&run.scores_csv())?;
     let summary: Summary = read_json(&run.summary_path())?;
     let config = run.config()?;

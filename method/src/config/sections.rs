@@ -1,0 +1,503 @@
+//! The method's sections of the configuration: the policy, NPG, the meta-MDP, the data,
+//! FQI, the evaluation and the optimum search, each with its validation.
+
+use crate::check;
+use crate::env::EnvKind;
+use crate::policy::InitDist;
+use crate::trees::ExtraTreesParams;
+use crate::{Error, Result};
+use serde::{Deserialize, Serialize};
+use std::fmt;
+use std::str::FromStr;
+
+/// Which quantities form the meta state x (thesis §4.2).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MetaStateKind {
+    /// x = ⟨θ, ∇J, c⟩ (the thesis's default).
+    ThetaGradContext,
+    /// x = ⟨θ, ∇J⟩: the task is seen only through the gradient.
+    ThetaGrad,
+    /// x = ⟨θ, c⟩.
+    ThetaContext,
+}
+
+impl MetaStateKind {
+    /// All kinds, in a fixed order.
+    pub const ALL: [MetaStateKind; 3] = [
+        MetaStateKind::ThetaGradContext,
+        MetaStateKind::ThetaGrad,
+        MetaStateKind::ThetaContext,
+    ];
+
+    /// The name used on the command line and in configs.
+    pub fn name(self) -> &'static str {
+        match self {
+            MetaStateKind::ThetaGradContext => "theta-grad-context",
+            MetaStateKind::ThetaGrad => "theta-grad",
+            MetaStateKind::ThetaContext => "theta-context",
+        }
+    }
+
+    /// Whether the gradient is part of x.
+    pub fn has_grad(self) -> bool {
+        !matches!(self, MetaStateKind::ThetaContext)
+    }
+
+    /// Whether the context is part of x.
+    pub fn has_context(self) -> bool {
+        !matches!(self, MetaStateKind::ThetaGrad)
+    }
+
+    /// Dimension of x for `n_params` policy parameters and a context of `context_dim`.
+    pub fn dim(self, n_params: usize, context_dim: usize) -> usize {
+        n_params
+            + if self.has_grad() { n_params } else { 0 }
+            + if self.has_context() { context_dim } else { 0 }
+    }
+
+    /// Builds x = ⟨θ, ∇J, c⟩ (or its selected parts), in that order.
+    pub fn build(self, theta: &[f64], grad: &[f64], context: &[f64]) -> Vec<f64> {
+        let mut x = Vec::with_capacity(self.dim(theta.len(), context.len()));
+        x.extend_from_slice(theta);
+        if self.has_grad() {
+            x.extend_from_slice(grad);
+        }
+        if self.has_context() {
+            x.extend_from_slice(context);
+        }
+        x
+    }
+
+    /// Names of the meta-state features, in the order of [`MetaStateKind::build`].
+    pub fn feature_names(self, n_params: usize, context_dim: usize) -> Vec<String> {
+        let mut names: Vec<String> = (0..n_params).map(|i| format!("theta{i}")).collect();
+        if self.has_grad() {
+            names.extend((0..n_params).map(|i| format!("grad{i}")));
+        }
+        if self.has_context() {
+            names.extend((0..context_dim).map(|i| format!("c{i}")));
+        }
+        names
+    }
+}
+
+impl fmt::Display for MetaStateKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for MetaStateKind {
+    type Err = Error;
+    fn from_str(s: &str) -> Result<Self> {
+        MetaStateKind::ALL
+            .into_iter()
+            .find(|k| k.name() == s)
+            .ok_or_else(|| {
+                Error::config(
+                    "meta.meta_state",
+                    format!(
+                        "must be one of theta-grad-context, theta-grad, theta-context, got `{s}`"
+                    ),
+                )
+            })
+    }
+}
+
+/// The policy of the inner task.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PolicyConfig {
+    /// σ of the linear-Gaussian policy (unused by CartPole's logistic policy). With actions
+    /// clipped, a small σ saturates after one large step and the gradient becomes round-off.
+    pub sigma: f64,
+    /// Distribution of the initial θ of each meta-episode.
+    pub init: InitDist,
+}
+
+/// One natural policy gradient update (thesis §5.1, eq. 5.4, normalized).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NpgConfig {
+    /// Trajectories per batch, N.
+    pub batch_size: usize,
+    /// Damping δ added to the Fisher diagonal before solving `(F + δI) x = ∇J`.
+    pub damping: f64,
+    /// Below this L2 norm of the natural gradient no step is taken (and it is counted):
+    /// normalizing round-off would make a unit step in a random direction.
+    pub guard: f64,
+    /// Largest number of conjugate-gradient iterations.
+    pub cg_iterations: usize,
+}
+
+/// The meta-MDP's state and action.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MetaConfig {
+    /// The features of x.
+    pub meta_state: MetaStateKind,
+    /// Smallest step size h.
+    pub h_min: f64,
+    /// Largest step size h.
+    pub h_max: f64,
+    /// Step sizes at which the meta state also carries what the current batch says of a
+    /// step, by weighted importance sampling (as the HOOF-style rule reads it): the
+    /// estimated gain Ĵ(θ + h·d) − Ĵ(θ) and KL(π_θ ‖ π_θ+h·d) for each. No extra
+    /// trajectories; empty (the thesis's meta state): none.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub importance_steps: Vec<f64>,
+}
+
+/// Phase 1 data generation (thesis Algorithm 10).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DataConfig {
+    /// Number of meta-episodes n.
+    pub meta_episodes: usize,
+    /// Meta-steps per meta-episode T.
+    pub meta_horizon: usize,
+}
+
+/// Fitted Q Iteration with double clipping (thesis Algorithm 11, §4.4.2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FqiConfig {
+    /// Number of FQI iterations K (iteration 1 fits L).
+    pub iterations: usize,
+    /// Weight λ of min(Q₁, Q₂) in the target; must be in (0.5, 1].
+    pub lambda: f64,
+    /// Meta discount γ̃ in [0, 1).
+    pub gamma: f64,
+    /// The meta reward the targets are built on.
+    #[serde(default)]
+    pub reward: MetaReward,
+    /// What each iteration regresses: the thesis's Q target, or its residual over the state's
+    /// discounted value (advantage learning).
+    #[serde(default)]
+    pub target: FqiTarget,
+    /// The ExtraTrees regressor of each ensemble.
+    pub trees: ExtraTreesParams,
+}
+
+/// What FQI iteration n fits.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FqiTarget {
+    /// The thesis's target y = L + γ̃·V_{n−1}(x′) with V = max_h Q (Algorithm 11).
+    #[default]
+    Thesis,
+    /// The residual R_n(x, h) of that target over γ̃·V_{n−1}(x), with Q_n = γ̃·V_{n−1}(x) +
+    /// R_n and V_n(x) = γ̃·V_{n−1}(x) + max_h R_n(x, h) (advantage learning, Baird 1995). The
+    /// argmax over h is the same problem, but the trees no longer spend their splits on how
+    /// good the state already is, which otherwise leaves Q nearly flat in h from iteration 2.
+    Residual,
+}
+
+impl FqiTarget {
+    /// `thesis` or `residual`.
+    pub fn name(self) -> &'static str {
+        match self {
+            FqiTarget::Thesis => "thesis",
+            FqiTarget::Residual => "residual",
+        }
+    }
+}
+
+/// The meta reward of a tuple.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum MetaReward {
+    /// The thesis's gain L = Ĵ(θ′) − Ĵ(θ) (eq. 4.2). Its discounted sum telescopes, so speed
+    /// is rewarded only through γ̃; subtracting Ĵ(θ) removes the level of the state from
+    /// the target, which keeps the trees' splits on h.
+    #[default]
+    Gain,
+    /// The level Ĵ(θ′): its discounted sum is an area under the learning curve, which
+    /// rewards speed directly.
+    Level,
+}
+
+impl MetaReward {
+    /// `gain` or `level`.
+    pub fn name(self) -> &'static str {
+        match self {
+            MetaReward::Gain => "gain",
+            MetaReward::Level => "level",
+        }
+    }
+}
+
+/// Phase 3: evaluation on held-out contexts (thesis Algorithm 12).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalConfig {
+    /// Number of held-out contexts.
+    pub contexts: usize,
+    /// Meta-steps per evaluation meta-episode.
+    pub meta_horizon: usize,
+    /// Fixed step sizes α of the baselines.
+    pub fixed_alphas: Vec<f64>,
+    /// α of the α/t baseline.
+    pub decreasing_alpha: f64,
+    /// Trajectories of the independent batch that scores J(θ_t) at every meta-step (drawn
+    /// apart from the training batch, with the same random numbers for every method).
+    #[serde(default = "defaults::score_batch")]
+    pub score_batch: usize,
+    /// Step sizes the lookahead oracle and the HOOF-style rule choose among, evenly spaced
+    /// over [h_min, h_max].
+    #[serde(default = "defaults::candidates")]
+    pub candidates: usize,
+    /// The HOOF-style rule's bound on KL(π_θ ‖ π_θ′).
+    #[serde(default = "defaults::hoof_kl")]
+    pub hoof_kl: f64,
+    /// The bounds an experiment tries for the HOOF-style rule, the best chosen on the
+    /// validation contexts; empty: `hoof_kl` alone.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub hoof_kl_bounds: Vec<f64>,
+    /// The KL bounds δ an experiment tries for the trust-region step `kl(δ)`, the best chosen
+    /// on the validation contexts; empty: no trust-region rows.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub trust_region_deltas: Vec<f64>,
+    /// Held-out contexts an experiment makes its choices on, disjoint from the `contexts`
+    /// it reports; 0: no validation split (every choice is then made on the reported
+    /// contexts, and the report says so).
+    #[serde(default)]
+    pub validation_contexts: usize,
+    /// The search for the best linear policy of every test context, which regret to the
+    /// per-context optimum is measured against; none: no such regret.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub optimum: Option<OptimumConfig>,
+    /// A fall of J larger than this in one meta-step counts as a drop.
+    #[serde(default = "defaults::drop")]
+    pub drop: f64,
+    /// Root seed of the held-out contexts, when it is not the run's `seed`: the runs of an
+    /// experiment share their held-out contexts, so that the spread over seeds measures
+    /// the method and not how hard each seed's contexts happen to be.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub context_seed: Option<u64>,
+}
+
+/// A grid search over θ, refined in rounds around its best point (the `optimum` module).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct OptimumConfig {
+    /// Lower corner of the first round's box, one value per policy parameter.
+    pub low: Vec<f64>,
+    /// Upper corner of the first round's box.
+    pub high: Vec<f64>,
+    /// Grid points per parameter in each round.
+    pub points: usize,
+    /// Trajectories that score each grid point.
+    pub batch: usize,
+    /// Rounds; each searches a box of four grid steps around the best point so far.
+    pub rounds: usize,
+    /// Fresh trajectories that score the winner (its J is what is reported).
+    pub score_batch: usize,
+}
+
+impl OptimumConfig {
+    /// Checks the box against the task's `n_params` and the grid's size.
+    pub fn validate(&self, n_params: usize) -> Result<()> {
+        if self.low.len() != n_params || self.high.len() != n_params {
+            return Err(Error::config(
+                "eval.optimum",
+                format!(
+                    "low and high must have {n_params} components, got {} and {}",
+                    self.low.len(),
+                    self.high.len()
+                ),
+            ));
+        }
+        if let Some(i) = (0..n_params).find(|&i| {
+            !(self.low[i].is_finite() && self.high[i].is_finite() && self.low[i] < self.high[i])
+        }) {
+            return Err(Error::config(
+                "eval.optimum",
+                format!(
+                    "need finite low[{i}] < high[{i}], got {} and {}",
+                    self.low[i], self.high[i]
+                ),
+            ));
+        }
+        check::at_least("eval.optimum.points", self.points, 2)?;
+        if (self.points as f64).powi(n_params as i32) > 1e5 {
+            return Err(Error::config(
+                "eval.optimum.points",
+                format!(
+                    "{}^{n_params} grid points are too many (at most 100 000)",
+                    self.points
+                ),
+            ));
+        }
+        check::at_least("eval.optimum.batch", self.batch, 1)?;
+        check::at_least("eval.optimum.rounds", self.rounds, 1)?;
+        check::at_least("eval.optimum.score_batch", self.score_batch, 1)
+    }
+}
+
+/// Defaults of fields that older configuration files may lack.
+pub(super) mod defaults {
+    pub fn score_batch() -> usize {
+        50
+    }
+    pub fn candidates() -> usize {
+        17
+    }
+    pub fn hoof_kl() -> f64 {
+        0.5
+    }
+    /// Generic: a drop is a fall of more than 1 in J. The environments' defaults set
+    /// their own (see [`super::Config::for_env`]).
+    pub fn drop() -> f64 {
+        1.0
+    }
+}
+
+/// Whether λ, the weight of min(Q₁, Q₂), is in (0.5, 1] (thesis §4.4.2: λ > 0.5; λ = 1 is
+/// clipped double Q-learning).
+pub fn lambda_in_range(lambda: f64) -> bool {
+    lambda > 0.5 && lambda <= 1.0
+}
+
+impl PolicyConfig {
+    /// Checks σ and the initial-θ distribution for `env`.
+    pub fn validate(&self, env: EnvKind) -> Result<()> {
+        check::positive("policy.sigma", self.sigma)?;
+        match &self.init {
+            InitDist::Normal { mean, std } => {
+                if !mean.is_finite() {
+                    return Err(Error::config(
+                        "policy.init.mean",
+                        format!("must be finite, got {mean}"),
+                    ));
+                }
+                check::non_negative("policy.init.std", *std)
+            }
+            InitDist::Uniform { low, high } => {
+                let n = crate::task::n_params(env);
+                if low.len() != n || high.len() != n {
+                    return Err(Error::config(
+                        "policy.init",
+                        format!(
+                            "uniform bounds must have {n} components for {env}, got {} and {}",
+                            low.len(),
+                            high.len()
+                        ),
+                    ));
+                }
+                match (0..n)
+                    .find(|&i| !(low[i].is_finite() && high[i].is_finite() && low[i] <= high[i]))
+                {
+                    Some(i) => Err(Error::config(
+                        "policy.init",
+                        format!(
+                            "need finite low[{i}] <= high[{i}], got {} and {}",
+                            low[i], high[i]
+                        ),
+                    )),
+                    None => Ok(()),
+                }
+            }
+        }
+    }
+}
+
+impl NpgConfig {
+    /// Checks every field's range.
+    pub fn validate(&self) -> Result<()> {
+        check::at_least("npg.batch_size", self.batch_size, 1)?;
+        check::non_negative("npg.damping", self.damping)?;
+        check::non_negative("npg.guard", self.guard)?;
+        check::at_least("npg.cg_iterations", self.cg_iterations, 1)
+    }
+}
+
+impl MetaConfig {
+    /// Checks the step-size range.
+    pub fn validate(&self) -> Result<()> {
+        for &h in &self.importance_steps {
+            check::positive("meta.importance_steps", h)?;
+        }
+        check::non_negative("meta.h_min", self.h_min)?;
+        if !(self.h_max.is_finite() && self.h_max > self.h_min) {
+            return Err(Error::config(
+                "meta.h_max",
+                format!(
+                    "must be finite and > meta.h_min = {}, got {}",
+                    self.h_min, self.h_max
+                ),
+            ));
+        }
+        Ok(())
+    }
+}
+
+impl DataConfig {
+    /// Checks every field's range.
+    pub fn validate(&self) -> Result<()> {
+        check::at_least("data.meta_episodes", self.meta_episodes, 1)?;
+        check::at_least("data.meta_horizon", self.meta_horizon, 1)
+    }
+}
+
+impl FqiConfig {
+    /// Checks every field's range: the one check of FQI's settings, made by
+    /// [`Config::validate`] and again by `FqiModel::fit`.
+    pub fn validate(&self) -> Result<()> {
+        check::at_least("fqi.iterations", self.iterations, 1)?;
+        check::within(
+            "fqi.lambda",
+            self.lambda,
+            lambda_in_range(self.lambda),
+            "(0.5, 1]",
+        )?;
+        check::within(
+            "fqi.gamma",
+            self.gamma,
+            self.gamma >= 0.0 && self.gamma < 1.0,
+            "[0, 1)",
+        )?;
+        self.trees.validate("fqi.trees")
+    }
+}
+
+impl EvalConfig {
+    /// The HOOF-style rule's bounds an experiment tries.
+    pub fn hoof_bounds(&self) -> Vec<f64> {
+        if self.hoof_kl_bounds.is_empty() {
+            vec![self.hoof_kl]
+        } else {
+            self.hoof_kl_bounds.clone()
+        }
+    }
+
+    /// Checks every field's range.
+    pub fn validate(&self) -> Result<()> {
+        check::at_least("eval.contexts", self.contexts, 1)?;
+        check::at_least("eval.meta_horizon", self.meta_horizon, 1)?;
+        if let Some(a) = self
+            .fixed_alphas
+            .iter()
+            .find(|a| !(a.is_finite() && **a >= 0.0))
+        {
+            return Err(Error::config(
+                "eval.fixed_alphas",
+                format!("every α must be finite and >= 0, got {a}"),
+            ));
+        }
+        check::positive("eval.decreasing_alpha", self.decreasing_alpha)?;
+        check::at_least("eval.score_batch", self.score_batch, 1)?;
+        check::at_least("eval.candidates", self.candidates, 2)?;
+        check::positive("eval.hoof_kl", self.hoof_kl)?;
+        for (field, grid) in [
+            ("eval.hoof_kl_bounds", &self.hoof_kl_bounds),
+            ("eval.trust_region_deltas", &self.trust_region_deltas),
+        ] {
+            for &v in grid {
+                check::positive(field, v)?;
+            }
+        }
+        check::positive("eval.drop", self.drop)
+    }
+}

@@ -1,0 +1,148 @@
+//! The remote half, the process `metastep bridge`: the mirror's learner, as far as its
+//! samplers can tell.
+
+use super::{BridgeArgs, FRAME_TUPLES, POLL, STATS_EVERY};
+use metastep_common::ipc::remote::{self, Inbox, Link};
+use metastep_common::ipc::{Bus, Rejects, Role, Sender};
+use metastep_common::run::{RunDir, Who};
+use metastep_common::wire::{self, ModelNotice};
+use std::time::Instant;
+
+/// Drops every k-th frame of tuples instead of sending it (`METASTEP_BRIDGE_DROP_EVERY`):
+/// a test knob that shows the outboxes repair what a link loses.
+pub(super) fn drop_every() -> Option<u64> {
+    std::env::var("METASTEP_BRIDGE_DROP_EVERY")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .filter(|&k| k > 0)
+}
+
+/// The remote half: the mirror's learner, as far as its samplers can tell.
+pub fn bridge(args: BridgeArgs) -> anyhow::Result<()> {
+    let mirror = RunDir::open(&args.run)?;
+    let _span = tracing::info_span!("bridge", side = "remote", host = %args.host).entered();
+    let link = Link::connect(
+        args.link.endpoint()?,
+        &args.link.credentials()?,
+        Some(&args.head_run_id),
+    )?;
+    let _alive = link.alive_token(&args.host)?;
+    let bus = Bus::join(mirror.run_id(), "bridge")?;
+    bus.cleanup_dead_nodes(); // a bridge killed before this one left its ports
+    let tuples = bus.tuple_receiver()?;
+    let acks = bus.ack_sender()?;
+    let models = bus.model_sender()?;
+    let listener = bus.listener(Role::Learner)?;
+    let acks_in = link.subscribe("acks")?;
+    let models_in = link.subscribe("models")?;
+    let tuples_key = format!("tuples/{}", remote::key_chunk(&args.host));
+    let knob = drop_every();
+    let (mut frames, mut dropped) = (0u64, 0u64);
+    let mut rejected = Rejects::default();
+    let mut last_stats = Instant::now();
+    tracing::info!(ids = ?args.ids, "bridge up");
+    loop {
+        let stopping = bus.wait(&listener, POLL).is_err();
+        let mut batch: Vec<Vec<u8>> = Vec::new();
+        tuples.drain(|bytes, _| batch.push(bytes.to_vec()))?;
+        for frame in wire::encode_frames(&batch, FRAME_TUPLES) {
+            frames += 1;
+            if knob.is_some_and(|k| frames % k == 0) {
+                dropped += 1;
+                continue;
+            }
+            link.put(&tuples_key, frame)?;
+        }
+        relay_acks(&acks_in, &acks, &mut rejected)?;
+        relay_models(&mirror, &models_in, &models, &mut rejected)?;
+        if stopping || last_stats.elapsed() >= STATS_EVERY {
+            last_stats = Instant::now();
+            forward_stats(&mirror, &link, &args.ids)?;
+        }
+        if stopping {
+            tracing::info!(
+                frames,
+                dropped,
+                rejected = rejected.total(),
+                "bridge stopped"
+            );
+            link.close();
+            return Ok(());
+        }
+    }
+}
+
+/// The head's acknowledgement tables onto the mirror's `acks` service (waking samplers).
+pub(super) fn relay_acks(
+    inbox: &Inbox,
+    acks: &Sender,
+    rejected: &mut Rejects,
+) -> anyhow::Result<()> {
+    let mut any = false;
+    let mut failed = None;
+    Link::poll(inbox, |_, frame| match wire::decode_frame(&frame) {
+        Ok(messages) => {
+            for m in messages {
+                if let Err(e) = acks.send(m) {
+                    failed = Some(e);
+                }
+                any = true;
+            }
+        }
+        Err(e) => rejected.record("acks", e.kind(), &"the head", &e),
+    });
+    if let Some(e) = failed {
+        return Err(e.into());
+    }
+    if any {
+        acks.update_connections();
+        acks.wake();
+    }
+    Ok(())
+}
+
+/// Each model file from the head into the mirror's `models/` (checked whole before it is
+/// written), then its notice to the samplers, as the learner does on the head.
+pub(super) fn relay_models(
+    mirror: &RunDir,
+    inbox: &Inbox,
+    models: &Sender,
+    rejected: &mut Rejects,
+) -> anyhow::Result<()> {
+    let mut newest = None;
+    let mut failed = None;
+    Link::poll(inbox, |_, bytes| match save_model(mirror, &bytes) {
+        Ok(notice) => newest = Some(notice),
+        Err(e @ metastep_common::Error::Wire(_)) => {
+            rejected.record("models", "invalid_model", &"the head", &e)
+        }
+        Err(e) => failed = Some(e),
+    });
+    if let Some(e) = failed {
+        return Err(e.into());
+    }
+    if let Some(notice) = newest {
+        models.update_connections();
+        models.send(&wire::encode_message(&notice))?;
+        models.wake();
+    }
+    Ok(())
+}
+
+/// Writes a model file from the head into `mirror` and returns its notice.
+pub fn save_model(mirror: &RunDir, bytes: &[u8]) -> metastep_common::Result<ModelNotice> {
+    let (version, dataset_size) = mirror.save_model_bytes(bytes)?;
+    Ok(ModelNotice {
+        version,
+        dataset_size,
+    })
+}
+
+pub(super) fn forward_stats(mirror: &RunDir, link: &Link, ids: &[u32]) -> anyhow::Result<()> {
+    for &id in ids {
+        if let Ok(bytes) = std::fs::read(mirror.stats_path(Who::Sampler(id))) {
+            link.put(&format!("stats/{id}"), bytes)?;
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,340 @@
+//! The experiment report's `report.md`: the setting, what was chosen on validation, the
+//! answers on test, the levers and every method, as markdown tables.
+
+use super::super::choice::Choice;
+use super::super::method_stats::{at, MethodStats};
+use super::super::stats::Estimate;
+use super::{Plot, Report};
+use metastep_method::pipeline::mean_after_start;
+use std::fmt::Write as _;
+
+impl<'a> Report<'a> {
+    /// `report.md`: the setting, what was chosen on validation, the answers on test, the
+    /// levers, every method, the importances and the plots.
+    pub(super) fn markdown(&self, plots: &[Plot]) -> String {
+        let mut md = self.introduction();
+        self.choices_table(&mut md);
+        let _ = writeln!(md, "\n## Answers (test contexts)\n");
+        if let Some(fqi) = self.fqi() {
+            self.answers(&mut md, fqi);
+        }
+        if let Some(thesis) = self.thesis {
+            self.levers_table(&mut md, thesis);
+        }
+        let _ = writeln!(md);
+        self.methods_table(&mut md);
+        let mut ranked = self.main_importances();
+        if !ranked.is_empty() {
+            ranked.sort_by(|a, b| b.2.mean.total_cmp(&a.2.mean));
+            let _ = writeln!(
+                md,
+                "\nFeature importances of {}'s last iteration, highest first: {}.",
+                ranked[0].0,
+                ranked
+                    .iter()
+                    .take(8)
+                    .map(|i| format!("{} {:.3}", i.1, i.2.mean))
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
+        let _ = writeln!(md, "\n## Plots\n");
+        for (file, caption) in plots {
+            let _ = writeln!(md, "{caption}:\n\n![{caption}](plots/{file})\n");
+        }
+        let _ = writeln!(
+            md,
+            "Every number here comes from `summary.csv`, `curves.csv`, `regret.csv`, `step_sizes.csv` \
+             and `importances_summary.csv`, which `metastep report --run DIR` rebuilds from \
+             `evaluations.csv` and `importances.csv`."
+        );
+        md
+    }
+
+    /// What was chosen of each family, on which contexts, and how it did on test.
+    fn choices_table(&self, md: &mut String) {
+        let _ = writeln!(md, "## Chosen on validation, reported on test\n");
+        if self.validation.is_empty() {
+            let _ = writeln!(
+                md,
+                "This experiment has no validation contexts: the learned rule is the thesis's \
+                 method, and each baseline's best value below was chosen **on the reported \
+                 contexts**, which flatters the baselines.\n"
+            );
+        }
+        let with_optimum = self.optimum_j.is_some();
+        let _ = writeln!(
+            md,
+            "| what was chosen | chosen | validation mean J@1..{t} | test mean J@1..{t} | test J@{t} |{}\n| --- | --- | ---: | ---: | ---: |{}",
+            if with_optimum { " test regret to the per-context optimum |" } else { "" },
+            if with_optimum { " ---: |" } else { "" },
+            t = self.t_max
+        );
+        let rows = self.choices.iter().map(|c| {
+            let edge = if self.at_grid_edge(c) {
+                " (at its grid's edge)"
+            } else {
+                ""
+            };
+            (
+                c.family.label,
+                format!("{}{edge}", c.method.name),
+                c.validation,
+                c.method,
+            )
+        });
+        let oracle = self
+            .reference
+            .oracle
+            .map(|o| ("(the ceiling of one-step choice)", o.name.clone(), None, o));
+        for (label, name, validation, s) in rows.chain(oracle) {
+            let optimum = if with_optimum {
+                format!(" {} |", s.optimum_regret.show())
+            } else {
+                String::new()
+            };
+            let _ = writeln!(
+                md,
+                "| {label} | {name} | {} | {} | {} |{optimum}",
+                validation.map(|v| v.show()).unwrap_or_else(|| "—".into()),
+                s.mean_j.show(),
+                at(&s.curve, self.t_max).show()
+            );
+        }
+    }
+
+    /// Whether a choice is the smallest or largest value its family tried.
+    fn at_grid_edge(&self, c: &Choice<'_>) -> bool {
+        let value = |name: &str| -> Option<f64> {
+            let inner = name.split_once('(')?.1.strip_suffix(')')?;
+            inner.parse().ok()
+        };
+        let values: Vec<f64> = self
+            .stats
+            .iter()
+            .filter(|s| (c.family.member)(&s.name))
+            .filter_map(|s| value(&s.name))
+            .collect();
+        match value(&c.method.name) {
+            Some(v) if values.len() > 2 => {
+                let lo = values.iter().copied().fold(f64::INFINITY, f64::min);
+                let hi = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+                v == lo || v == hi
+            }
+            _ => false,
+        }
+    }
+
+    /// The title and the paragraph that defines every column.
+    fn introduction(&self) -> String {
+        let (config, info, t_max) = (self.config, self.info, self.t_max);
+        let mut md = String::new();
+        let _ = writeln!(
+            md,
+            "# metastep experiment: {}{}\n",
+            config.env,
+            info.preset
+                .as_ref()
+                .map(|p| format!(" (preset `{p}`)"))
+                .unwrap_or_default()
+        );
+        let _ = writeln!(
+            md,
+            "{} of {} seeds scored (root seeds {}..{}); {} held-out contexts per seed, the same for \
+             every method; {} meta-steps. J(θ_t) is scored at every meta-step on an independent \
+             batch of {} trajectories with the same random numbers for every method. ± is the half-width \
+             of a 95% Student-t interval over seeds. Regret: the best J seen on a context (any \
+             method, any step) minus J(θ_t), averaged over contexts and steps 1..{t_max}. Drops: meta-steps \
+             per meta-episode where J fell by more than {}. Steps to 90%: the first meta-step whose \
+             mean J reaches J₀ + 0.9·(oracle's final J − J₀); oracle gain fraction: (mean J − J₀) / \
+             (oracle's mean J − J₀), with J₀ = {:.3} the common start. {}\n",
+            self.ev.seeds.len(),
+            info.seeds,
+            info.base_seed,
+            info.base_seed + info.seeds.saturating_sub(1) as u64,
+            config.eval.contexts,
+            t_max,
+            config.eval.score_batch,
+            config.eval.drop,
+            self.reference.j0,
+            if self.validation.is_empty() {
+                "There are no validation contexts.".to_string()
+            } else {
+                format!(
+                    "Every choice (the FQI variant and iteration, the fixed α, δ, HOOF's bound) \
+                     was made on {} validation contexts, drawn from streams disjoint from the {} \
+                     test contexts that every table reports.",
+                    config.eval.validation_contexts, config.eval.contexts
+                )
+            }
+        );
+        if let Some(j) = self.optimum_j {
+            let _ = writeln!(
+                md,
+                "The best linear policy found on each test context (a grid search over θ, \
+                 refined in rounds, its J scored on a fresh batch: `optimum.csv`) reaches a mean \
+                 J of {j:.3}; regret to the per-context optimum is that J minus J(θ_t), averaged \
+                 over contexts and meta-steps 1..{}.\n",
+                self.t_max
+            );
+        }
+        md
+    }
+
+    /// One row per method.
+    fn methods_table(&self, md: &mut String) {
+        let t_max = self.t_max;
+        let _ = writeln!(md, "## Every method (test contexts)\n");
+        let mut header = format!("| method | mean J@1..{t_max} |");
+        let mut rule = "| --- | ---: |".to_string();
+        for t in &self.checkpoints {
+            let _ = write!(header, " J@{t} |");
+            rule += " ---: |";
+        }
+        let _ = writeln!(
+            md,
+            "{header} regret | drops | steps to 90% oracle | oracle gain fraction | extra trajectories |\n{rule} ---: | ---: | ---: | ---: | ---: |"
+        );
+        for s in self.stats {
+            let mark = match self.chosen_key(&s.name) {
+                Some("fixed") => " **(best fixed)**",
+                Some(_) => " **(chosen)**",
+                None => "",
+            };
+            let mut line = format!("| {}{mark} | {} |", s.name, s.mean_j.show());
+            for &t in &self.checkpoints {
+                let _ = write!(line, " {} |", at(&s.curve, t).show());
+            }
+            let _ = writeln!(
+                md,
+                "{line} {} | {} | {} | {} | {:.0} |",
+                s.mean_regret.show(),
+                s.drops.show(),
+                self.reference
+                    .steps_to_90(s)
+                    .map(|t| t.to_string())
+                    .unwrap_or_else(|| "—".into()),
+                self.reference
+                    .gain_fraction(s)
+                    .map(|f| format!("{f:.2}"))
+                    .unwrap_or_default(),
+                s.extra.mean
+            );
+        }
+    }
+
+    /// Does the chosen FQI row beat the thesis's method and each chosen baseline, paired by
+    /// seed on the test contexts, and how much of the oracle's gain does it reach.
+    fn answers(&self, md: &mut String, fqi: &MethodStats) {
+        let t_max = self.t_max;
+        let mut others: Vec<(String, &MethodStats)> = Vec::new();
+        if let Some(t) = self.thesis.filter(|t| t.name != fqi.name) {
+            others.push((format!("the thesis's method, {}", t.name), t));
+        }
+        for c in self.choices.iter().filter(|c| c.family.key != "fqi") {
+            others.push((
+                format!("the best {}, {}", c.family.label, c.method.name),
+                c.method,
+            ));
+        }
+        let alpha_t = format!("{}/t", self.config.eval.decreasing_alpha);
+        others.extend(self.find(&alpha_t).map(|s| (alpha_t.clone(), s)));
+        for (label, o) in others {
+            let paired = fqi.paired(o, mean_after_start);
+            let _ = writeln!(
+                md,
+                "- Does {} beat {label}? Mean J over meta-steps 1..{t_max}: {} against {}; \
+                 paired by seed, difference {}: {}.",
+                fqi.name,
+                fqi.mean_j.show(),
+                o.mean_j.show(),
+                paired.show(),
+                paired_verdict(&paired)
+            );
+        }
+        if let Some(f) = self.reference.gain_fraction(fqi) {
+            let _ = writeln!(
+                md,
+                "- {} reaches {:.0}% of the lookahead oracle's gain (mean J over meta-steps 1..{t_max}); the oracle paid {:.0} extra trajectories per meta-episode for it.",
+                fqi.name,
+                100.0 * f,
+                self.reference.oracle.map(|o| o.extra.mean).unwrap_or(f64::NAN)
+            );
+        }
+    }
+
+    /// Every variant of the learned rule against the thesis's method, paired by seed on
+    /// the validation and on the test contexts: what each lever moved.
+    fn levers_table(&self, md: &mut String, thesis: &MethodStats) {
+        let t = self.t_max;
+        let _ = writeln!(
+            md,
+            "\n## Levers: every variant of the learned rule against {}\n\n\
+             | variant | validation mean J@1..{t} | − {0}, paired (validation) | test mean J@1..{t} | − {0}, paired (test) |\n| --- | ---: | ---: | ---: | ---: |",
+            thesis.name
+        );
+        let v_thesis = self.validation_of(&thesis.name);
+        for s in self.stats.iter().filter(|s| s.name.starts_with("fqi")) {
+            let v = self.validation_of(&s.name);
+            let v_paired = match (v, v_thesis) {
+                (Some(v), Some(vt)) => v.paired(vt, mean_after_start).show(),
+                _ => "—".into(),
+            };
+            let _ = writeln!(
+                md,
+                "| {}{} | {} | {v_paired} | {} | {} |",
+                s.name,
+                if self.chosen_key(&s.name) == Some("fqi") {
+                    " **(chosen)**"
+                } else {
+                    ""
+                },
+                v.map(|v| v.mean_j.show()).unwrap_or_else(|| "—".into()),
+                s.mean_j.show(),
+                s.paired(thesis, mean_after_start).show()
+            );
+        }
+    }
+}
+
+/// What a paired difference says: above 0, below 0, or not shown, by its 95% interval.
+fn paired_verdict(d: &Estimate) -> &'static str {
+    if !d.half.is_finite() {
+        "no interval (one seed)"
+    } else if d.low() > 0.0 {
+        "yes (the 95% interval is above 0)"
+    } else if d.high() < 0.0 {
+        "no: it is lower (the 95% interval is below 0)"
+    } else {
+        "not shown (the 95% interval contains 0)"
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn estimate(mean: f64, half: f64) -> Estimate {
+        Estimate { mean, half }
+    }
+
+    #[test]
+    fn a_paired_difference_counts_only_when_its_interval_excludes_zero() {
+        assert_eq!(
+            paired_verdict(&estimate(0.5, 0.4)),
+            "yes (the 95% interval is above 0)"
+        );
+        assert_eq!(
+            paired_verdict(&estimate(-0.5, 0.4)),
+            "no: it is lower (the 95% interval is below 0)"
+        );
+        assert_eq!(
+            paired_verdict(&estimate(0.5, 0.6)),
+            "not shown (the 95% interval contains 0)"
+        );
+        assert_eq!(
+            paired_verdict(&estimate(1.0, f64::NAN)),
+            "no interval (one seed)"
+        );
+    }
+}
