@@ -179,6 +179,9 @@ impl OwnSampler {
         if status.signal().is_none() || self.restarts >= max {
             return Ok(());
         }
+        // One that the launcher's own stop signal reached (a terminal's Ctrl-C goes to the
+        // whole process group) is part of the stop.
+        stopping()?;
         tracing::warn!(sampler = self.id, status = %describe(status), "restarting sampler");
         self.restarts += 1;
         self.proc = spawn_sampler(run, self.id, self.meta_episodes, true)?;
@@ -242,6 +245,9 @@ impl Supervised {
         let Some(status) = self.proc.poll() else {
             return Ok(());
         };
+        // Ended by the launcher's own stop signal (a terminal's Ctrl-C reaches the whole
+        // process group): part of the stop, never a crash to restart.
+        stopping()?;
         if self.restarts >= MAX_RESTARTS {
             bail!(
                 "the {} ended ({}) and was restarted {} times already; see {}",
@@ -256,6 +262,15 @@ impl Supervised {
         self.proc = Self::spawn(run, self.role)?;
         Ok(())
     }
+}
+
+/// Fails with [`Error::Stopped`] once SIGINT or SIGTERM has reached this process: a child
+/// that has ended since is part of the stop.
+fn stopping() -> anyhow::Result<()> {
+    if metastep_common::ipc::termination_requested() {
+        return Err(metastep_common::Error::Stopped.into());
+    }
+    Ok(())
 }
 
 /// Describes an exit status for reports.

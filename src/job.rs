@@ -184,15 +184,14 @@ fn supervise(
         .transpose()?;
     let mut job = Job::start(run, config, &bus, resume)?;
     job.wait_for_remote = extras.listen.wait_for_remote();
-    match job.sample(progress) {
-        Err(e) if matches!(e.downcast_ref::<Error>(), Some(Error::Stopped)) => {
+    // A stop signal at any moment, sampling or finishing, is a stop: every child is told
+    // to end and the run can be resumed.
+    match job.sample(progress).and_then(|()| job.finish(progress)) {
+        Err(e) if is_stop(&e) => {
             progress.bar.abandon_with_message("stopping");
             job.stop()
         }
-        r => {
-            r?;
-            job.finish(progress)
-        }
+        r => r,
     }
 }
 
@@ -278,7 +277,7 @@ impl<'a> Job<'a> {
     }
 
     /// Phase 2: the learner's last refit, then the evaluator's last score.
-    fn finish(mut self, progress: &mut Progress) -> anyhow::Result<()> {
+    fn finish(&mut self, progress: &mut Progress) -> anyhow::Result<()> {
         let run = self.run;
         run.mark_finishing()?;
         progress.bar.set_message("final refit");
@@ -328,6 +327,11 @@ impl<'a> Job<'a> {
         };
         let deadline = Instant::now() + FINISH_TIMEOUT;
         loop {
+            // Asked first: a child that a terminal's Ctrl-C stopped with the launcher has
+            // exited by the stop, not died.
+            if ipc::termination_requested() {
+                return Err(Error::Stopped.into());
+            }
             match p.proc.poll() {
                 Some(s) if s.success() || p.restarts >= MAX_RESTARTS => return Ok(s),
                 Some(_) => p.keep_alive(self.run)?,
@@ -339,8 +343,7 @@ impl<'a> Job<'a> {
                 bail!("{} did not finish within {:?}", p.role, FINISH_TIMEOUT);
             }
             if let Err(Error::Stopped) = self.bus.wait(&self.listener, Duration::from_millis(100)) {
-                p.proc.terminate();
-                return Ok(p.proc.wait_or_kill(Duration::from_secs(4)));
+                return Err(Error::Stopped.into());
             }
             progress.read(&self.acks, &self.scores)?;
         }

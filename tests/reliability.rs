@@ -555,6 +555,71 @@ fn ctrl_c_then_resume_ends_with_exactly_the_configured_tuples() {
     assert_no_leftovers(&run);
 }
 
+/// When a stop signal reaches a run, relative to its phases.
+#[derive(Debug, Clone, Copy)]
+enum Moment {
+    /// As soon as the run folder exists: the children are starting.
+    AtStart,
+    /// While the samplers' tuples flow.
+    Sampling,
+    /// While the learner makes its final refit (the samplers have ended).
+    FinalRefit,
+}
+
+/// Ctrl-C at any moment is a stop, never a crash: sent to the launcher alone or, as a
+/// terminal sends it, to the whole process group (every child gets it too), the launcher
+/// exits with 130 and the resume command, restarts nothing, and the resume ends with exactly
+/// the budget.
+#[test]
+fn ctrl_c_at_any_moment_to_the_launcher_or_its_group_is_a_stop_and_resumes_exactly() {
+    for moment in [Moment::AtStart, Moment::Sampling, Moment::FinalRefit] {
+        for group in [false, true] {
+            let name = format!(
+                "ctrl-c-{moment:?}-{}",
+                if group { "group" } else { "launcher" }
+            );
+            // One final refit of every tuple (refit_every above the budget), long enough to
+            // be caught in.
+            let (mut launch, run) = start_heavy(&name, "[run]\nrefit_every = 100000", 1200);
+            match moment {
+                Moment::AtStart => {}
+                Moment::Sampling => flowing(&run),
+                Moment::FinalRefit => wait_until("the final refit", || {
+                    let log = std::fs::read_to_string(run.log_path("learner")).ok()?;
+                    log.contains("finish requested").then_some(())
+                }),
+            }
+            if group {
+                // SAFETY: killpg on the process group the test made for this launcher.
+                let sent = unsafe { libc::killpg(launch.pid() as libc::pid_t, libc::SIGINT) };
+                assert_eq!(sent, 0, "killpg");
+            } else {
+                signal(launch.pid(), libc::SIGINT);
+            }
+            let status = launch.wait();
+            let log = launch.log();
+            let at = format!("{moment:?}, group {group}");
+            assert_eq!(status.code(), Some(130), "{at}: {log}");
+            let resume = format!("metastep run --resume {}", run.root().display());
+            assert!(log.contains(&resume), "{at}: no resume hint: {log}");
+            assert!(
+                !log.contains("restarting"),
+                "{at}: a stopped child was restarted: {log}"
+            );
+            assert_no_leftovers(&run);
+            let base = scratch(&format!("{name}-again"));
+            let mut resumed = Launch::start(&base, &["--resume", run.root().to_str().unwrap()]);
+            assert!(resumed.wait().success(), "{at}: {}", resumed.log());
+            let s = summary(&run);
+            assert!(s.problems.is_empty(), "{at}: {:?}", s.problems);
+            assert_the_budget_holds_exactly(
+                &read_tuple_log(&run.tuple_log()).unwrap().tuples,
+                6_000,
+            );
+        }
+    }
+}
+
 #[test]
 fn a_resume_waits_for_the_interrupted_runs_processes_to_end() {
     let (mut launch, run) = start_heavy("resume-wait", "[run]\nrefit_every = 100000", 3000);
