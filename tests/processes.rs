@@ -524,7 +524,9 @@ fn the_default_job_fits_a_64_mib_dev_shm_and_eight_samplers_256_mib() {
         let mut launch = match Launch::in_small_shm(&base, mib, &["--samplers", samplers]) {
             Ok(l) => l,
             Err(why) => {
-                eprintln!("skipped: no mount namespace with a small /dev/shm here ({why})");
+                skip_unless_ci(&format!(
+                    "no mount namespace with a small /dev/shm here ({why})"
+                ));
                 return;
             }
         };

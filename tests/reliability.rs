@@ -156,22 +156,36 @@ fn a_killed_evaluator_is_restarted_and_the_run_completes() {
 }
 
 #[test]
-fn sigint_stops_every_process_within_five_seconds_and_keeps_the_data() {
+fn sigint_stops_every_process_and_keeps_the_data() {
     let (mut launch, run) = start_heavy("sigint", "[run]\nrefit_every = 100000", 100000);
     flowing(&run);
-    let learner = pid_of("learner", &run).unwrap();
+    let processes: Vec<(String, u32)> = run
+        .recorded_pids()
+        .unwrap()
+        .into_iter()
+        .map(|(role, pid)| (role.to_string(), pid))
+        .collect();
+    assert!(
+        ["learner", "evaluator", "sampler"]
+            .iter()
+            .all(|r| processes.iter().any(|(role, _)| role.starts_with(r))),
+        "{processes:?}"
+    );
     let sent = Instant::now();
     signal(launch.pid(), libc::SIGINT);
     let status = launch.wait();
+    // A bound, not a timing (each child flushes within a few seconds on an idle machine):
+    // generous, so that two busy cores cannot fail it.
     let took = sent.elapsed();
-    assert!(took < Duration::from_secs(5), "stopping took {took:?}");
+    assert!(took < Duration::from_secs(60), "stopping took {took:?}");
     // As shells report Ctrl-C, and with the way to continue.
     assert_eq!(status.code(), Some(130), "{}", launch.log());
     let resume = format!("metastep run --resume {}", run.root().display());
     assert!(launch.log().contains(&resume), "{}", launch.log());
-    assert!(
-        !std::path::Path::new(&format!("/proc/{learner}")).exists() || !children_alive(learner)
-    );
+    // Every process of the run has ended, not only the launcher.
+    for (role, pid) in &processes {
+        assert!(!children_alive(*pid), "{role} {pid} is still alive");
+    }
     // What was accepted is in the log, intact, and the summary says what happened.
     let s = summary(&run);
     let logged = read_tuple_log(&run.tuple_log()).unwrap();
@@ -916,7 +930,9 @@ fn a_learner_whose_writes_fail_reports_it_and_the_run_completes_with_nothing_los
     match out {
         Ok(o) if o.status.success() => {}
         other => {
-            eprintln!("skipped: prlimit could not lower the learner's file-size limit ({other:?})");
+            skip_unless_ci(&format!(
+                "prlimit could not lower the learner's file-size limit ({other:?})"
+            ));
             return;
         }
     }

@@ -168,6 +168,10 @@ fn a_run_records_its_provenance() {
         .map_or("unknown".to_string(), |o| {
             String::from_utf8_lossy(&o.stdout).trim().to_string()
         });
+    // CI runs in a clone: there the comparison must not be `unknown` against `unknown`.
+    if std::env::var_os("CI").is_some_and(|v| v == "true") {
+        assert_ne!(head, "unknown", "CI runs in a git checkout");
+    }
     assert_eq!(info.git_commit, head);
     assert!(
         info.command_line.iter().any(|a| a == "--seed"),

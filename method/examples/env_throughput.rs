@@ -1,7 +1,7 @@
 //! Environment stepping speed on one thread, for `envs_vs_gymnasium.py`.
 //!
 //! ```text
-//! cargo run --release -q -p metastep-common --example env_throughput -- --env cartpole --steps 2000000
+//! cargo run --release -q -p metastep-method --example env_throughput -- --env cartpole --steps 2000000
 //! ```
 //! Steps the environment with uniformly random actions, resetting on termination or at the
 //! horizon (a fresh context each episode), and prints `{"steps": N, "seconds": …}` as the last

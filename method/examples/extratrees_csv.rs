@@ -1,7 +1,7 @@
 //! Fits our ExtraTrees on a CSV and predicts another, for `extratrees_vs_sklearn.py`.
 //!
 //! ```text
-//! cargo run --release -q -p metastep-common --example extratrees_csv -- \
+//! cargo run --release -q -p metastep-method --example extratrees_csv -- \
 //!     --train TRAIN.csv --test TEST.csv --trees 100 --min-split 0.01 --seed 0 --out PRED.csv
 //! ```
 //! TRAIN.csv: header, feature columns, target last. TEST.csv: the feature columns. Writes one

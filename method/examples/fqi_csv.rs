@@ -1,7 +1,7 @@
 //! Runs double-clipped FQI on a tuples CSV, for `fqi_vs_sklearn.py`.
 //!
 //! ```text
-//! cargo run --release -q -p metastep-common --example fqi_csv -- --data TUPLES.csv \
+//! cargo run --release -q -p metastep-method --example fqi_csv -- --data TUPLES.csv \
 //!     --iterations 5 --trees 100 --min-split 0.01 --lam 0.75 --gamma 0.9 --h-max 8 \
 //!     --grid 30 --seed 0 --out V.csv
 //! ```

@@ -3,7 +3,7 @@
 //! held-out contexts, with common random numbers.
 //!
 //! ```text
-//! cargo run --release -p metastep-common --example quickstart
+//! cargo run --release -p metastep-method --example quickstart
 //! ```
 
 use metastep_method::config::Config;

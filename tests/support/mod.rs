@@ -300,3 +300,13 @@ pub fn start_heavy(name: &str, extra: &str, meta_episodes: u64) -> (Launch, RunD
     let run = launch.run_dir();
     (launch, run)
 }
+
+/// A test that cannot run here for want of a capability of the machine (a mount namespace,
+/// `prlimit`): outside CI it says so and the caller returns; under `CI=true` it fails, so
+/// that CI cannot go green having skipped what it is there to check.
+pub fn skip_unless_ci(why: &str) {
+    if std::env::var_os("CI").is_some_and(|v| v == "true") {
+        panic!("CI must run this test, but it cannot here: {why}");
+    }
+    eprintln!("skipped: {why}");
+}

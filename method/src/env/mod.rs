@@ -6,6 +6,7 @@
 //! evaluation face the same tasks and the same trajectories (common random numbers).
 
 pub mod cartpole;
+pub mod conformance;
 mod minigolf;
 mod nav2d;
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """scikit-learn's side of the max-over-h benchmark (criterion group `max_over_h`).
 
-usage: python3 common/benches/sklearn_grid_max.py [--states 2000] [--grid 30] [--repeats 3] [--jobs 1]
+usage: python3 method/benches/sklearn_grid_max.py [--states 2000] [--grid 30] [--repeats 3] [--jobs 1]
 
 Fits two ExtraTreesRegressor ensembles (100 trees, min split 0.01) on the two
 halves, by meta-episode, of 20 000 synthetic meta-tuples (the generator of the criterion
