@@ -8,6 +8,7 @@ use metastep_common::run::RunDir;
 use metastep_common::Error;
 use metastep_method::config::{self, Config, ConfigFile, Explore};
 use metastep_method::env::EnvKind;
+use metastep_method::registry;
 use std::path::PathBuf;
 use std::time::Instant;
 
@@ -20,7 +21,7 @@ pub const DEFAULT_SEEDS: u32 = 10;
 pub struct RunArgs {
     /// Environment (default nav2d, or the config file's).
     #[arg(long, value_parser = env_values())]
-    pub env: Option<EnvKind>,
+    pub env: Option<String>,
     /// Number of samplers (default 2).
     #[arg(long)]
     pub samplers: Option<usize>,
@@ -67,12 +68,10 @@ pub struct RunArgs {
     pub listen: crate::bridge::ListenArgs,
 }
 
-/// `--env` as a set of possible values: `--help` lists them, and a typo gets clap's
-/// "possible values" message.
-fn env_values() -> impl clap::builder::TypedValueParser<Value = EnvKind> {
-    use clap::builder::TypedValueParser;
-    clap::builder::PossibleValuesParser::new(EnvKind::ALL.map(EnvKind::name))
-        .map(|name| name.parse::<EnvKind>().expect("a possible value parses"))
+/// `--env` as the registered environments (the built-in ones and any the binary's `main`
+/// registered): `--help` lists them, and a typo gets clap's "possible values" message.
+fn env_values() -> clap::builder::PossibleValuesParser {
+    clap::builder::PossibleValuesParser::new(registry::installed().names())
 }
 
 /// The defaults of the environment (or a preset, itself laid over them), then the config
@@ -83,7 +82,7 @@ pub fn resolve_config(args: &RunArgs) -> anyhow::Result<Config> {
     let base = match &args.preset {
         Some(name) => {
             let preset = config::preset_config(name)?;
-            if let Some(env) = args.env.or(file_env).filter(|e| *e != preset.env) {
+            if let Some(env) = args.env.clone().or(file_env).filter(|e| *e != preset.env) {
                 return Err(Error::config(
                     "env",
                     format!("preset {name} is for {}, not {env}", preset.env),
@@ -92,7 +91,10 @@ pub fn resolve_config(args: &RunArgs) -> anyhow::Result<Config> {
             }
             preset
         }
-        None => Config::for_env(args.env.or(file_env).unwrap_or(EnvKind::Nav2d)),
+        None => match args.env.clone().or(file_env) {
+            Some(name) => Config::for_registered(&name)?,
+            None => Config::for_env(EnvKind::Nav2d),
+        },
     };
     let mut config = match &file {
         Some(file) => base.layered_file(file)?,

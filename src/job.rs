@@ -59,7 +59,8 @@ pub fn is_stop(error: &anyhow::Error) -> bool {
 /// Says how to continue the folder at `root` after a stop by a signal.
 pub fn say_how_to_resume(root: &Path) {
     eprintln!(
-        "metastep: stopped; continue with `metastep run --resume {}`",
+        "metastep: stopped; continue with `{} run --resume {}`",
+        metastep_common::process::program_name(),
         root.display()
     );
 }

@@ -14,7 +14,20 @@
 //! - [`status`]: what a running (or finished) run or experiment is doing, from its folder;
 //! - [`compare`], [`export`]: experiments or runs side by side; a run's data as plain CSV;
 //! - [`experiment`]: K runs of a preset, every method scored on the same contexts;
-//! - [`report`]: the reports of a run and of an experiment, with their plots.
+//! - [`report`]: the reports of a run and of an experiment, with their plots;
+//! - [`main`], [`main_with`]: the binary, on the built-in environments or on a user's
+//!   [`Registry`] (an [`Env`] registered with an [`EnvSpec`]).
+
+mod entry;
+
+pub use entry::{main, main_with};
+/// The method crate, for a user's own environment: [`method::env::Env`] and the rest.
+pub use metastep_method as method;
+pub use metastep_method::env::{
+    conformance, ActionSpace, ContextSpace, Env, EnvKind, EnvParams, Transition,
+};
+pub use metastep_method::registry::{EnvSpec, MethodDefaults, Registry};
+pub use metastep_method::rng::Rng;
 
 pub mod attach;
 pub mod bridge;

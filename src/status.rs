@@ -7,6 +7,7 @@ use crate::job;
 use crate::progress::clock;
 use clap::Args;
 use metastep_common::ipc;
+use metastep_common::process::program_name;
 use metastep_common::run::{
     read_json, read_metrics, unix_now, EvaluatorStats, LearnerStats, MetricRow, RunDir,
     SamplerStats, Summary, Who,
@@ -102,9 +103,15 @@ impl RunStatus {
                 "completed".to_string()
             }
             (None, _, Some(seg)) if seg.ended.as_deref() == Some("stopped") => {
-                "stopped: continue it with `metastep run --resume`".to_string()
+                format!(
+                    "stopped: continue it with `{} run --resume`",
+                    program_name()
+                )
             }
-            _ => "not running and not complete: continue it with `metastep run --resume`".into(),
+            _ => format!(
+                "not running and not complete: continue it with `{} run --resume`",
+                program_name()
+            ),
         };
         let mut seconds: f64 = segments.iter().map(|s| s.seconds).sum();
         if let (Some(_), Some(last)) = (launcher, segments.last()) {
@@ -275,7 +282,10 @@ fn describe_experiment(root: &Path) -> anyhow::Result<String> {
     let state = match running {
         Some(pid) => format!("running (launcher pid {pid})"),
         None if info.scored.len() == info.seeds => "completed".into(),
-        None => "not running: continue it with `metastep run --resume`".into(),
+        None => format!(
+            "not running: continue it with `{} run --resume`",
+            program_name()
+        ),
     };
     let eta = match (info.eta_seconds(), running.is_some()) {
         (_, false) => String::new(),

@@ -12,6 +12,18 @@ pub fn start() {
     init_logging();
 }
 
+/// The file name of this executable: `metastep`, or the name of a user's own binary made
+/// with `metastep::main_with`, so that the commands a process suggests are ones that run.
+pub fn program_name() -> &'static str {
+    static NAME: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    NAME.get_or_init(|| {
+        std::env::current_exe()
+            .ok()
+            .and_then(|p| p.file_stem().map(|s| s.to_string_lossy().into_owned()))
+            .unwrap_or_else(|| "metastep".into())
+    })
+}
+
 /// A write past the file-size limit (`RLIMIT_FSIZE`) fails with `EFBIG`, an error naming the
 /// file, instead of the default `SIGXFSZ`, which would kill the process before it could
 /// say which file or flush what it holds.

@@ -51,6 +51,7 @@ pub mod npg;
 pub mod optimum;
 pub mod pipeline;
 pub mod policy;
+pub mod registry;
 pub mod rng;
 pub mod schedule;
 pub mod task;

@@ -13,9 +13,17 @@ use std::time::{Duration, Instant};
 /// Generous bound for anything a test waits on (2 busy cores, debug build).
 pub const PATIENCE: Duration = Duration::from_secs(240);
 
-/// The launcher binary of this package.
+/// The launcher binary of the package under test: `metastep`, or the example crate's
+/// `lqr-metastep` (a user's own binary, which shares these helpers).
 pub fn metastep() -> Command {
-    Command::new(env!("CARGO_BIN_EXE_metastep"))
+    Command::new(metastep_bin())
+}
+
+/// The path of [`metastep`]'s binary.
+pub fn metastep_bin() -> &'static str {
+    option_env!("CARGO_BIN_EXE_metastep")
+        .or(option_env!("CARGO_BIN_EXE_lqr-metastep"))
+        .expect("a test of a package with a metastep binary")
 }
 
 /// `metastep attach` of one sampler with `meta_episodes` meta-episodes to the job `run`.
@@ -129,15 +137,7 @@ impl Launch {
         let mut command = Command::new("unshare");
         command
             .args(unshare)
-            .args([
-                "--",
-                "sh",
-                "-c",
-                &script,
-                "sh",
-                env!("CARGO_BIN_EXE_metastep"),
-                "run",
-            ])
+            .args(["--", "sh", "-c", &script, "sh", metastep_bin(), "run"])
             .args(args);
         Ok(Launch::spawn(base, command))
     }

@@ -2,7 +2,7 @@
 //! errors that name the file and the line of a bad field.
 
 use super::Config;
-use crate::env::EnvKind;
+use crate::registry;
 use crate::{Error, Result};
 use std::path::{Path, PathBuf};
 
@@ -66,16 +66,17 @@ impl ConfigFile {
         })
     }
 
-    /// The environment the file names, if it names one.
-    pub fn env(&self) -> Result<Option<EnvKind>> {
+    /// The registered environment the file names, if it names one.
+    pub fn env(&self) -> Result<Option<String>> {
         match self.table.get("env") {
             None => Ok(None),
-            Some(v) => v
-                .as_str()
-                .ok_or_else(|| self.locate(Error::config("env", "must be a string")))?
-                .parse::<EnvKind>()
-                .map(Some)
-                .map_err(|e| self.locate(e)),
+            Some(v) => {
+                let name = v
+                    .as_str()
+                    .ok_or_else(|| self.locate(Error::config("env", "must be a string")))?;
+                registry::lookup(name).map_err(|e| self.locate(e))?;
+                Ok(Some(name.to_string()))
+            }
         }
     }
 
@@ -119,12 +120,11 @@ impl ConfigFile {
 pub fn preset_config(name: &str) -> Result<Config> {
     let over: toml::Table = toml::from_str(preset(name)?)
         .map_err(|e| Error::config(format!("preset {name}"), e.to_string()))?;
-    let env: EnvKind = over
+    let env = over
         .get("env")
         .and_then(|v| v.as_str())
-        .ok_or_else(|| Error::config(format!("preset {name}"), "names no env"))?
-        .parse()?;
-    let config = Config::for_env(env).layered(over, &format!("preset {name}"))?;
+        .ok_or_else(|| Error::config(format!("preset {name}"), "names no env"))?;
+    let config = Config::for_registered(env)?.layered(over, &format!("preset {name}"))?;
     config.validate()?;
     Ok(config)
 }

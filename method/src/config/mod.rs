@@ -17,7 +17,7 @@ pub use sections::{
 };
 
 use crate::env::{EnvKind, EnvParams};
-use crate::policy::InitDist;
+use crate::registry::{self, EnvSpec, MethodDefaults};
 use crate::task::Task;
 use crate::trees::{ExtraTreesParams, MinSamplesSplit};
 use crate::{Error, Result};
@@ -29,8 +29,9 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
-    /// The task family.
-    pub env: EnvKind,
+    /// The task family: a name in the process's [`registry`] (`nav2d`, `minigolf`,
+    /// `cartpole`, or one a user registered).
+    pub env: String,
     /// Environment parameters that are not part of the context.
     #[serde(default)]
     pub env_params: EnvParams,
@@ -53,69 +54,29 @@ pub struct Config {
     pub run: RunSettings,
 }
 
-/// What the environments' defaults differ in (the thesis's settings per environment, §5).
-struct EnvDefaults {
-    h_max: f64,
-    n_trees: usize,
-    min_split: f64,
-    init: InitDist,
-    fixed_alphas: Vec<f64>,
-    decreasing_alpha: f64,
-    drop: f64,
-}
-
-impl EnvDefaults {
-    fn of(env: EnvKind) -> Self {
-        let normal = InitDist::Normal {
-            mean: 0.0,
-            std: 0.1,
-        };
-        match env {
-            EnvKind::Nav2d => EnvDefaults {
-                h_max: 8.0,
-                n_trees: 50,
-                min_split: 0.01,
-                init: normal,
-                fixed_alphas: vec![1.0, 2.0, 5.0, 8.0],
-                decreasing_alpha: 8.0,
-                drop: 0.5,
-            },
-            EnvKind::Minigolf => EnvDefaults {
-                h_max: 1.0,
-                n_trees: 50,
-                min_split: 0.01,
-                init: InitDist::Uniform {
-                    low: vec![-1.0, -2.0],
-                    high: vec![2.0, 3.5],
-                },
-                fixed_alphas: vec![0.05, 0.1, 0.5, 1.0],
-                decreasing_alpha: 1.0,
-                drop: 5.0,
-            },
-            EnvKind::Cartpole => EnvDefaults {
-                h_max: 10.0,
-                n_trees: 150,
-                min_split: 0.025,
-                init: normal,
-                fixed_alphas: vec![1.0, 2.5, 5.0, 7.5, 10.0],
-                decreasing_alpha: 10.0,
-                drop: 10.0,
-            },
-        }
-    }
-}
-
 /// Samplers a run admits at most (the launcher's own and attached ones together); the IPC
 /// services are made with room for this many.
 pub const MAX_SAMPLERS: u32 = 64;
 
 impl Config {
-    /// Defaults for `env`, following the thesis where it states a value (h range, trees, min
-    /// split, initial θ) and the method notes or our measurements where it does not (σ ≈ 1, γ̃ = 0.9).
+    /// Defaults for the built-in `env`, following the thesis where it states a value (h range,
+    /// trees, min split, initial θ) and the method notes or our measurements where it does
+    /// not (σ ≈ 1, γ̃ = 0.9).
     pub fn for_env(env: EnvKind) -> Self {
-        let d = EnvDefaults::of(env);
+        Config::with_defaults(env.name(), MethodDefaults::builtin(env))
+    }
+
+    /// Defaults for the environment registered as `name` (built-in or a user's); an error
+    /// listing the registered names if there is none.
+    pub fn for_registered(name: &str) -> Result<Self> {
+        let spec = registry::lookup(name)?;
+        Ok(Config::with_defaults(spec.name(), spec.defaults))
+    }
+
+    /// Every setting, with the method's defaults `d` of the environment `env`.
+    fn with_defaults(env: &str, d: MethodDefaults) -> Self {
         Config {
-            env,
+            env: env.to_string(),
             env_params: EnvParams::default(),
             seed: 0,
             policy: PolicyConfig {
@@ -169,9 +130,19 @@ impl Config {
         }
     }
 
+    /// The registered environment this configuration names.
+    pub fn env_spec(&self) -> Result<EnvSpec> {
+        registry::lookup(&self.env)
+    }
+
     /// The task of this configuration: its environment with the policy that fits it.
+    ///
+    /// # Panics
+    /// If the environment is not registered: [`Config::validate`] refuses such a
+    /// configuration, and every configuration a run reads is validated first.
     pub fn task(&self) -> Task {
-        Task::of_kind(self.env, &self.env_params, self.policy.sigma)
+        let spec = self.env_spec().unwrap_or_else(|e| panic!("{e}"));
+        Task::new(&spec, &self.env_params, self.policy.sigma)
     }
 
     /// Names of the meta-state features of `kind` for this configuration's task (without
@@ -208,10 +179,10 @@ impl Config {
     /// field; `source` names where `over` came from in the error of a field that does not
     /// fit. The result is not validated yet.
     pub fn layered(self, over: toml::Table, source: &str) -> Result<Config> {
-        let env = self.env;
+        let env = self.env.clone();
         let mut table = toml::Table::try_from(self).expect("a config serializes");
         merge_tables(&mut table, over);
-        table.insert("env".into(), toml::Value::String(env.name().into()));
+        table.insert("env".into(), toml::Value::String(env));
         serde_path_to_error::deserialize(toml::Value::Table(table)).map_err(
             |e: serde_path_to_error::Error<toml::de::Error>| {
                 let field = e.path().to_string();
@@ -236,15 +207,18 @@ impl Config {
 
     /// Checks every section; the error names the first field out of range.
     pub fn validate(&self) -> Result<()> {
+        let n_params = Task::new(&self.env_spec()?, &self.env_params, 1.0)
+            .policy
+            .n_params();
         self.env_params.validate()?;
-        self.policy.validate(self.env)?;
+        self.policy.validate(&self.env, n_params)?;
         self.npg.validate()?;
         self.meta.validate()?;
         self.data.validate()?;
         self.fqi.validate()?;
         self.eval.validate()?;
         if let Some(o) = &self.eval.optimum {
-            o.validate(crate::task::n_params(self.env))?;
+            o.validate(n_params)?;
         }
         self.run.validate()?;
         let share = self.run.episodes_per_sampler(self.data.meta_episodes);
@@ -270,6 +244,7 @@ impl Config {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::policy::InitDist;
 
     fn field_of(c: &Config) -> String {
         match c.validate() {
@@ -295,7 +270,7 @@ mod tests {
         assert_eq!(PRESETS.len(), expect.len());
         for (name, env, h_max, trees, split) in expect {
             let c = preset_config(name).unwrap();
-            assert_eq!(c.env, env, "{name}");
+            assert_eq!(c.env, env.name(), "{name}");
             assert_eq!((c.meta.h_min, c.meta.h_max), (0.0, h_max), "{name}");
             assert_eq!(c.fqi.trees.n_trees, trees, "{name}");
             assert_eq!(
@@ -439,6 +414,17 @@ mod tests {
             "{e}"
         );
         assert_eq!("minigolf".parse::<EnvKind>().unwrap(), EnvKind::Minigolf);
+        // A configuration (a run folder's, a file's) naming an environment this process has
+        // not registered: refused by validation, listing the registered ones.
+        let mut c = Config::for_env(EnvKind::Nav2d);
+        c.env = "lqr".into();
+        let e = c.validate().unwrap_err().to_string();
+        assert!(
+            e.contains("nav2d, minigolf, cartpole") && e.contains("`lqr`"),
+            "{e}"
+        );
+        let e = Config::for_registered("lqr").unwrap_err().to_string();
+        assert!(e.contains("this binary registered"), "{e}");
     }
 
     #[test]

@@ -2,7 +2,6 @@
 //! FQI, the evaluation and the optimum search, each with its validation.
 
 use crate::check;
-use crate::env::EnvKind;
 use crate::policy::InitDist;
 use crate::trees::ExtraTreesParams;
 use crate::{Error, Result};
@@ -361,8 +360,8 @@ pub fn lambda_in_range(lambda: f64) -> bool {
 }
 
 impl PolicyConfig {
-    /// Checks σ and the initial-θ distribution for `env`.
-    pub fn validate(&self, env: EnvKind) -> Result<()> {
+    /// Checks σ and the initial-θ distribution for `env`, whose policy has `n` parameters.
+    pub fn validate(&self, env: &str, n: usize) -> Result<()> {
         check::positive("policy.sigma", self.sigma)?;
         match &self.init {
             InitDist::Normal { mean, std } => {
@@ -375,7 +374,6 @@ impl PolicyConfig {
                 check::non_negative("policy.init.std", *std)
             }
             InitDist::Uniform { low, high } => {
-                let n = crate::task::n_params(env);
                 if low.len() != n || high.len() != n {
                     return Err(Error::config(
                         "policy.init",
