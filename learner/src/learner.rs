@@ -5,28 +5,22 @@
 //! survives a crash of the learner. Refits run on a worker thread while the loop keeps
 //! receiving and acknowledging.
 
-use metastep_common::delivery::SeqState;
+use metastep_common::delivery::{Intake, Taken};
 use metastep_common::ipc::{Bus, Listener, Receiver, Role, Sender};
 use metastep_common::run::{
     read_json, read_tuple_log, write_json, LearnerStats, Metrics, RateMeter, RunDir, TupleLog, Who,
 };
-use metastep_common::wire::{
-    self, AckTable, Control, DecodedLog, ModelBlob, ModelNotice, Notice, Uplink, MAX_OUTBOX,
-};
+use metastep_common::wire::{self, AckTable, Control, DecodedLog, ModelBlob, ModelNotice};
 use metastep_common::{Error, Result};
 use metastep_method::config::Config;
 use metastep_method::fqi::{FqiModel, IterationStats};
 use metastep_method::rng;
 use metastep_method::tuple::Dataset;
-use std::collections::BTreeMap;
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 /// Acknowledgements are re-published at least this often (for samplers that missed one).
 const ACK_EVERY: Duration = Duration::from_millis(250);
-/// How far past a sampler's acknowledged prefix a sequence number may be (twice the
-/// outbox a sampler keeps).
-const SEQ_WINDOW: u64 = 2 * MAX_OUTBOX as u64;
 /// Dead nodes of the run are cleaned this often.
 const CLEANUP_EVERY: Duration = Duration::from_secs(2);
 /// Bytes in a MiB.
@@ -62,11 +56,8 @@ struct Learner<'a> {
     listener: Listener,
     log: TupleLog,
     dataset: Dataset,
-    meta_state_dim: usize,
-    seqs: BTreeMap<u32, SeqState>,
-    /// Under rounds, the last round each sampler has said it finished, with its next
-    /// sequence number then.
-    rounds_done: BTreeMap<u32, (u64, u64)>,
+    /// Every sampler's sequence and the rounds they said they finished.
+    intake: Intake,
     stats: LearnerStats,
     fit: Option<Fit>,
     last_fit_size: usize,
@@ -97,9 +88,7 @@ pub fn run(run: &RunDir) -> Result<LearnerStats> {
         bus,
         log: TupleLog::open(&run.tuple_log(), config.run.durability)?,
         dataset: Dataset::new(meta_state_dim),
-        meta_state_dim,
-        seqs: BTreeMap::new(),
-        rounds_done: BTreeMap::new(),
+        intake: Intake::new(meta_state_dim),
         stats: LearnerStats::default(),
         fit: None,
         last_fit_size: 0,
@@ -150,13 +139,7 @@ impl Learner<'_> {
         stats.finished = false;
         for t in &contents.tuples {
             let p = t.provenance;
-            if self.dataset.push(t).is_err()
-                || !self
-                    .seqs
-                    .entry(p.sampler_id)
-                    .or_default()
-                    .accept(p.seq, p.meta_episode, p.step)
-            {
+            if self.dataset.push(t).is_err() || !self.intake.accept(t) {
                 return Err(Error::corrupt(
                     &path,
                     None,
@@ -238,9 +221,8 @@ impl Learner<'_> {
         let round = self.stats.model_versions + 1;
         round < run.round_count(self.config.data.meta_episodes)
             && (0..run.samplers as u32).all(|id| {
-                self.rounds_done.get(&id).is_some_and(|&(done, next_seq)| {
-                    let held = self.seqs.get(&id).map_or(0, |s| s.contiguous);
-                    done >= round && held >= next_seq
+                self.intake.round_done(id).is_some_and(|(done, next_seq)| {
+                    done >= round && self.intake.contiguous(id) >= next_seq
                 })
             })
     }
@@ -249,61 +231,29 @@ impl Learner<'_> {
     fn receive(&mut self) -> Result<usize> {
         let mut accepted = 0;
         let mut failure: Option<Error> = None;
-        let (dataset, seqs, rounds_done, stats, log, dim) = (
+        let (dataset, intake, stats, log) = (
             &mut self.dataset,
-            &mut self.seqs,
-            &mut self.rounds_done,
+            &mut self.intake,
             &mut self.stats,
             &mut self.log,
-            self.meta_state_dim,
         );
         self.tuples.drain(|bytes, source| {
             if failure.is_some() {
                 return;
             }
-            match wire::uplink_of(bytes) {
-                Ok(Uplink::Tuple { .. }) => {}
-                Ok(Uplink::Notice { .. }) => {
-                    return match wire::decode_notice(bytes) {
-                        Ok((id, notice)) => take_notice(id, notice, seqs, rounds_done),
-                        Err(e) => stats.rejected.record("tuples", e.kind(), &source, &e),
-                    };
+            let tuple = match intake.take(bytes) {
+                Taken::Tuple(tuple) => tuple,
+                Taken::Duplicate => return stats.duplicates += 1,
+                Taken::Notice => return,
+                Taken::Rejected { kind, detail } => {
+                    return stats.rejected.record("tuples", kind, &source, &detail)
                 }
-                Err(e) => return stats.rejected.record("tuples", e.kind(), &source, &e),
-            }
-            let tuple = match wire::decode_tuple(bytes) {
-                Ok(t) if t.x.len() == dim => t,
-                Ok(t) => {
-                    let detail = format!("dimension {} for {dim}", t.x.len());
-                    return stats
-                        .rejected
-                        .record("tuples", "wrong_dimension", &source, &detail);
-                }
-                Err(e) => return stats.rejected.record("tuples", e.kind(), &source, &e),
             };
-            let p = tuple.provenance;
-            // A real sampler never runs further ahead of its acknowledgements than its
-            // outbox: a sequence number beyond that window is forged and would only grow
-            // the learner's state.
-            let contiguous = seqs.get(&p.sampler_id).map_or(0, |st| st.contiguous);
-            if p.seq >= contiguous + SEQ_WINDOW {
-                let detail = format!("seq {} with {contiguous} acknowledged", p.seq);
-                return stats
-                    .rejected
-                    .record("tuples", "out_of_window", &source, &detail);
-            }
-            if !seqs
-                .entry(p.sampler_id)
-                .or_default()
-                .accept(p.seq, p.meta_episode, p.step)
-            {
-                stats.duplicates += 1;
-                return;
-            }
             if let Err(e) = log.append(bytes).and_then(|()| Ok(dataset.push(&tuple)?)) {
                 failure = Some(e);
                 return;
             }
+            let p = tuple.provenance;
             *stats.accepted_by_sampler.entry(p.sampler_id).or_default() += 1;
             stats.tuples_accepted += 1;
             accepted += 1;
@@ -320,7 +270,7 @@ impl Learner<'_> {
 
     fn publish_acks(&mut self) -> Result<()> {
         let table = AckTable {
-            entries: self.seqs.iter().map(|(&id, s)| s.ack(id)).collect(),
+            entries: self.intake.acks(),
             dataset_size: self.dataset.len() as u64,
             model_version: (self.stats.model_versions > 0).then_some(self.stats.model_versions),
         };
@@ -468,28 +418,6 @@ impl Learner<'_> {
         );
         self.metrics.flush();
         write_json(&self.run.stats_path(Who::Learner), &self.stats)
-    }
-}
-
-/// A sampler's notice on the tuples service (a resume, the end of a round), taken into the
-/// learner's state.
-fn take_notice(
-    sampler_id: u32,
-    notice: Notice,
-    seqs: &mut BTreeMap<u32, SeqState>,
-    rounds_done: &mut BTreeMap<u32, (u64, u64)>,
-) {
-    match notice {
-        Notice::Resume { from_seq } => {
-            tracing::info!(sampler_id, from_seq, "sampler resumed");
-            seqs.entry(sampler_id).or_default().resume_at(from_seq);
-        }
-        Notice::RoundDone { round, next_seq } => {
-            let latest = rounds_done.entry(sampler_id).or_insert((round, next_seq));
-            if round >= latest.0 {
-                *latest = (round, next_seq);
-            }
-        }
     }
 }
 

@@ -7,7 +7,7 @@
 //! the method's own loop (`pipeline::run_meta_episode_with`); this process publishes each
 //! meta-step from its hook.
 
-use metastep_common::delivery::{Outbox, RESEND_AFTER};
+use metastep_common::delivery::{self, Outbox, RESEND_AFTER};
 use metastep_common::ipc::{Bus, Listener, Receiver, Role, Sender};
 use metastep_common::run::{read_json, write_json, Metrics, RateMeter, RunDir, SamplerStats, Who};
 use metastep_common::wire::{self, AckTable, Notice, SamplerAck, MAX_OUTBOX};
@@ -190,11 +190,13 @@ pub fn run(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStats> {
 
 impl Sampler<'_> {
     /// Learns from the learner where this sampler's sequence stands, announces that it
-    /// continues from there, and returns where to start: a meta-episode the previous sampler
-    /// left unfinished is made again from its start, its steps up to the last one the
-    /// learner holds replayed without sending, so that the run's budget holds exactly.
-    /// Only an ε-greedy sampler without rounds cannot replay (its model is whichever has
-    /// reached it): it starts the next meta-episode and counts the steps not made.
+    /// continues from there, and returns where to start ([`delivery::resume_point`]): the
+    /// meta-episode of the first tuple the learner does not hold contiguously is made again
+    /// from its start, its steps before that tuple replayed without sending, and what the
+    /// previous sampler had sent past a gap is sent again (and deduplicated), so that the
+    /// run's budget holds exactly. Only an ε-greedy sampler without rounds cannot replay
+    /// (its model is whichever has reached it): it continues past the newest tuple held and
+    /// counts the steps not made.
     fn resume(&mut self) -> Result<Start> {
         let previous: Option<SamplerStats> =
             read_json(&self.run.stats_path(Who::Sampler(self.stats.id))).ok();
@@ -209,27 +211,16 @@ impl Sampler<'_> {
             self.wait_for_acks()?;
         }
         let entry = self.heard.entry();
-        let next_seq = entry.map_or(0, |a| a.next_seq);
         let horizon = self.config.data.meta_horizon as u64;
-        let start = match entry {
-            // The last tuple held ends its meta-episode, or there is none.
-            None => Start::default(),
-            Some(a) if u64::from(a.last_step) + 1 >= horizon => Start {
-                episode: a.next_episode,
-                replayed_steps: 0,
+        let at = delivery::resume_point(entry.as_ref(), horizon, self.can_replay());
+        self.stats.steps_not_made += at.steps_not_made;
+        let (next_seq, start) = (
+            at.next_seq,
+            Start {
+                episode: at.episode,
+                replayed_steps: at.replayed_steps,
             },
-            Some(a) if self.can_replay() => Start {
-                episode: a.next_episode - 1,
-                replayed_steps: a.last_step + 1,
-            },
-            Some(a) => {
-                self.stats.steps_not_made += horizon - u64::from(a.last_step) - 1;
-                Start {
-                    episode: a.next_episode,
-                    replayed_steps: 0,
-                }
-            }
-        };
+        );
         tracing::info!(
             next_seq,
             episode = start.episode,

@@ -7,7 +7,8 @@
 //!   ([`Outbox::resend_due`]).
 //! - The **receiver half** ([`SeqState`], one per sampler) accepts each sequence number once,
 //!   and acknowledges the prefix it holds without a gap; a restarted sampler says where it
-//!   continues ([`SeqState::resume_at`]).
+//!   continues ([`SeqState::resume_at`]); [`Intake`] is the learner's decision per payload
+//!   over every sampler's state, and [`resume_point`] where a restarted sampler continues.
 //!
 //! iceoryx2 loses a new publisher's first samples until the subscriber has connected, and
 //! discards when a subscriber's buffer is full; a network link loses, repeats and reorders.
@@ -16,8 +17,12 @@
 //! alike: the sampler sends what the outbox says, the learner logs what the receiver accepts
 //! before it acknowledges it.
 
+mod intake;
 mod outbox;
 mod receiver;
+mod resume;
 
+pub use intake::{Intake, Taken, SEQ_WINDOW};
 pub use outbox::{Outbox, RoundTrip, RESEND_AFTER, RESEND_AFTER_MAX};
 pub use receiver::SeqState;
+pub use resume::{resume_point, ResumePoint};

@@ -97,13 +97,19 @@ impl Outbox {
     }
 
     /// Records tuple [`Outbox::next_seq`], just sent as `bytes`, and moves to the next.
+    ///
+    /// A tuple below the acknowledged prefix is held by the learner already (a replaying
+    /// sampler makes again what its previous process sent, and the learner may acknowledge
+    /// past it before it is made): it is not kept, or no later table would ever free it.
     pub fn sent(&mut self, bytes: Vec<u8>, now: Instant) {
-        self.pending.push_back(Pending {
-            seq: self.next_seq,
-            bytes,
-            sent_at: now,
-            resent: false,
-        });
+        if self.next_seq >= self.contiguous {
+            self.pending.push_back(Pending {
+                seq: self.next_seq,
+                bytes,
+                sent_at: now,
+                resent: false,
+            });
+        }
         self.next_seq += 1;
     }
 
@@ -208,5 +214,24 @@ mod tests {
         assert_eq!((outbox.len(), outbox.contiguous()), (2, 7));
         assert!(outbox.acknowledged(9, at));
         assert!(outbox.is_empty());
+    }
+
+    #[test]
+    fn a_tuple_made_again_below_the_acknowledged_prefix_is_not_kept() {
+        // A replaying sampler resumed at 5; the learner held 7 and 8 from its previous
+        // process and acknowledges up to 9 as soon as 5 and 6 arrive.
+        let t0 = Instant::now();
+        let mut outbox = Outbox::resume_at(5, 5);
+        outbox.sent(vec![5], t0);
+        outbox.sent(vec![6], t0);
+        assert!(outbox.acknowledged(9, t0));
+        outbox.sent(vec![7], t0);
+        outbox.sent(vec![8], t0);
+        assert!(
+            outbox.is_empty(),
+            "7 and 8 are held: nothing would free them"
+        );
+        outbox.sent(vec![9], t0);
+        assert_eq!((outbox.len(), outbox.next_seq()), (1, 10));
     }
 }
