@@ -118,6 +118,48 @@ impl Dataset {
         Ok(d)
     }
 
+    /// A dataset from its columns (meta states row by row, step sizes, meta rewards, next
+    /// meta states, meta-episode keys), as a tuples CSV or a binding holds them: the shapes
+    /// must agree and every value be finite. Rows are numbered as their sequence.
+    pub fn from_columns(
+        x: Matrix,
+        h: Vec<f64>,
+        reward: Vec<f64>,
+        x_next: Matrix,
+        episode: Vec<u64>,
+    ) -> Result<Self> {
+        let n = x.rows();
+        let lengths = [h.len(), reward.len(), x_next.rows(), episode.len()];
+        if lengths.iter().any(|&l| l != n) || x.cols() != x_next.cols() {
+            return Err(Error::Shape(format!(
+                "x has {n} rows of {}; h, reward, x_next and episode have {lengths:?} rows, x_next {} columns",
+                x.cols(),
+                x_next.cols()
+            )));
+        }
+        let finite = |v: &[f64]| v.iter().all(|a| a.is_finite());
+        if !finite(x.row_block(0..n)) || !finite(x_next.row_block(0..n)) {
+            return Err(Error::NonFinite { what: "meta state" });
+        }
+        if !finite(&h) {
+            return Err(Error::NonFinite { what: "step size" });
+        }
+        if !finite(&reward) {
+            return Err(Error::NonFinite {
+                what: "meta reward",
+            });
+        }
+        Ok(Dataset {
+            x,
+            h,
+            reward,
+            x_next,
+            j_next: None,
+            episode,
+            seq: (0..n as u64).collect(),
+        })
+    }
+
     /// Appends one tuple after validating it.
     pub fn push(&mut self, t: &MetaTuple) -> Result<()> {
         t.validate()?;
@@ -284,15 +326,13 @@ impl Dataset {
                 message: format!("header must be `{}`", expected.join(",")),
             });
         }
-        Ok(Dataset {
-            x: m.select_cols(1..1 + d),
-            h: m.col(1 + d),
-            reward: m.col(2 + d),
-            x_next: m.select_cols(3 + d..3 + 2 * d),
-            j_next: None,
-            episode: m.iter_rows().map(|r| r[0] as u64).collect(),
-            seq: (0..m.rows() as u64).collect(),
-        })
+        Dataset::from_columns(
+            m.select_cols(1..1 + d),
+            m.col(1 + d),
+            m.col(2 + d),
+            m.select_cols(3 + d..3 + 2 * d),
+            m.iter_rows().map(|r| r[0] as u64).collect(),
+        )
     }
 
     /// The CSV columns for meta-state dimension `d`: `episode,x0..,h,L,xn0..`.

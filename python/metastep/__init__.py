@@ -1,0 +1,31 @@
+"""metastep from Python: learn the step size of policy gradient methods by meta reinforcement
+learning, with the Rust core of the ``metastep`` project.
+
+- ``metastep/Nav2D-v0``, ``metastep/Minigolf-v0``, ``metastep/CartPole-v0``: the contextual
+  tasks as ``gymnasium`` environments (``gymnasium.make`` works once ``metastep`` is imported);
+  the context is ``reset(options={"context": c})`` or drawn from the context box.
+- :class:`FqiModel`: double-clipped Fitted Q Iteration on ExtraTrees, fit on numpy arrays, or
+  a job's model read with :func:`load_model`.
+- :class:`StepSizeController`: the learned step size for your own training loop: given θ, ∇J
+  and the context it returns h.
+- :func:`learn_step_size`: the whole method on a gymnasium task of your own.
+"""
+
+from ._native import FqiModel, env_names, load_model, meta_state, read_tuples, rollout
+from .controller import StepSizeController
+from .envs import ContextualEnv, register_envs
+from .pipeline import learn_step_size
+
+__all__ = [
+    "ContextualEnv",
+    "FqiModel",
+    "StepSizeController",
+    "env_names",
+    "learn_step_size",
+    "load_model",
+    "meta_state",
+    "read_tuples",
+    "rollout",
+]
+
+register_envs()

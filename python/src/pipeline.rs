@@ -1,0 +1,188 @@
+//! The three phases on a user's gymnasium task: meta-episodes of the method's NPG (the
+//! environment's steps in Python, the rest in Rust with the GIL released), FQI on the
+//! meta-tuples, and the evaluation against fixed α, the trust region and HOOF on held-out
+//! contexts under common random numbers.
+
+use crate::user_env::{Raised, Shape, UserEnv};
+use crate::{value_error, FqiModel};
+use metastep_method::config::Config;
+use metastep_method::env::ContextSpace;
+use metastep_method::fqi::FqiModel as Model;
+use metastep_method::pipeline;
+use metastep_method::registry::{self, EnvSpec, MethodDefaults};
+use metastep_method::schedule::{self, Fixed, Greedy, Hoof, StepSizeRule, TrustRegion};
+use metastep_method::tuple::Dataset;
+use numpy::{IntoPyArray, PyReadonlyArray1};
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
+
+/// Settings of [`learn_step_size`] that are the config's (the rest keep the method's
+/// defaults for the step-size range).
+#[derive(Debug, Clone, FromPyObject)]
+#[pyo3(from_item_all)]
+pub struct Settings {
+    pub h_max: f64,
+    pub sigma: f64,
+    pub meta_episodes: usize,
+    pub meta_horizon: usize,
+    pub batch_size: usize,
+    pub iterations: usize,
+    pub n_trees: usize,
+    pub contexts: usize,
+    pub eval_meta_horizon: usize,
+    pub score_batch: usize,
+    pub fixed_alphas: Option<Vec<f64>>,
+    pub trust_region_deltas: Vec<f64>,
+    pub hoof_kl_bounds: Vec<f64>,
+    pub seed: u64,
+}
+
+/// Registers the user's environment under a fresh name in this process's registry.
+fn register(
+    make_env: Py<PyAny>,
+    configure: Py<PyAny>,
+    shape: Shape,
+    raised: &Raised,
+) -> PyResult<&'static str> {
+    static NEXT: AtomicU64 = AtomicU64::new(0);
+    let name: &'static str =
+        Box::leak(format!("python-{}", NEXT.fetch_add(1, Ordering::Relaxed)).into_boxed_str());
+    let raised = Arc::clone(raised);
+    let spec = EnvSpec::new(
+        name,
+        move |_| Box::new(UserEnv::make(&make_env, &configure, &shape, &raised)),
+        MethodDefaults::for_h_max(1.0),
+    );
+    let registry = (*registry::installed())
+        .clone()
+        .with(spec)
+        .map_err(value_error)?;
+    registry::install(registry);
+    Ok(name)
+}
+
+fn config(name: &str, s: &Settings) -> PyResult<Config> {
+    let mut c = Config::for_registered(name).map_err(value_error)?;
+    c.seed = s.seed;
+    c.policy.sigma = s.sigma;
+    c.meta.h_max = s.h_max;
+    c.data.meta_episodes = s.meta_episodes;
+    c.data.meta_horizon = s.meta_horizon;
+    c.npg.batch_size = s.batch_size;
+    c.fqi.iterations = s.iterations;
+    c.fqi.trees.n_trees = s.n_trees;
+    c.eval.contexts = s.contexts;
+    c.eval.meta_horizon = s.eval_meta_horizon;
+    c.eval.score_batch = s.score_batch;
+    c.eval.fixed_alphas = s
+        .fixed_alphas
+        .clone()
+        .unwrap_or_else(|| MethodDefaults::for_h_max(s.h_max).fixed_alphas);
+    c.eval.decreasing_alpha = s.h_max;
+    c.validate().map_err(value_error)?;
+    Ok(c)
+}
+
+/// The rules the learned one is compared with, then the learned one.
+fn rules(c: &Config, s: &Settings, model: Arc<Model>) -> Vec<Box<dyn StepSizeRule>> {
+    let mut rules: Vec<Box<dyn StepSizeRule>> = Vec::new();
+    for &a in &c.eval.fixed_alphas {
+        rules.push(Box::new(Fixed(a)));
+    }
+    for &delta in &s.trust_region_deltas {
+        rules.push(Box::new(TrustRegion {
+            delta,
+            h_min: c.meta.h_min,
+            h_max: c.meta.h_max,
+        }));
+    }
+    let grid = schedule::grid(c.meta.h_min, c.meta.h_max, c.eval.candidates);
+    for &kl_bound in &s.hoof_kl_bounds {
+        rules.push(Box::new(Hoof {
+            grid: grid.clone(),
+            kl_bound,
+        }));
+    }
+    rules.push(Box::new(Greedy::last(model)));
+    rules
+}
+
+/// The three phases on the user's task; see the Python wrapper `metastep.learn_step_size`.
+#[pyfunction]
+#[pyo3(signature = (make_env, configure, context_low, context_high, horizon, discount, settings))]
+#[allow(clippy::too_many_arguments)]
+pub fn learn_step_size<'py>(
+    py: Python<'py>,
+    make_env: Py<PyAny>,
+    configure: Py<PyAny>,
+    context_low: PyReadonlyArray1<f64>,
+    context_high: PyReadonlyArray1<f64>,
+    horizon: usize,
+    discount: f64,
+    settings: Settings,
+) -> PyResult<Bound<'py, PyDict>> {
+    let probe = make_env.call0(py)?;
+    let (obs_dim, action) = Shape::probe(probe.bind(py))?;
+    let context = ContextSpace {
+        low: crate::finite_vec("context_low", &context_low)?,
+        high: crate::finite_vec("context_high", &context_high)?,
+    };
+    let shape = Shape {
+        obs_dim,
+        action,
+        horizon,
+        discount,
+        context,
+    };
+    let raised: Raised = Arc::new(Mutex::new(None));
+    let name = register(make_env, configure, shape, &raised)?;
+    let c = config(name, &settings)?;
+    let outcome = py.detach(|| -> metastep_method::Result<_> {
+        let generated = pipeline::generate(&c, 0, 0..c.data.meta_episodes as u64);
+        let data = Dataset::from_tuples(&generated.tuples)?;
+        let model = Arc::new(Model::fit(
+            &data,
+            &c.fqi,
+            (c.meta.h_min, c.meta.h_max),
+            c.seed,
+        )?);
+        let rules = rules(&c, &settings, Arc::clone(&model));
+        let refs: Vec<&dyn StepSizeRule> = rules.iter().map(|r| r.as_ref()).collect();
+        Ok((
+            model,
+            data.len(),
+            generated.failed_episodes,
+            pipeline::evaluate(&c, &refs),
+        ))
+    });
+    if let Some(e) = raised.lock().unwrap_or_else(|p| p.into_inner()).take() {
+        return Err(e);
+    }
+    let (model, tuples, failed, eval) = outcome.map_err(value_error)?;
+    let out = PyDict::new(py);
+    let methods: Vec<String> = eval.curves.iter().map(|c| c.method.clone()).collect();
+    let mean_j: Vec<f64> = eval
+        .curves
+        .iter()
+        .map(|c| pipeline::mean_after_start(&c.mean_returns()))
+        .collect();
+    let curves = PyDict::new(py);
+    for c in &eval.curves {
+        curves.set_item(&c.method, c.mean_returns().into_pyarray(py))?;
+    }
+    let model = FqiModel {
+        model,
+        version: 0,
+        dataset_size: tuples as u64,
+    };
+    out.set_item("model", Py::new(py, model)?)?;
+    out.set_item("method", methods)?;
+    out.set_item("mean_j", mean_j.into_pyarray(py))?;
+    out.set_item("curves", curves)?;
+    out.set_item("tuples", tuples)?;
+    out.set_item("failed_episodes", failed)?;
+    out.set_item("contexts", eval.contexts)?;
+    Ok(out)
+}
