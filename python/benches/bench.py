@@ -30,6 +30,16 @@ def steps_per_second(env_id, steps, seed=0):
     return steps / (time.perf_counter() - t)
 
 
+def vector_steps_per_second(make, num_envs, steps, seed=0):
+    vec = make(num_envs)
+    vec.reset(seed=seed)
+    actions = np.random.default_rng(seed).integers(0, 2, (steps // num_envs, num_envs))
+    t = time.perf_counter()
+    for a in actions:
+        vec.step(a)
+    return actions.size / (time.perf_counter() - t)
+
+
 def fqi_side_by_side(fqi_csv, n=20000, dim=14, trees=50):
     rng = np.random.default_rng(0)
     x = rng.normal(size=(n, dim))
@@ -63,6 +73,12 @@ def main():
     ours = steps_per_second("metastep/CartPole-v0", args.steps)
     theirs = steps_per_second("CartPole-v1", args.steps)
     print(f"gymnasium.make('metastep/CartPole-v0'): {ours:,.0f} steps/s; gymnasium CartPole-v1: {theirs:,.0f} steps/s")
+    for n in (16, 256):
+        ours = vector_steps_per_second(lambda k: metastep.ContextualVectorEnv("cartpole", k), n, args.steps * 4)
+        theirs = vector_steps_per_second(
+            lambda k: gym.make_vec("CartPole-v1", k, vectorization_mode="vector_entry_point"), n, args.steps * 4
+        )
+        print(f"{n} environments: metastep.ContextualVectorEnv {ours:,.0f} steps/s; gymnasium make_vec(vector_entry_point) {theirs:,.0f} steps/s")
     python_s, rust_s = fqi_side_by_side(args.fqi_csv)
     print(f"FQI fit, 20 000 tuples, 5 iterations, 50 trees, 1 thread: from Python {python_s:.2f} s, Rust example {rust_s:.2f} s")
 

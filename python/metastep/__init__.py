@@ -9,15 +9,20 @@ learning, with the Rust core of the ``metastep`` project.
 - :class:`StepSizeController`: the learned step size for your own training loop: given θ, ∇J
   and the context it returns h.
 - :func:`learn_step_size`: the whole method on a gymnasium task of your own.
+- :func:`run`: a multi-process job of the ``metastep`` binary, its folder read into tables.
 """
 
 from ._native import FqiModel, env_names, load_model, meta_state, read_tuples, rollout
 from .controller import StepSizeController
 from .envs import ContextualEnv, register_envs
+from .jobs import Run, run
 from .pipeline import learn_step_size
+from .vector import ContextualVectorEnv
 
 __all__ = [
     "ContextualEnv",
+    "ContextualVectorEnv",
+    "Run",
     "FqiModel",
     "StepSizeController",
     "env_names",
@@ -26,6 +31,7 @@ __all__ = [
     "meta_state",
     "read_tuples",
     "rollout",
+    "run",
 ]
 
 register_envs()

@@ -116,19 +116,7 @@ impl Env {
         seed: u64,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
         let context = finite_vec("context", &context)?;
-        let space = self.env.context_space();
-        if context.len() != space.dim() {
-            return Err(value_error(format!(
-                "context has {} components, {} needs {}",
-                context.len(),
-                self.name,
-                space.dim()
-            )));
-        }
-        let mut rng = derive(seed, &[]);
-        self.env.reset(&context, &mut rng);
-        self.rng = Some(rng);
-        Ok(self.env.observation().to_vec().into_pyarray(py))
+        Ok(self.reset_slice(&context, seed)?.to_vec().into_pyarray(py))
     }
 
     /// Applies `action` (continuous: its components; discrete: the index as one number);
@@ -139,6 +127,43 @@ impl Env {
         action: PyReadonlyArray1<f64>,
     ) -> PyResult<(Bound<'py, PyArray1<f64>>, f64, bool)> {
         let action = finite_vec("action", &action)?;
+        let (obs, reward, done) = self.step_slice(&action)?;
+        Ok((obs.to_vec().into_pyarray(py), reward, done))
+    }
+}
+
+impl Env {
+    /// Starts an episode of `context` with the stream of `seed`, checked.
+    fn reset_slice(&mut self, context: &[f64], seed: u64) -> PyResult<&[f64]> {
+        if let Some(i) = context.iter().position(|c| !c.is_finite()) {
+            return Err(value_error(format!(
+                "context[{i}] is {}, not finite",
+                context[i]
+            )));
+        }
+        let space = self.env.context_space();
+        if context.len() != space.dim() {
+            return Err(value_error(format!(
+                "context has {} components, {} needs {}",
+                context.len(),
+                self.name,
+                space.dim()
+            )));
+        }
+        let mut rng = derive(seed, &[]);
+        self.env.reset(context, &mut rng);
+        self.rng = Some(rng);
+        Ok(self.env.observation())
+    }
+
+    /// One step with `action`, checked: its length, a discrete index in range, finite values.
+    fn step_slice(&mut self, action: &[f64]) -> PyResult<(&[f64], f64, bool)> {
+        if let Some(i) = action.iter().position(|a| !a.is_finite()) {
+            return Err(value_error(format!(
+                "action[{i}] is {}, not finite",
+                action[i]
+            )));
+        }
         let want = match self.env.action_space() {
             ActionSpace::Continuous { dim } => dim,
             ActionSpace::Discrete { n } => {
@@ -164,12 +189,82 @@ impl Env {
             .rng
             .as_mut()
             .ok_or_else(|| value_error("step before reset"))?;
-        let t = self.env.step(&action, rng);
-        Ok((
-            self.env.observation().to_vec().into_pyarray(py),
-            t.reward,
-            t.done,
-        ))
+        let t = self.env.step(action, rng);
+        Ok((self.env.observation(), t.reward, t.done))
+    }
+}
+
+/// Many environments of one registered kind stepped in one call (one context and stream
+/// each): the native half of `metastep.vector.ContextualVectorEnv`.
+#[pyclass(name = "VecEnv", module = "metastep._native", unsendable)]
+struct VecEnv {
+    envs: Vec<Env>,
+}
+
+#[pymethods]
+impl VecEnv {
+    #[new]
+    fn new(name: &str, n: usize) -> PyResult<Self> {
+        if n == 0 {
+            return Err(value_error("a vector of 0 environments"));
+        }
+        let envs = (0..n).map(|_| Env::new(name)).collect::<PyResult<_>>()?;
+        Ok(VecEnv { envs })
+    }
+
+    /// Resets the environments `indices` to the rows of `contexts`, each with the stream of
+    /// its `seeds` entry, in one call; returns their observations (one row each, flat).
+    fn reset_many<'py>(
+        &mut self,
+        py: Python<'py>,
+        indices: Vec<usize>,
+        contexts: PyReadonlyArray2<f64>,
+        seeds: Vec<u64>,
+    ) -> PyResult<Bound<'py, PyArray1<f64>>> {
+        let contexts = matrix(&contexts);
+        if contexts.rows() != indices.len() || seeds.len() != indices.len() {
+            return Err(value_error(format!(
+                "{} indices with {} contexts and {} seeds",
+                indices.len(),
+                contexts.rows(),
+                seeds.len()
+            )));
+        }
+        let mut obs = Vec::new();
+        for (k, &i) in indices.iter().enumerate() {
+            let n = self.envs.len();
+            let env = self
+                .envs
+                .get_mut(i)
+                .ok_or_else(|| value_error(format!("environment {i} of {n}")))?;
+            obs.extend_from_slice(env.reset_slice(contexts.row(k), seeds[k])?);
+        }
+        Ok(obs.into_pyarray(py))
+    }
+
+    /// Steps every environment with its row of `actions`; returns the observations (one row
+    /// each), the rewards and the ends.
+    fn step<'py>(
+        &mut self,
+        py: Python<'py>,
+        actions: PyReadonlyArray2<f64>,
+    ) -> PyResult<Rollout<'py>> {
+        let actions = matrix(&actions);
+        if actions.rows() != self.envs.len() {
+            return Err(value_error(format!(
+                "actions has {} rows for {} environments",
+                actions.rows(),
+                self.envs.len()
+            )));
+        }
+        let (mut obs, mut rewards, mut dones) = (Vec::new(), Vec::new(), Vec::new());
+        for (env, a) in self.envs.iter_mut().zip(actions.iter_rows()) {
+            let (o, r, d) = env.step_slice(a)?;
+            obs.extend_from_slice(o);
+            rewards.push(r);
+            dones.push(d);
+        }
+        Ok((obs.into_pyarray(py), rewards.into_pyarray(py), dones))
     }
 }
 
@@ -538,6 +633,7 @@ fn env_names() -> Vec<&'static str> {
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<Env>()?;
+    m.add_class::<VecEnv>()?;
     m.add_class::<FqiModel>()?;
     m.add_function(wrap_pyfunction!(rollout, m)?)?;
     m.add_function(wrap_pyfunction!(meta_state, m)?)?;
