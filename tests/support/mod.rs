@@ -80,9 +80,14 @@ pub fn scratch(name: &str) -> PathBuf {
 /// A small Nav2D configuration for tests: `batch_size` trajectories per batch (which sets
 /// how long a sampler works per tuple) and `extra` TOML sections appended.
 pub fn write_config(dir: &Path, batch_size: usize, extra: &str) -> PathBuf {
+    write_config_for("nav2d", dir, batch_size, extra)
+}
+
+/// [`write_config`] for the registered environment `env`.
+pub fn write_config_for(env: &str, dir: &Path, batch_size: usize, extra: &str) -> PathBuf {
     let path = dir.join("test.toml");
     let text = format!(
-        "env = \"nav2d\"\n\
+        "env = \"{env}\"\n\
          [npg]\nbatch_size = {batch_size}\n\
          [data]\nmeta_horizon = 5\n\
          [fqi]\niterations = 2\n[fqi.trees]\nn_trees = 8\n\

@@ -21,17 +21,7 @@ fn register() {
 
 /// A small configuration of the LQR job: `batch_size` trajectories per batch.
 fn lqr_config(dir: &std::path::Path, batch_size: usize, extra: &str) -> std::path::PathBuf {
-    let path = dir.join("lqr.toml");
-    let text = format!(
-        "env = \"lqr\"\n\
-         [npg]\nbatch_size = {batch_size}\n\
-         [data]\nmeta_horizon = 5\n\
-         [fqi]\niterations = 2\n[fqi.trees]\nn_trees = 8\n\
-         [eval]\ncontexts = 4\nmeta_horizon = 5\n\
-         {extra}\n"
-    );
-    std::fs::write(&path, text).unwrap();
-    path
+    write_config_for("lqr", dir, batch_size, extra)
 }
 
 #[test]
