@@ -5,6 +5,8 @@ fixed steps, the trust region and HOOF.
     pip install metaworld matplotlib packaging   # MuJoCo comes with metaworld
     MUJOCO_GL=egl python python/examples/metaworld_reach.py --out docs/results/metaworld
 
+(metaworld needs `packaging` too, which it does not declare.)
+
 Writes `table.csv`, `curves.csv` and `curves.png` to `--out`. A linear policy on the 39-D
 observation (160 parameters) with episodes cut to 50 of the task's 500 steps: it says how far
 this step-size method gets where the thesis proposed to take it next, not what Meta-World
@@ -30,7 +32,7 @@ def main():
     p = argparse.ArgumentParser()
     p.add_argument("--out", default="metaworld")
     p.add_argument("--meta-episodes", type=int, default=80)
-    p.add_argument("--h-max", type=float, default=4.0)
+    p.add_argument("--h-max", type=float, default=16.0)
     p.add_argument("--horizon", type=int, default=50)
     p.add_argument("--seed", type=int, default=0)
     args = p.parse_args()
