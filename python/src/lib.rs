@@ -343,7 +343,7 @@ impl FqiModel {
     /// The settings are the config's `fqi` section and the step-size range.
     #[staticmethod]
     #[pyo3(signature = (x, h, x_next, reward, episode=None, *, iterations=5, lam=0.75, gamma=0.9,
-        n_trees=50, min_samples_split=0.01, h_min=0.0, h_max=1.0, target="thesis", seed=0))]
+        n_trees=50, min_samples_split=0.01, max_features=None, h_min=0.0, h_max=1.0, target="thesis", seed=0))]
     #[allow(clippy::too_many_arguments)]
     fn fit(
         py: Python<'_>,
@@ -357,6 +357,7 @@ impl FqiModel {
         gamma: f64,
         n_trees: usize,
         min_samples_split: f64,
+        max_features: Option<usize>,
         h_min: f64,
         h_max: f64,
         target: &str,
@@ -383,7 +384,7 @@ impl FqiModel {
                 } else {
                     MinSamplesSplit::Count(min_samples_split as usize)
                 },
-                max_features: None,
+                max_features,
             },
         };
         config.validate().map_err(value_error)?;

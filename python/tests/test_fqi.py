@@ -71,6 +71,8 @@ def test_bad_input_is_a_python_error_naming_it(tmp_path):
         metastep.FqiModel.fit(x, h, x_next, bad)
     with pytest.raises(ValueError, match="iterations"):
         metastep.FqiModel.fit(x, h, x_next, reward, iterations=0)
+    with pytest.raises(ValueError, match="max_features"):
+        metastep.FqiModel.fit(x, h, x_next, reward, max_features=0)
     with pytest.raises(ValueError, match="target"):
         metastep.FqiModel.fit(x, h, x_next, reward, target="sarsa")
     model = metastep.FqiModel.fit(x, h, x_next, reward, iterations=1, n_trees=3)
