@@ -4,7 +4,7 @@
 mod support;
 
 use metastep_common::run::tfevents::read_event_file;
-use metastep_common::run::{read_metrics, read_scores, read_tuple_log, RunDir};
+use metastep_common::run::{read_metrics, read_scores, read_tuple_log, RunDir, Who};
 use metastep_common::wire;
 use metastep_method::config::{Config, Explore};
 use metastep_method::fqi::FqiModel;
@@ -552,25 +552,35 @@ fn the_default_job_fits_a_64_mib_dev_shm_and_eight_samplers_256_mib() {
 }
 
 /// Under `run.durability = "fsync"` the learner fsyncs the log before it acknowledges: the
-/// run completes with every tuple acknowledged and in the log.
+/// run completes with every tuple acknowledged and in the log, the learner made syncs, and
+/// no acknowledgement table went out while an accepted tuple was unsynced. Under the
+/// default (`os`) the same counters show tables ahead of the disk and no sync: they
+/// observe the order, not the setting.
 #[test]
-fn a_run_with_fsync_durability_acknowledges_every_tuple_it_logged() {
-    let base = scratch("fsync");
-    let config = write_config(&base, 10, "[run]\ndurability = \"fsync\"");
-    let mut launch = Launch::with_config(&base, &config, 60, &[]);
-    let run = launch.run_dir();
-    assert!(launch.wait().success(), "{}", launch.log());
-    let s = summary(&run);
-    assert_eq!(s.tuples_sent, 300);
-    assert_eq!(s.tuples_acked, s.tuples_sent);
-    assert_eq!(s.learner.tuples_accepted, s.tuples_sent);
-    let config: Config = run.config().unwrap();
-    assert_eq!(
-        config.run.durability,
-        metastep_method::config::Durability::Fsync
-    );
-    assert_eq!(read_tuple_log(&run.tuple_log()).unwrap().tuples.len(), 300);
-    assert_no_leftovers(&run);
+fn a_run_with_fsync_durability_syncs_before_every_acknowledgement() {
+    for (durability, synced) in [("fsync", true), ("os", false)] {
+        let base = scratch(&format!("durability-{durability}"));
+        let extra = format!("[run]\ndurability = \"{durability}\"");
+        let config = write_config(&base, 10, &extra);
+        let mut launch = Launch::with_config(&base, &config, 60, &[]);
+        let run = launch.run_dir();
+        assert!(launch.wait().success(), "{}", launch.log());
+        let s = summary(&run);
+        assert_eq!(s.tuples_sent, 300);
+        assert_eq!(s.tuples_acked, s.tuples_sent);
+        assert_eq!(s.learner.tuples_accepted, s.tuples_sent);
+        assert_eq!(read_tuple_log(&run.tuple_log()).unwrap().tuples.len(), 300);
+        let learner: metastep_common::run::LearnerStats =
+            metastep_common::run::read_json(&run.stats_path(Who::Learner)).unwrap();
+        if synced {
+            assert!(learner.log_syncs > 0, "{learner:?}");
+            assert_eq!(learner.acks_before_sync, 0, "{learner:?}");
+        } else {
+            assert_eq!(learner.log_syncs, 0, "{learner:?}");
+            assert!(learner.acks_before_sync > 0, "{learner:?}");
+        }
+        assert_no_leftovers(&run);
+    }
 }
 
 #[test]

@@ -269,6 +269,8 @@ impl Learner<'_> {
     }
 
     fn publish_acks(&mut self) -> Result<()> {
+        self.stats.acks_before_sync += u64::from(self.log.unsynced());
+        self.stats.log_syncs = self.log.syncs();
         let table = AckTable {
             entries: self.intake.acks(),
             dataset_size: self.dataset.len() as u64,

@@ -69,6 +69,13 @@ pub struct LearnerStats {
     /// Peak resident memory of the learner process (dataset, log buffers, models in fit).
     #[serde(default)]
     pub peak_rss_bytes: u64,
+    /// `fsync`s of the tuple log this process made (0 unless `run.durability = "fsync"`).
+    #[serde(default)]
+    pub log_syncs: u64,
+    /// Acknowledgement tables published while some accepted tuple was not yet synced to
+    /// the disk (under `run.durability = "fsync"` this stays 0: the record of it).
+    #[serde(default)]
+    pub acks_before_sync: u64,
     /// Whether the learner ended on a finish request (false on a signal or mid-run).
     pub finished: bool,
     /// Seconds since the learner started.

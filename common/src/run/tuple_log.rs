@@ -13,6 +13,10 @@ pub struct TupleLog {
     file: BufWriter<File>,
     path: PathBuf,
     durability: Durability,
+    /// Records appended, and how many of them the last `fsync` covered.
+    appended: u64,
+    synced: u64,
+    syncs: u64,
 }
 
 impl TupleLog {
@@ -24,6 +28,9 @@ impl TupleLog {
             file: BufWriter::with_capacity(1 << 16, file),
             path: path.to_path_buf(),
             durability,
+            appended: 0,
+            synced: 0,
+            syncs: 0,
         })
     }
 
@@ -33,7 +40,9 @@ impl TupleLog {
         self.file.write_all(&head).map_err(Error::io(&self.path))?;
         self.file
             .write_all(encoded_tuple)
-            .map_err(Error::io(&self.path))
+            .map_err(Error::io(&self.path))?;
+        self.appended += 1;
+        Ok(())
     }
 
     /// Hands everything appended to the operating system (it survives the process) and,
@@ -45,8 +54,22 @@ impl TupleLog {
                 .get_ref()
                 .sync_data()
                 .map_err(Error::io(&self.path))?;
+            self.synced = self.appended;
+            self.syncs += 1;
         }
         Ok(())
+    }
+
+    /// `fsync`s made so far.
+    pub fn syncs(&self) -> u64 {
+        self.syncs
+    }
+
+    /// Whether a record appended by this process is not yet on the disk (always, for
+    /// appended records, unless the durability is `fsync`): what the learner checks before
+    /// each acknowledgement, so that a test sees the order rather than the setting.
+    pub fn unsynced(&self) -> bool {
+        self.synced < self.appended
     }
 }
 
