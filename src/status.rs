@@ -129,15 +129,25 @@ impl RunStatus {
         for r in rows {
             latest.insert((r.process.clone(), r.name.clone()), r);
         }
-        // Attached samplers run a share each, as the launcher's own do.
-        let per_sampler = config.run.episodes_per_sampler(config.data.meta_episodes);
-        let sharing = (config.run.samplers as u64).max(samplers.len() as u64);
+        // Each sampler's own budget where its stats say it (an attached sampler's may differ
+        // from the share); the share for the launcher's samplers not started yet.
+        let share = config.run.episodes_per_sampler(config.data.meta_episodes);
+        let budgets: u64 = samplers
+            .iter()
+            .map(|s| {
+                Some(s.meta_episodes_budget)
+                    .filter(|&b| b > 0)
+                    .unwrap_or(share)
+            })
+            .sum();
+        let not_started = (config.run.samplers as u64).saturating_sub(samplers.len() as u64);
+        let expected_episodes = budgets + not_started * share;
         Ok(RunStatus {
             root: run.root().to_path_buf(),
             env: config.env.to_string(),
             state,
             seconds,
-            expected_tuples: per_sampler * config.data.meta_horizon as u64 * sharing,
+            expected_tuples: expected_episodes * config.data.meta_horizon as u64,
             samplers,
             learner: read_json(&run.stats_path(Who::Learner)).ok(),
             evaluator: read_json(&run.stats_path(Who::Evaluator)).ok(),

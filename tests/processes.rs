@@ -264,6 +264,12 @@ fn an_attached_sampler_contributes_and_the_totals_still_add_up() {
     assert_eq!(s.learner.tuples_accepted, s.tuples_acked);
     assert_eq!(s.tuples_acked, s.tuples_sent);
     assert!(models_published(&run) >= 1);
+    // `status` counts each sampler's own budget: the attached one's 20 meta-episodes, not
+    // a third share of the run's.
+    let status = metastep_ok(&["status", "--run", run.root().to_str().unwrap()]);
+    let status = String::from_utf8_lossy(&status.stdout);
+    let want = format!("progress: {0}/{0} tuples (100%)", s.tuples_acked);
+    assert!(status.contains(&want), "no {want:?} in\n{status}");
     assert_no_leftovers(&run);
 }
 

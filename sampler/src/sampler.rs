@@ -169,6 +169,7 @@ pub fn run(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStats> {
     } else {
         Start::default()
     };
+    s.stats.meta_episodes_budget = episodes;
     s.rate = RateMeter::new(s.stats.tuples_sent);
     s.start_with_newest_model();
     let outcome = s

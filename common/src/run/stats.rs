@@ -19,6 +19,10 @@ pub struct SamplerStats {
     pub resends: u64,
     /// Meta-episodes completed.
     pub meta_episodes: u64,
+    /// Meta-episodes this sampler makes in all: its share of the run's, or an attached
+    /// sampler's own `--meta-episodes` (0 in files written before it was recorded).
+    #[serde(default)]
+    pub meta_episodes_budget: u64,
     /// Meta-steps the zero-gradient guard held back.
     pub guarded: u64,
     /// Meta-episodes cut short by a non-finite estimate.
