@@ -251,6 +251,17 @@ fn assert_exact(run: &RunDir, remote_ids: &[u32], per_remote: u64) -> Summary {
     s
 }
 
+/// What the remote samplers `ids` put on the bridge: every tuple once, and each resend (a
+/// tuple whose acknowledgement took longer than the resend delay, as on 2 busy cores).
+fn remote_sends(run: &RunDir, ids: &[u32]) -> u64 {
+    ids.iter()
+        .map(|&id| {
+            let s = read_json::<SamplerStats>(&run.stats_path(Who::Sampler(id))).unwrap();
+            s.tuples_sent + s.resends
+        })
+        .sum()
+}
+
 #[test]
 fn a_head_and_a_remote_host_of_two_samplers_complete_with_exact_accounting() {
     let base = scratch("remote-exact");
@@ -261,7 +272,7 @@ fn a_head_and_a_remote_host_of_two_samplers_complete_with_exact_accounting() {
     let s = assert_exact(&run, &[1, 2], 20 * 5);
     assert_eq!(s.samplers.len(), 3);
     let bridge: serde_json::Value = read_json(&run.root().join("bridge.json")).unwrap();
-    assert_eq!(bridge["forwarded"], 200, "{bridge}");
+    assert_eq!(bridge["forwarded"], remote_sends(&run, &[1, 2]), "{bridge}");
     assert_eq!(
         bridge["hosts"]["far"],
         serde_json::json!([1, 2]),
@@ -450,7 +461,7 @@ fn two_runs_on_one_zenoh_network_never_exchange_a_message() {
     assert_exact(&run_b, &[1], 11 * 5);
     for (run, n) in [(&run_a, 7 * 5), (&run_b, 11 * 5)] {
         let bridge: serde_json::Value = read_json(&run.root().join("bridge.json")).unwrap();
-        assert_eq!(bridge["forwarded"], n, "{bridge}");
+        assert_eq!(bridge["forwarded"], remote_sends(run, &[1]), "{bridge}");
         assert_eq!(summary(run).learner.tuples_accepted, 20 * 5 + n);
     }
 }
