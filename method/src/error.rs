@@ -48,6 +48,31 @@ pub enum Error {
     },
 }
 
+impl Clone for Error {
+    /// The same error; an I/O error keeps its kind and message. Rules that shared a
+    /// meta-episode ([`crate::pipeline::evaluate_in`]) each get the error it ended with.
+    fn clone(&self) -> Self {
+        match self {
+            Error::Config { field, message } => Error::config(field.clone(), message.clone()),
+            Error::NonFinite { what } => Error::NonFinite { what },
+            Error::Shape(message) => Error::Shape(message.clone()),
+            Error::Parse {
+                path,
+                line,
+                message,
+            } => Error::Parse {
+                path: path.clone(),
+                line: *line,
+                message: message.clone(),
+            },
+            Error::Io { path, error } => Error::Io {
+                path: path.clone(),
+                error: std::io::Error::new(error.kind(), error.to_string()),
+            },
+        }
+    }
+}
+
 impl Error {
     /// A config error for `field`.
     pub fn config(field: impl Into<String>, message: impl Into<String>) -> Self {

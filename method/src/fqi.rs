@@ -160,7 +160,7 @@ impl FqiModel {
     /// Runs `config.iterations` iterations of double-clipped FQI on `data`, keeping each
     /// iteration's model. Needs at least two meta-episodes (one per ensemble).
     pub fn fit(data: &Dataset, config: &FqiConfig, h_range: (f64, f64), seed: u64) -> Result<Self> {
-        Self::fit_reporting(data, config, h_range, seed).map(|(model, _)| model)
+        Self::fit_with(data, config, h_range, seed, false).map(|(model, _)| model)
     }
 
     /// [`FqiModel::fit`], with what each iteration saw: its Bellman residual and the
@@ -170,6 +170,19 @@ impl FqiModel {
         config: &FqiConfig,
         h_range: (f64, f64),
         seed: u64,
+    ) -> Result<(Self, Vec<IterationStats>)> {
+        Self::fit_with(data, config, h_range, seed, true)
+    }
+
+    /// The fit; with `reporting`, each iteration's statistics too (their Bellman residual
+    /// needs Q_{n−1} at every tuple, a prediction the fit itself does not: without, the
+    /// statistics are left out and the model is the same).
+    fn fit_with(
+        data: &Dataset,
+        config: &FqiConfig,
+        h_range: (f64, f64),
+        seed: u64,
+        reporting: bool,
     ) -> Result<(Self, Vec<IterationStats>)> {
         let _span = tracing::info_span!("fqi", tuples = data.len(), iterations = config.iterations)
             .entered();
@@ -200,14 +213,15 @@ impl FqiModel {
         for it in 0..config.iterations {
             let _span = tracing::info_span!("iteration", it = it + 1).entered();
             let started = std::time::Instant::now();
-            // Q_{n−1}(x, h) at every tuple (0 before the first iteration).
+            // Q_{n−1}(x, h) at every tuple when reporting (0 before the first iteration).
             let mut q_prev = vec![0.0; data.len()];
             if let Some(prev) = model.iterations.last() {
                 let values = Values {
                     v_next: &mut v_next,
                     v_here: &mut v_here,
                 };
-                q_prev = model.back_up(prev, config, (data, &inputs), values);
+                let q = model.back_up(prev, config, (data, &inputs), values, reporting);
+                q_prev = q.unwrap_or(q_prev);
                 target = backup(config, &data.reward, &v_next, &v_here);
             }
             let backup_seconds = started.elapsed().as_secs_f64();
@@ -219,6 +233,9 @@ impl FqiModel {
             let started = std::time::Instant::now();
             let (q1, q2) = rayon::join(|| fit_half(0), || fit_half(1));
             model.iterations.push(DoubleQ { q1: q1?, q2: q2? });
+            if !reporting {
+                continue;
+            }
             let mut stats =
                 IterationStats::of(&target, &data.reward, config.gamma, &v_next, &q_prev);
             (stats.backup_seconds, stats.fit_seconds) =
@@ -236,15 +253,17 @@ impl FqiModel {
 
     /// The values of iteration `prev` that the next target needs: V_{n−1}(x′) into
     /// `values.v_next` (and, for the residual target, V_{n−1}(x) into `values.v_here`) by the
-    /// exact max over h; returns Q_{n−1}(x, h) at every tuple, for the Bellman residual.
+    /// exact max over h; with `q_too`, returns Q_{n−1}(x, h) at every tuple, for the
+    /// Bellman residual.
     fn back_up(
         &self,
         prev: &DoubleQ,
         config: &FqiConfig,
         (data, inputs): (&Dataset, &Matrix),
         values_of: Values,
-    ) -> Vec<f64> {
-        let mut q_prev = prev.q_many(config.lambda, inputs);
+        q_too: bool,
+    ) -> Option<Vec<f64>> {
+        let mut q_prev = q_too.then(|| prev.q_many(config.lambda, inputs));
         let compiled = self.compile(prev);
         let max_next = values(&compiled, &data.x_next);
         match config.target {
@@ -253,6 +272,7 @@ impl FqiModel {
                 // Q_{n−1} = γ̃·V_{n−2}(x) + R_{n−1}(x, h), with V_{n−2} before it grows.
                 q_prev
                     .iter_mut()
+                    .flatten()
                     .zip(values_of.v_here.iter())
                     .for_each(|(q, v)| *q += config.gamma * v);
                 let max_here = values(&compiled, &data.x);

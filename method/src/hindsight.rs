@@ -20,7 +20,7 @@
 
 use crate::config::Config;
 use crate::npg::{MetaEpisode, StepEffect};
-use crate::pipeline::{run_meta_episode, EpisodeStreams, Split};
+use crate::pipeline::{score_meta_episode, EpisodeStreams, Split};
 use crate::rng::Rng;
 use crate::schedule::{StepChoice, StepSizeRule};
 use crate::Result;
@@ -193,7 +193,7 @@ pub fn on_held_out(config: &Config, split: Split) -> Option<Result<Vec<Hindsight
                 ));
                 let found = best_schedule(config, streams, &grid, search.beam, t)?;
                 let own = EpisodeStreams::held_out_in(config, split, k);
-                let replay = run_meta_episode(config, own, &Replay(found.step_sizes.clone()), t);
+                let replay = score_meta_episode(config, own, &Replay(found.step_sizes.clone()), t);
                 if let Some(e) = replay.error {
                     return Err(e);
                 }
@@ -217,13 +217,16 @@ impl StepSizeRule for Replay {
     fn choose_at(&self, t: usize, _: &mut MetaEpisode<'_>, _: &mut Rng) -> Result<StepChoice> {
         Ok(StepChoice::plain(self.0[t - 1]))
     }
+    fn deterministic(&self) -> bool {
+        true
+    }
 }
 
 /// `b` stepped by `h` and scored.
 fn branch<'c>(config: &'c Config, b: &Branch<'c>, h: f64) -> Result<Branch<'c>> {
     let mut ep = b.ep.fork(config.task());
     let mut score_rng = b.score_rng.clone();
-    let step = ep.step(h)?;
+    let step = ep.advance(h)?;
     let j = ep.score(config.eval.score_batch, &mut score_rng)?;
     let mut found = b.found.clone();
     found.scores.push(j);
@@ -241,6 +244,7 @@ fn branch<'c>(config: &'c Config, b: &Branch<'c>, h: f64) -> Result<Branch<'c>> 
 mod tests {
     use super::*;
     use crate::env::EnvKind;
+    use crate::pipeline::run_meta_episode;
     use crate::schedule::Fixed;
 
     fn config() -> Config {
@@ -283,6 +287,7 @@ mod replayed {
     use super::*;
     use crate::config::HindsightConfig;
     use crate::env::EnvKind;
+    use crate::pipeline::run_meta_episode;
 
     /// What is reported is the schedule's curve under the rules' own streams: replaying the
     /// schedule as a rule gives exactly those scores.

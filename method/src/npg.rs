@@ -14,6 +14,8 @@ use crate::task::Task;
 use crate::tuple::{MetaTuple, Provenance};
 use crate::{Error, Result};
 use rand::{Rng as _, SeedableRng};
+use std::cell::{OnceCell, RefCell};
+use std::sync::atomic::{AtomicU64, Ordering};
 
 /// The trajectories of one batch, kept in the form the estimators need.
 ///
@@ -44,6 +46,11 @@ pub struct Batch {
     lens: Vec<usize>,
     obs_dim: usize,
     act_dim: usize,
+    /// The θ the batch was drawn at, and log π_θ(a|s) at every visited step, computed the
+    /// first time an importance weight asks for them: every step size a rule or the meta
+    /// state tries divides by the same probabilities.
+    theta: Vec<f64>,
+    log_probs: OnceCell<Vec<f64>>,
 }
 
 /// Ĵ(θ′) estimated from a batch drawn at θ, by weighted importance sampling.
@@ -57,6 +64,180 @@ pub struct ImportanceEstimate {
     pub kl: f64,
 }
 
+/// What a rollout hands over as it runs: the hook of [`rollout`], so that one loop draws
+/// every trajectory (a training batch keeps what the estimators need, a score only the
+/// returns) and both draw exactly the same random numbers.
+trait Visit {
+    /// Draws the action at `obs` from `policy` at `theta` into `action` (before the
+    /// environment steps).
+    fn act(
+        &mut self,
+        policy: &dyn Policy,
+        theta: &[f64],
+        obs: &[f64],
+        rng: &mut Rng,
+        action: &mut [f64],
+    );
+    /// The step's discounted reward γᵗ r_t.
+    fn reward(&mut self, i: usize, t: usize, discounted: f64);
+    /// Trajectory `i` ended after `len` steps with discounted return `ret`.
+    fn end(&mut self, i: usize, len: usize, ret: f64);
+}
+
+/// Environment steps every rollout of this process has made: what an experiment measures
+/// its distance to the environment's own speed by.
+static ENV_STEPS: AtomicU64 = AtomicU64::new(0);
+
+/// Environment steps every rollout of this process has made so far (training batches,
+/// scores, lookaheads, every thread).
+pub fn env_steps() -> u64 {
+    ENV_STEPS.load(Ordering::Relaxed)
+}
+
+/// Draws `n` trajectories of `env` under `policy` at `theta` in `context` from `rng`,
+/// handing each step to `visit`.
+fn rollout<V: Visit>(
+    (env, policy): (&mut (dyn crate::env::Env + 'static), &dyn Policy),
+    context: &[f64],
+    theta: &[f64],
+    n: usize,
+    rng: &mut Rng,
+    visit: &mut V,
+) {
+    let h = env.horizon();
+    let gamma = env.discount();
+    let mut action = vec![0.0; action_dim(env.action_space())];
+    let mut steps = 0;
+    for i in 0..n {
+        // Each trajectory draws from its own sub-stream: a trajectory that ends earlier
+        // under another θ does not shift the random numbers of the ones after it, which
+        // keeps common random numbers coupled across methods.
+        let mut rng = Rng::from_seed(rng.random());
+        let rng = &mut rng;
+        env.reset(context, rng);
+        let mut discount = 1.0;
+        let mut ret = 0.0;
+        let mut t = 0;
+        while t < h {
+            visit.act(policy, theta, env.observation(), rng, &mut action);
+            let tr = env.step(&action, rng);
+            let dr = discount * tr.reward;
+            visit.reward(i, t, dr);
+            ret += dr;
+            discount *= gamma;
+            t += 1;
+            if tr.done {
+                break;
+            }
+        }
+        steps += t as u64;
+        visit.end(i, t, ret);
+    }
+    ENV_STEPS.fetch_add(steps, Ordering::Relaxed);
+}
+
+/// The length of an action vector in `space` (a discrete action is one number).
+fn action_dim(space: crate::env::ActionSpace) -> usize {
+    match space {
+        crate::env::ActionSpace::Continuous { dim } => dim,
+        crate::env::ActionSpace::Discrete { .. } => 1,
+    }
+}
+
+/// Ĵ(θ) from `n` fresh trajectories drawn from `rng`: bit for bit what
+/// [`Batch::sample`] then [`Batch::mean_return`] give (the same draws in the same order),
+/// without keeping what the estimators need. A score or a lookahead wants the returns alone.
+pub fn sample_mean_return(
+    task: &mut Task,
+    context: &[f64],
+    theta: &[f64],
+    n: usize,
+    rng: &mut Rng,
+) -> Result<f64> {
+    struct Returns(Vec<f64>);
+    impl Visit for Returns {
+        fn act(
+            &mut self,
+            policy: &dyn Policy,
+            theta: &[f64],
+            obs: &[f64],
+            rng: &mut Rng,
+            action: &mut [f64],
+        ) {
+            policy.sample(theta, obs, rng, action);
+        }
+        fn reward(&mut self, _: usize, _: usize, _: f64) {}
+        fn end(&mut self, _: usize, _: usize, ret: f64) {
+            self.0.push(ret);
+        }
+    }
+    let mut returns = Returns(Vec::with_capacity(n));
+    let task = (task.env.as_mut(), task.policy.as_ref());
+    rollout(task, context, theta, n, rng, &mut returns);
+    mean_of_returns(&returns.0)
+}
+
+/// The mean of `returns`; an error if it is not finite.
+fn mean_of_returns(returns: &[f64]) -> Result<f64> {
+    let j = returns.iter().sum::<f64>() / returns.len() as f64;
+    if j.is_finite() {
+        Ok(j)
+    } else {
+        Err(Error::NonFinite { what: "return" })
+    }
+}
+
+/// A training batch as [`rollout`] fills it: the policy's score at every step, its running
+/// sum, the Fisher sum, the visited states and actions.
+struct Record<'b> {
+    batch: &'b mut Batch,
+    score: Vec<f64>,
+    cum: Vec<f64>,
+}
+
+impl Visit for Record<'_> {
+    fn act(
+        &mut self,
+        policy: &dyn Policy,
+        theta: &[f64],
+        obs: &[f64],
+        rng: &mut Rng,
+        action: &mut [f64],
+    ) {
+        policy.sample_scored(theta, obs, rng, action, &mut self.score);
+        self.batch.obs.extend_from_slice(obs);
+        self.batch.actions.extend_from_slice(action);
+    }
+    fn reward(&mut self, i: usize, t: usize, discounted: f64) {
+        let b = &mut *self.batch;
+        let (h, p) = (b.horizon, b.n_params);
+        for (c, s) in self.cum.iter_mut().zip(&self.score) {
+            *c += s;
+        }
+        // F is symmetric and score[a]·score[b] = score[b]·score[a] exactly: the upper
+        // triangle is summed here, in step order, and mirrored once the batch is drawn.
+        for a in 0..p {
+            let row = &mut b.fisher_sum[a * p..(a + 1) * p];
+            for (f, s) in row[a..].iter_mut().zip(&self.score[a..]) {
+                *f += self.score[a] * s;
+            }
+        }
+        b.steps += 1;
+        b.disc_rewards[i * h + t] = discounted;
+        b.cum_scores[(i * h + t) * p..(i * h + t + 1) * p].copy_from_slice(&self.cum);
+    }
+    fn end(&mut self, i: usize, len: usize, ret: f64) {
+        let b = &mut *self.batch;
+        let (h, p) = (b.horizon, b.n_params);
+        for pad in len..h {
+            b.cum_scores[(i * h + pad) * p..(i * h + pad + 1) * p].copy_from_slice(&self.cum);
+        }
+        b.returns.push(ret);
+        b.lens.push(len);
+        self.cum.iter_mut().for_each(|c| *c = 0.0);
+    }
+}
+
 impl Batch {
     /// Draws `n` trajectories of the task at `theta` in `context`, reusing this buffer.
     pub fn sample(
@@ -67,14 +248,7 @@ impl Batch {
         n: usize,
         rng: &mut Rng,
     ) {
-        let env = task.env.as_mut();
-        let policy = task.policy.as_ref();
-        let (h, p) = (env.horizon(), policy.n_params());
-        let gamma = env.discount();
-        let act_dim = match env.action_space() {
-            crate::env::ActionSpace::Continuous { dim } => dim,
-            crate::env::ActionSpace::Discrete { .. } => 1,
-        };
+        let (h, p) = (task.env.horizon(), task.policy.n_params());
         self.n = n;
         self.horizon = h;
         self.n_params = p;
@@ -86,68 +260,31 @@ impl Batch {
         self.fisher_sum.clear();
         self.fisher_sum.resize(p * p, 0.0);
         self.steps = 0;
-        self.obs_dim = env.obs_dim();
-        self.act_dim = act_dim;
+        self.obs_dim = task.env.obs_dim();
+        self.act_dim = action_dim(task.env.action_space());
         self.obs.clear();
         self.actions.clear();
         self.lens.clear();
-        let mut action = vec![0.0; act_dim];
-        let mut score = vec![0.0; p];
-        let mut cum = vec![0.0; p];
-        for i in 0..n {
-            // Each trajectory draws from its own sub-stream: a trajectory that ends earlier
-            // under another θ does not shift the random numbers of the ones after it, which
-            // keeps common random numbers coupled across methods.
-            let mut rng = Rng::from_seed(rng.random());
-            let rng = &mut rng;
-            env.reset(context, rng);
-            cum.iter_mut().for_each(|c| *c = 0.0);
-            let mut discount = 1.0;
-            let mut ret = 0.0;
-            let mut t = 0;
-            while t < h {
-                let obs = env.observation();
-                policy.sample(theta, obs, rng, &mut action);
-                policy.grad_log_prob(theta, obs, &action, &mut score);
-                self.obs.extend_from_slice(obs);
-                self.actions.extend_from_slice(&action);
-                let tr = env.step(&action, rng);
-                for (c, s) in cum.iter_mut().zip(&score) {
-                    *c += s;
-                }
-                for a in 0..p {
-                    let row = &mut self.fisher_sum[a * p..(a + 1) * p];
-                    for (b, f) in row.iter_mut().enumerate() {
-                        *f += score[a] * score[b];
-                    }
-                }
-                self.steps += 1;
-                let dr = discount * tr.reward;
-                self.disc_rewards[i * h + t] = dr;
-                self.cum_scores[(i * h + t) * p..(i * h + t + 1) * p].copy_from_slice(&cum);
-                ret += dr;
-                discount *= gamma;
-                t += 1;
-                if tr.done {
-                    break;
-                }
+        self.theta.clear();
+        self.theta.extend_from_slice(theta);
+        self.log_probs = OnceCell::new();
+        let (env, policy) = (task.env.as_mut(), task.policy.as_ref());
+        let mut record = Record {
+            batch: self,
+            score: vec![0.0; p],
+            cum: vec![0.0; p],
+        };
+        rollout((env, policy), context, theta, n, rng, &mut record);
+        for a in 0..p {
+            for b in 0..a {
+                self.fisher_sum[a * p + b] = self.fisher_sum[b * p + a];
             }
-            for pad in t..h {
-                self.cum_scores[(i * h + pad) * p..(i * h + pad + 1) * p].copy_from_slice(&cum);
-            }
-            self.returns.push(ret);
-            self.lens.push(t);
         }
     }
 
     /// Ĵ(θ): the mean discounted return; an error if it is not finite.
     pub fn mean_return(&self) -> Result<f64> {
-        let j = self.returns.iter().sum::<f64>() / self.n as f64;
-        if j.is_finite() {
-            Ok(j)
-        } else {
-            Err(Error::NonFinite { what: "return" })
-        }
+        mean_of_returns(&self.returns)
     }
 
     /// Ĵ at `theta_new` from this batch, drawn at `theta` (HOOF, Paul et al. 2019).
@@ -161,17 +298,35 @@ impl Batch {
         theta_new: &[f64],
     ) -> ImportanceEstimate {
         let (d, a) = (self.obs_dim, self.act_dim);
+        let at = |k: usize| {
+            (
+                &self.obs[k * d..(k + 1) * d],
+                &self.actions[k * a..(k + 1) * a],
+            )
+        };
+        let cached = (theta == self.theta.as_slice()).then(|| {
+            self.log_probs.get_or_init(|| {
+                let rows = self.lens.iter().sum::<usize>();
+                (0..rows)
+                    .map(|k| {
+                        let (obs, act) = at(k);
+                        policy.log_prob(theta, obs, act)
+                    })
+                    .collect()
+            })
+        });
         let mut log_w = Vec::with_capacity(self.n);
         let mut kl = 0.0;
         let mut row = 0;
         for &len in &self.lens {
             let mut lw = 0.0;
             for k in row..row + len {
-                let (obs, act) = (
-                    &self.obs[k * d..(k + 1) * d],
-                    &self.actions[k * a..(k + 1) * a],
-                );
-                let diff = policy.log_prob(theta_new, obs, act) - policy.log_prob(theta, obs, act);
+                let (obs, act) = at(k);
+                let old = match cached {
+                    Some(log_probs) => log_probs[k],
+                    None => policy.log_prob(theta, obs, act),
+                };
+                let diff = policy.log_prob(theta_new, obs, act) - old;
                 lw += diff;
                 kl += diff.exp_m1() - diff;
             }
@@ -345,11 +500,11 @@ pub fn natural_direction(
 /// What one meta-step produced: the meta transition and the returns around it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MetaStep {
-    /// Meta state before the step.
+    /// Meta state before the step (empty from [`MetaEpisode::advance`]).
     pub x: Vec<f64>,
     /// The step size chosen.
     pub h: f64,
-    /// Meta state after the step.
+    /// Meta state after the step (empty from [`MetaEpisode::advance`]).
     pub x_next: Vec<f64>,
     /// Meta reward L = Ĵ(θ′) − Ĵ(θ).
     pub reward: f64,
@@ -399,13 +554,37 @@ pub struct MetaEpisode<'c> {
     batch: Batch,
     rng: Rng,
     guarded_steps: usize,
-    /// Buffer of batches that are not the training batch (lookahead, evaluation).
-    scratch: Batch,
     extra_trajectories: u64,
     /// The step size and effect of the last step made: the memory a rule may keep across
     /// meta-steps (a KL-adaptive step) lives here, with the meta-episode, so that one rule
     /// serves many meta-episodes at once.
     previous: Option<(f64, StepEffect)>,
+    /// The meta state at the current θ, built the first time it is asked for: its
+    /// importance-sampling features cost a pass over the batch per step size, and many
+    /// callers (a rule, then the step's x, then the next step's) ask for the same one.
+    meta_state: OnceCell<Vec<f64>>,
+    /// The importance-sampling estimates and exact KLs tried at the current θ, by the bits
+    /// of h: rules that share this meta-episode (an evaluation's, [`crate::pipeline`]) try
+    /// the same step sizes on the same batch.
+    tried: RefCell<Tried>,
+}
+
+/// What [`MetaEpisode::importance_estimate`] and [`MetaEpisode::exact_kl`] computed at the
+/// current θ.
+#[derive(Debug, Clone, Default)]
+struct Tried {
+    importance: Vec<(u64, ImportanceEstimate)>,
+    kl: Vec<(u64, f64)>,
+}
+
+/// The value of `key` in `memo`, computed by `f` and kept the first time.
+fn memoized<T: Copy>(memo: &mut Vec<(u64, T)>, key: u64, f: impl FnOnce() -> T) -> T {
+    if let Some((_, v)) = memo.iter().find(|(k, _)| *k == key) {
+        return *v;
+    }
+    let v = f();
+    memo.push((key, v));
+    v
 }
 
 impl<'c> MetaEpisode<'c> {
@@ -442,9 +621,10 @@ impl<'c> MetaEpisode<'c> {
             batch,
             rng,
             guarded_steps: 0,
-            scratch: Batch::default(),
             extra_trajectories: 0,
             previous: None,
+            meta_state: OnceCell::new(),
+            tried: RefCell::default(),
         })
     }
 
@@ -462,15 +642,20 @@ impl<'c> MetaEpisode<'c> {
             batch: self.batch.clone(),
             rng: self.rng.clone(),
             guarded_steps: self.guarded_steps,
-            scratch: Batch::default(),
             extra_trajectories: self.extra_trajectories,
             previous: self.previous,
+            meta_state: self.meta_state.clone(),
+            tried: self.tried.clone(),
         }
     }
 
     /// The current meta state x: ⟨θ, ∇J, c⟩ (or the configured parts), then, for each step
     /// size of `meta.importance_steps`, the importance-sampling gain and KL of that step.
-    pub fn meta_state(&self) -> Vec<f64> {
+    pub fn meta_state(&self) -> &[f64] {
+        self.meta_state.get_or_init(|| self.build_meta_state())
+    }
+
+    fn build_meta_state(&self) -> Vec<f64> {
         let mut x =
             self.config
                 .meta
@@ -550,9 +735,11 @@ impl<'c> MetaEpisode<'c> {
     /// The exact KL(π_θ ‖ π_θ+h·d) on the current batch's states: what step `h` would do.
     pub fn exact_kl(&self, h: f64) -> Result<f64> {
         let theta = self.stepped(h)?;
-        Ok(self
-            .batch
-            .mean_kl(self.task.policy.as_ref(), &self.theta, &theta))
+        let kl = || {
+            self.batch
+                .mean_kl(self.task.policy.as_ref(), &self.theta, &theta)
+        };
+        Ok(memoized(&mut self.tried.borrow_mut().kl, h.to_bits(), kl))
     }
 
     /// Whether the zero-gradient guard holds the next step back (h has no effect).
@@ -583,33 +770,43 @@ impl<'c> MetaEpisode<'c> {
     pub fn lookahead(&mut self, h: f64, rng: &mut Rng) -> Result<f64> {
         let theta = self.stepped(h)?;
         let n = self.config.npg.batch_size;
-        self.scratch
-            .sample(&mut self.task, &self.context, &theta, n, rng);
         self.extra_trajectories += n as u64;
-        self.scratch.mean_return()
+        sample_mean_return(&mut self.task, &self.context, &theta, n, rng)
     }
 
     /// Ĵ(θ + h·ĝ) by importance sampling on the current training batch: no new samples.
     pub fn importance_estimate(&self, h: f64) -> Result<ImportanceEstimate> {
         let theta = self.stepped(h)?;
-        Ok(self
-            .batch
-            .importance(self.task.policy.as_ref(), &self.theta, &theta))
+        let estimate = || {
+            self.batch
+                .importance(self.task.policy.as_ref(), &self.theta, &theta)
+        };
+        let mut tried = self.tried.borrow_mut();
+        Ok(memoized(&mut tried.importance, h.to_bits(), estimate))
     }
 
     /// Ĵ(θ) from an independent batch of `n` trajectories drawn from `rng`: the score of
     /// the current policy, kept apart from the batch the gradient came from.
     pub fn score(&mut self, n: usize, rng: &mut Rng) -> Result<f64> {
-        self.scratch
-            .sample(&mut self.task, &self.context, &self.theta, n, rng);
-        self.scratch.mean_return()
+        sample_mean_return(&mut self.task, &self.context, &self.theta, n, rng)
     }
 
     /// Applies step size `h`: θ′ = θ + h·ĝ (θ′ = θ when guarded), samples the batch at θ′ and
     /// returns the meta transition. On error (a non-finite estimate) the episode is left at θ
     /// and should be abandoned by the caller, which counts it.
     pub fn step(&mut self, h: f64) -> Result<MetaStep> {
-        let x = self.meta_state();
+        let x = self.meta_state().to_vec();
+        let mut step = self.advance(h)?;
+        step.x = x;
+        step.x_next = self.meta_state().to_vec();
+        Ok(step)
+    }
+
+    /// [`MetaEpisode::step`] without the meta states: `x` and `x_next` of the step are
+    /// empty. What an evaluation makes, which keeps only h and what the step did, so that
+    /// a rule that never looks at the meta state (a fixed step, a trust region) does not
+    /// pay for its importance-sampling features.
+    pub fn advance(&mut self, h: f64) -> Result<MetaStep> {
         let guarded = self.guarded();
         let theta_next = self.stepped(h)?;
         let effect = StepEffect {
@@ -643,12 +840,14 @@ impl<'c> MetaEpisode<'c> {
         self.theta = theta_next;
         self.estimate = estimate;
         self.direction = direction;
+        self.meta_state = OnceCell::new();
+        self.tried = RefCell::default();
         self.guarded_steps += usize::from(guarded);
         self.previous = Some((h, effect));
         Ok(MetaStep {
-            x,
+            x: Vec::new(),
             h,
-            x_next: self.meta_state(),
+            x_next: Vec::new(),
             reward,
             j,
             j_next: self.estimate.j,
@@ -663,6 +862,37 @@ mod tests {
     use super::*;
     use crate::env::{ActionSpace, ContextSpace, Env, EnvKind, Transition};
     use crate::rng::derive;
+
+    #[test]
+    fn the_fisher_sum_is_every_visited_score_outer_product_in_step_order() {
+        for kind in [EnvKind::Nav2d, EnvKind::Minigolf, EnvKind::Cartpole] {
+            let config = crate::config::Config::for_env(kind);
+            let mut task = config.task();
+            let context = task.env.context_space().sample(&mut derive(3, &[]));
+            let p = task.policy.n_params();
+            let theta = config.policy.init.sample(p, &mut derive(4, &[]));
+            let mut batch = Batch::default();
+            batch.sample(&mut task, &context, &theta, 7, &mut derive(5, &[]));
+            // The sum of the definition, every element in step order as the old loop made it.
+            let (d, a) = (batch.obs_dim, batch.act_dim);
+            let mut want = vec![0.0; p * p];
+            let mut score = vec![0.0; p];
+            for k in 0..batch.steps {
+                let (obs, act) = (
+                    &batch.obs[k * d..(k + 1) * d],
+                    &batch.actions[k * a..(k + 1) * a],
+                );
+                task.policy.grad_log_prob(&theta, obs, act, &mut score);
+                for i in 0..p {
+                    for j in 0..p {
+                        want[i * p + j] += score[i] * score[j];
+                    }
+                }
+            }
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&batch.fisher_sum), bits(&want), "{kind:?}");
+        }
+    }
 
     #[test]
     fn conjugate_gradient_matches_direct_solve() {

@@ -8,7 +8,7 @@
 //! estimate of a policy that exists, hence a lower bound of the optimum.
 
 use crate::config::{Config, OptimumConfig, OptimumSearch};
-use crate::npg::Batch;
+use crate::npg::sample_mean_return;
 use crate::rng::{self, purpose};
 use crate::Result;
 use rayon::prelude::*;
@@ -51,9 +51,7 @@ fn score(
     path: &[u64],
 ) -> Result<f64> {
     let mut task = config.task();
-    let mut batch = Batch::default();
-    batch.sample(&mut task, context, theta, n, &mut rng::derive(seed, path));
-    batch.mean_return()
+    sample_mean_return(&mut task, context, theta, n, &mut rng::derive(seed, path))
 }
 
 /// The best linear policy of `config`'s task on `context` by the search `search`; `key`

@@ -168,7 +168,30 @@ pub fn run_meta_episode_on(
     rule: &dyn StepSizeRule,
     meta_horizon: usize,
 ) -> Trace {
-    match run_meta_episode_with(config, task, streams, meta_horizon, &mut RuleOnly(rule)) {
+    let mut hook = RuleOnly {
+        rule,
+        meta_states: true,
+    };
+    match run_meta_episode_with(config, task, streams, meta_horizon, &mut hook) {
+        Ok(trace) => trace,
+        Err(never) => match never {},
+    }
+}
+
+/// As [`run_meta_episode`], but the steps of the trace carry no meta states (`x` and
+/// `x_next` empty): what an evaluation keeps of a meta-episode. The curve is the same; a
+/// rule that never reads the meta state does not pay for its importance-sampling features.
+pub fn score_meta_episode(
+    config: &Config,
+    streams: EpisodeStreams,
+    rule: &dyn StepSizeRule,
+    meta_horizon: usize,
+) -> Trace {
+    let mut hook = RuleOnly {
+        rule,
+        meta_states: false,
+    };
+    match run_meta_episode_with(config, config.task(), streams, meta_horizon, &mut hook) {
         Ok(trace) => trace,
         Err(never) => match never {},
     }
@@ -183,6 +206,11 @@ pub trait MetaStepHook {
     type Error;
     /// The rule that chooses the next step.
     fn rule(&self) -> &dyn StepSizeRule;
+    /// Whether the steps handed over carry their meta states x and x′ (a tuple needs them;
+    /// [`MetaEpisode::advance`] makes a step without).
+    fn meta_states(&self) -> bool {
+        true
+    }
     /// Meta-step `t` (1-based) was made with `choice`.
     fn on_step(
         &mut self,
@@ -193,12 +221,18 @@ pub trait MetaStepHook {
 }
 
 /// A rule and nothing else: the trace is all the caller wants.
-struct RuleOnly<'r>(&'r dyn StepSizeRule);
+struct RuleOnly<'r> {
+    rule: &'r dyn StepSizeRule,
+    meta_states: bool,
+}
 
 impl MetaStepHook for RuleOnly<'_> {
     type Error = std::convert::Infallible;
     fn rule(&self) -> &dyn StepSizeRule {
-        self.0
+        self.rule
+    }
+    fn meta_states(&self) -> bool {
+        self.meta_states
     }
     fn on_step(
         &mut self,
@@ -264,7 +298,14 @@ pub fn run_meta_episode_with<H: MetaStepHook + ?Sized>(
         let made = hook
             .rule()
             .choose_at(t, &mut ep, &mut rule_rng)
-            .and_then(|choice| Ok((ep.step(choice.h)?, choice)));
+            .and_then(|choice| {
+                let step = if hook.meta_states() {
+                    ep.step(choice.h)?
+                } else {
+                    ep.advance(choice.h)?
+                };
+                Ok((step, choice))
+            });
         match made {
             Ok((s, choice)) => {
                 hook.on_step(t, &choice, &s)?;
@@ -433,6 +474,14 @@ pub fn evaluate(config: &Config, rules: &[&dyn StepSizeRule]) -> Evaluation {
 }
 
 /// [`evaluate`] on the held-out contexts of `split`.
+///
+/// The rules whose choice is a function of the meta-episode alone
+/// ([`StepSizeRule::deterministic`]) run together on each context, as a tree: under common
+/// random numbers a meta-episode is a function of the step sizes chosen so far, so the rules
+/// that chose alike share one meta-episode (the first batch at θ₀ is every rule's, two trust
+/// regions clamped to the same largest step are one, and what a step size would do is
+/// estimated once for every rule that tries it). Each rule's trace is bit for bit the one it
+/// makes alone. The other rules (the oracle's lookahead draws from its own stream) run alone.
 pub fn evaluate_in(config: &Config, split: Split, rules: &[&dyn StepSizeRule]) -> Evaluation {
     let n = split.contexts(config);
     let _span = tracing::info_span!(
@@ -445,29 +494,66 @@ pub fn evaluate_in(config: &Config, split: Split, rules: &[&dyn StepSizeRule]) -
     let contexts: Vec<Vec<f64>> = (0..n)
         .map(|k| held_out_context_in(config, split, k))
         .collect();
-    let jobs: Vec<(usize, usize)> = (0..rules.len())
-        .flat_map(|m| (0..n).map(move |k| (m, k)))
+    let (together, alone): (Vec<usize>, Vec<usize>) =
+        (0..rules.len()).partition(|&m| rules[m].deterministic());
+    let shared: Vec<&dyn StepSizeRule> = together.iter().map(|&m| rules[m]).collect();
+    // One job per context for the rules that run together, one per rule and context for
+    // the others.
+    let jobs: Vec<(Option<usize>, usize)> = (0..n)
+        .filter(|_| !shared.is_empty())
+        .map(|k| (None, k))
+        .chain(
+            alone
+                .iter()
+                .flat_map(|&m| (0..n).map(move |k| (Some(m), k))),
+        )
         .collect();
-    let traces: Vec<Trace> = jobs
+    let done: Vec<Vec<(usize, usize, Trace)>> = jobs
         .par_iter()
-        .map(|&(m, k)| {
+        .map(|&(rule, k)| {
             let streams = EpisodeStreams::held_out_in(config, split, k);
-            run_meta_episode(config, streams, rules[m], config.eval.meta_horizon)
+            let horizon = config.eval.meta_horizon;
+            match rule {
+                Some(m) => vec![(m, k, score_meta_episode(config, streams, rules[m], horizon))],
+                None => run_together(config, streams, &shared, horizon)
+                    .into_iter()
+                    .zip(&together)
+                    .map(|(trace, &m)| (m, k, trace))
+                    .collect(),
+            }
         })
         .collect();
-    let mut curves: Vec<Curve> = rules
+    let mut traces: Vec<Vec<Option<Trace>>> = (0..rules.len())
+        .map(|_| (0..n).map(|_| None).collect())
+        .collect();
+    for (m, k, trace) in done.into_iter().flatten() {
+        traces[m][k] = Some(trace);
+    }
+    let curves = rules
         .iter()
-        .map(|r| Curve {
-            method: r.name(),
-            returns: Vec::with_capacity(n),
-            step_sizes: Vec::with_capacity(n),
-            extra_trajectories: Vec::with_capacity(n),
-            effects: Vec::with_capacity(n),
-            failed: 0,
+        .zip(traces)
+        .map(|(rule, of_rule)| {
+            let traces = of_rule
+                .into_iter()
+                .map(|t| t.expect("every rule ran on every context"));
+            curve_of(rule.name(), traces)
         })
         .collect();
-    for (&(m, _), trace) in jobs.iter().zip(traces) {
-        let c = &mut curves[m];
+    Evaluation { contexts, curves }
+}
+
+/// The curve of one rule from its trace on every context, in context order.
+fn curve_of(method: String, traces: impl ExactSizeIterator<Item = Trace>) -> Curve {
+    let n = traces.len();
+    let mut c = Curve {
+        method,
+        returns: Vec::with_capacity(n),
+        step_sizes: Vec::with_capacity(n),
+        extra_trajectories: Vec::with_capacity(n),
+        effects: Vec::with_capacity(n),
+        failed: 0,
+    };
+    for trace in traces {
         c.failed += usize::from(trace.error.is_some());
         c.step_sizes.push(trace.steps.iter().map(|s| s.h).collect());
         c.effects
@@ -475,7 +561,176 @@ pub fn evaluate_in(config: &Config, split: Split, rules: &[&dyn StepSizeRule]) -
         c.returns.push(trace.scores);
         c.extra_trajectories.push(trace.extra_trajectories);
     }
-    Evaluation { contexts, curves }
+    c
+}
+
+/// One meta-episode of the tree of [`run_together`]: the rules whose steps were alike so
+/// far, the meta-episode they share and its scoring stream.
+struct Shared<'c> {
+    ep: MetaEpisode<'c>,
+    score_rng: Option<Rng>,
+    rules: Vec<usize>,
+}
+
+/// Per step size chosen on a branch: its rules, what became of them, and their meta-episode
+/// if they go on.
+type Grown<'c> = Vec<(Vec<usize>, Outcome, Option<Shared<'c>>)>;
+
+/// What became of the rules of one branch at a meta-step.
+enum Outcome {
+    /// The step was made (and J(θ′) scored, if scored).
+    Stepped {
+        step: crate::npg::MetaStep,
+        extra_trajectories: u64,
+        score: Option<Result<f64, Error>>,
+    },
+    /// The rules' choice, the step or its estimates were not finite.
+    Failed(Error),
+}
+
+/// Deterministic `rules` on the task of `streams`, every rule's trace as it would be alone
+/// (the scores without meta states, as [`score_meta_episode`] gives them), with one
+/// meta-episode for the rules that chose alike.
+fn run_together(
+    config: &Config,
+    streams: EpisodeStreams,
+    rules: &[&dyn StepSizeRule],
+    meta_horizon: usize,
+) -> Vec<Trace> {
+    let EpisodeStreams {
+        context,
+        env_rng,
+        rule_rng,
+        mut score_rng,
+    } = streams;
+    let mut traces: Vec<Trace> = rules
+        .iter()
+        .map(|_| Trace {
+            context: context.clone(),
+            steps: Vec::with_capacity(meta_horizon),
+            returns: Vec::with_capacity(meta_horizon + 1),
+            scores: Vec::new(),
+            extra_trajectories: Vec::new(),
+            error: None,
+        })
+        .collect();
+    let everyone: Vec<usize> = (0..rules.len()).collect();
+    let mut ep = match MetaEpisode::with_task(config, config.task(), context, env_rng) {
+        Ok(ep) => ep,
+        Err(e) => {
+            fail(&mut traces, &everyone, &e);
+            return traces;
+        }
+    };
+    let j0 = ep.estimate().j;
+    traces.iter_mut().for_each(|t| t.returns.push(j0));
+    if let Some(rng) = &mut score_rng {
+        match ep.score(config.eval.score_batch, rng) {
+            Ok(j) => traces.iter_mut().for_each(|t| t.scores.push(j)),
+            Err(e) => {
+                fail(&mut traces, &everyone, &e);
+                return traces;
+            }
+        }
+    }
+    let mut branches = vec![Shared {
+        ep,
+        score_rng,
+        rules: everyone,
+    }];
+    for t in 1..=meta_horizon {
+        let grown: Vec<Grown<'_>> = branches
+            .into_par_iter()
+            .map(|b| grow(config, b, t, rules, &rule_rng))
+            .collect();
+        branches = Vec::new();
+        for (members, outcome, next) in grown.into_iter().flatten() {
+            match outcome {
+                Outcome::Failed(e) => fail(&mut traces, &members, &e),
+                Outcome::Stepped {
+                    step,
+                    extra_trajectories,
+                    score,
+                } => {
+                    for &m in &members {
+                        let trace = &mut traces[m];
+                        trace.returns.push(step.j_next);
+                        trace.steps.push(step.clone());
+                        trace.extra_trajectories.push(extra_trajectories);
+                        match &score {
+                            Some(Ok(j)) => trace.scores.push(*j),
+                            Some(Err(e)) => trace.error = Some(e.clone()),
+                            None => {}
+                        }
+                    }
+                }
+            }
+            branches.extend(next);
+        }
+    }
+    traces
+}
+
+/// Every rule of `b` chooses its step on the shared meta-episode; the rules that chose the
+/// same step size go on together. Returns, per step size chosen, its rules, what became of
+/// them, and their meta-episode if they go on.
+fn grow<'c>(
+    config: &'c Config,
+    mut b: Shared<'c>,
+    t: usize,
+    rules: &[&dyn StepSizeRule],
+    rule_rng: &Rng,
+) -> Grown<'c> {
+    let mut out = Vec::new();
+    let mut chose: Vec<(f64, Vec<usize>)> = Vec::new();
+    for &m in &b.rules {
+        // A deterministic rule draws nothing: its stream is the one it would have alone.
+        match rules[m].choose_at(t, &mut b.ep, &mut rule_rng.clone()) {
+            Ok(c) => match chose.iter_mut().find(|(h, _)| h.to_bits() == c.h.to_bits()) {
+                Some((_, members)) => members.push(m),
+                None => chose.push((c.h, vec![m])),
+            },
+            Err(e) => out.push((vec![m], Outcome::Failed(e), None)),
+        }
+    }
+    let Some(last) = chose.len().checked_sub(1) else {
+        return out;
+    };
+    let mut eps: Vec<MetaEpisode<'c>> = (0..last).map(|_| b.ep.fork(config.task())).collect();
+    eps.push(b.ep);
+    for ((h, members), mut ep) in chose.into_iter().zip(eps) {
+        let step = match ep.advance(h) {
+            Ok(step) => step,
+            Err(e) => {
+                out.push((members, Outcome::Failed(e), None));
+                continue;
+            }
+        };
+        let mut score_rng = b.score_rng.clone();
+        let score = score_rng
+            .as_mut()
+            .map(|rng| ep.score(config.eval.score_batch, rng));
+        let goes_on = !matches!(score, Some(Err(_)));
+        let outcome = Outcome::Stepped {
+            step,
+            extra_trajectories: ep.extra_trajectories(),
+            score,
+        };
+        let next = goes_on.then(|| Shared {
+            ep,
+            score_rng,
+            rules: members.clone(),
+        });
+        out.push((members, outcome, next));
+    }
+    out
+}
+
+/// Ends the traces of `members` with `error`.
+fn fail(traces: &mut [Trace], members: &[usize], error: &Error) {
+    for &m in members {
+        traces[m].error = Some(error.clone());
+    }
 }
 
 impl Evaluation {

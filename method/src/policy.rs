@@ -19,6 +19,20 @@ pub trait Policy: Send + Sync {
     fn log_prob(&self, theta: &[f64], obs: &[f64], action: &[f64]) -> f64;
     /// Writes the score `∇θ log π_θ(action | obs)` into `grad` (length `n_params`).
     fn grad_log_prob(&self, theta: &[f64], obs: &[f64], action: &[f64], grad: &mut [f64]);
+    /// Draws an action into `action` and writes its score into `grad`: bit for bit what
+    /// [`Policy::sample`] then [`Policy::grad_log_prob`] give. A training batch needs both
+    /// at every step, and a policy may share their work (the linear part, a sigmoid).
+    fn sample_scored(
+        &self,
+        theta: &[f64],
+        obs: &[f64],
+        rng: &mut Rng,
+        action: &mut [f64],
+        grad: &mut [f64],
+    ) {
+        self.sample(theta, obs, rng, action);
+        self.grad_log_prob(theta, obs, action, grad);
+    }
     /// The exact KL(π_θ(·|obs) ‖ π_θ′(·|obs)) at one observation: what a step from `theta`
     /// to `theta_new` changes there, in closed form for these policies (no sampling).
     fn kl(&self, theta: &[f64], theta_new: &[f64], obs: &[f64]) -> f64;
@@ -67,6 +81,27 @@ impl Policy for LinearGaussian {
         for (j, a) in action.iter_mut().enumerate().take(self.act_dim) {
             let z: f64 = StandardNormal.sample(rng);
             *a = linear(&theta[j * (self.obs_dim + 1)..], obs) + self.sigma * z;
+        }
+    }
+    fn sample_scored(
+        &self,
+        theta: &[f64],
+        obs: &[f64],
+        rng: &mut Rng,
+        action: &mut [f64],
+        grad: &mut [f64],
+    ) {
+        let stride = self.obs_dim + 1;
+        let var = self.sigma * self.sigma;
+        for (j, a) in action.iter_mut().enumerate().take(self.act_dim) {
+            let z: f64 = StandardNormal.sample(rng);
+            let mean = linear(&theta[j * stride..], obs);
+            *a = mean + self.sigma * z;
+            scaled_features(
+                obs,
+                (*a - mean) / var,
+                &mut grad[j * stride..(j + 1) * stride],
+            );
         }
     }
     fn log_prob(&self, theta: &[f64], obs: &[f64], action: &[f64]) -> f64 {
@@ -122,6 +157,19 @@ fn log_sigmoid(z: f64) -> f64 {
     }
 }
 
+/// `(ln sigmoid(z), ln sigmoid(−z))` bit for bit as [`log_sigmoid`] gives each, from one
+/// `ln(1 + e^{−|z|})`: both branches of `log_sigmoid` take the same logarithm at `z` and
+/// at `−z`.
+fn log_sigmoid_pair(z: f64) -> (f64, f64) {
+    if z >= 0.0 {
+        let u = (-z).exp().ln_1p();
+        (-u, -z - u)
+    } else {
+        let u = z.exp().ln_1p();
+        (z - u, -u)
+    }
+}
+
 impl Policy for LinearLogistic {
     fn n_params(&self) -> usize {
         self.obs_dim + 1
@@ -129,6 +177,19 @@ impl Policy for LinearLogistic {
     fn sample(&self, theta: &[f64], obs: &[f64], rng: &mut Rng, action: &mut [f64]) {
         let p1 = sigmoid(linear(theta, obs));
         action[0] = if rng.random::<f64>() < p1 { 1.0 } else { 0.0 };
+    }
+    fn sample_scored(
+        &self,
+        theta: &[f64],
+        obs: &[f64],
+        rng: &mut Rng,
+        action: &mut [f64],
+        grad: &mut [f64],
+    ) {
+        let p1 = sigmoid(linear(theta, obs));
+        let a = if rng.random::<f64>() < p1 { 1.0 } else { 0.0 };
+        action[0] = a;
+        scaled_features(obs, a - p1, grad);
     }
     fn log_prob(&self, theta: &[f64], obs: &[f64], action: &[f64]) -> f64 {
         let z = linear(theta, obs);
@@ -149,8 +210,8 @@ impl Policy for LinearLogistic {
         // taken as log-sigmoids so that saturated logits stay finite.
         let (z, z_new) = (linear(theta, obs), linear(theta_new, obs));
         let p = sigmoid(z);
-        let kl = p * (log_sigmoid(z) - log_sigmoid(z_new))
-            + (1.0 - p) * (log_sigmoid(-z) - log_sigmoid(-z_new));
+        let ((ls, ls_neg), (ls_new, ls_neg_new)) = (log_sigmoid_pair(z), log_sigmoid_pair(z_new));
+        let kl = p * (ls - ls_new) + (1.0 - p) * (ls_neg - ls_neg_new);
         kl.max(0.0)
     }
 }
@@ -213,6 +274,53 @@ pub fn for_action_space(obs_dim: usize, space: ActionSpace, sigma: f64) -> Box<d
 mod tests {
     use super::*;
     use crate::rng::derive;
+
+    #[test]
+    fn the_log_sigmoid_pair_is_both_log_sigmoids_bit_for_bit() {
+        let mut zs = vec![0.0, -0.0, 1e-300, -1e-300, 700.0, -700.0, 1e308, -1e308];
+        zs.extend((-400..=400).map(|k| k as f64 * 0.0625 + 0.001));
+        for z in zs {
+            let (a, b) = log_sigmoid_pair(z);
+            assert_eq!(a.to_bits(), log_sigmoid(z).to_bits(), "{z}");
+            assert_eq!(b.to_bits(), log_sigmoid(-z).to_bits(), "{z}");
+        }
+        let (a, b) = log_sigmoid_pair(f64::NAN);
+        assert!(a.is_nan() && b.is_nan());
+    }
+
+    #[test]
+    fn drawing_with_the_score_is_drawing_then_scoring_bit_for_bit() {
+        let policies: Vec<Box<dyn Policy>> = vec![
+            Box::new(LinearGaussian {
+                obs_dim: 3,
+                act_dim: 2,
+                sigma: 0.7,
+            }),
+            Box::new(LinearLogistic { obs_dim: 4 }),
+        ];
+        for policy in &policies {
+            let mut rng = derive(11, &[]);
+            let p = policy.n_params();
+            let dim = if p == 8 { 2 } else { 1 };
+            for _ in 0..200 {
+                let theta: Vec<f64> = (0..p).map(|_| rng.random_range(-3.0..3.0)).collect();
+                let obs: Vec<f64> = (0..p / dim - 1)
+                    .map(|_| rng.random_range(-2.0..2.0))
+                    .collect();
+                let (mut a1, mut g1) = (vec![0.0; dim], vec![0.0; p]);
+                let (mut a2, mut g2) = (vec![0.0; dim], vec![0.0; p]);
+                let (mut r1, mut r2) = (rng.clone(), rng.clone());
+                policy.sample(&theta, &obs, &mut r1, &mut a1);
+                policy.grad_log_prob(&theta, &obs, &a1, &mut g1);
+                policy.sample_scored(&theta, &obs, &mut r2, &mut a2, &mut g2);
+                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&a1), bits(&a2));
+                assert_eq!(bits(&g1), bits(&g2));
+                assert_eq!(r1, r2, "the same draws");
+                rng = r1;
+            }
+        }
+    }
 
     /// Central finite differences of `log_prob` in each parameter.
     fn finite_diff(p: &dyn Policy, theta: &[f64], obs: &[f64], action: &[f64]) -> Vec<f64> {

@@ -25,6 +25,15 @@ pub trait StepSizeRule: Send + Sync {
     /// The step size for meta-step `t` of `ep`, with the model that chose it; an error when
     /// what the rule looked at was not finite.
     fn choose_at(&self, t: usize, ep: &mut MetaEpisode<'_>, rng: &mut Rng) -> Result<StepChoice>;
+    /// Whether the rule's choice is a function of the meta-episode alone: it draws no random
+    /// numbers and changes nothing of the meta-episode (no lookahead batches). Under common
+    /// random numbers a meta-episode is then a function of the step sizes chosen so far, so
+    /// an evaluation runs such rules together and lets those that chose alike share one
+    /// meta-episode ([`crate::pipeline::evaluate_in`]). A rule that is not says false (the
+    /// default), and runs alone.
+    fn deterministic(&self) -> bool {
+        false
+    }
 }
 
 /// A rule that picks h from the meta state x alone (thesis eq. 4.32 for the learned one).
@@ -37,6 +46,11 @@ pub trait MetaStateRule: Send + Sync {
     fn step_size(&self, t: usize, x: &[f64], rng: &mut Rng) -> f64 {
         self.choose(t, x, rng).h
     }
+    /// Whether the choice is a function of `t` and x alone, drawing no random numbers
+    /// ([`StepSizeRule::deterministic`]).
+    fn deterministic(&self) -> bool {
+        false
+    }
 }
 
 impl<R: MetaStateRule> StepSizeRule for R {
@@ -44,7 +58,10 @@ impl<R: MetaStateRule> StepSizeRule for R {
         MetaStateRule::name(self)
     }
     fn choose_at(&self, t: usize, ep: &mut MetaEpisode<'_>, rng: &mut Rng) -> Result<StepChoice> {
-        Ok(self.choose(t, &ep.meta_state(), rng))
+        Ok(self.choose(t, ep.meta_state(), rng))
+    }
+    fn deterministic(&self) -> bool {
+        MetaStateRule::deterministic(self)
     }
 }
 
@@ -118,6 +135,9 @@ impl StepSizeRule for Hoof {
         }
         Ok(StepChoice::plain(best.0))
     }
+    fn deterministic(&self) -> bool {
+        true
+    }
 }
 
 /// The trust-region step of NPG as TRPO runs it: the h whose KL divergence, estimated from
@@ -144,6 +164,9 @@ impl StepSizeRule for TrustRegion {
         // Guarded (no step is taken) or a flat Fisher: the largest step.
         let h = trust_region_step(ep, self.delta).unwrap_or(self.h_max);
         Ok(StepChoice::plain(h.clamp(self.h_min, self.h_max)))
+    }
+    fn deterministic(&self) -> bool {
+        true
     }
 }
 
@@ -205,6 +228,9 @@ impl StepSizeRule for LineSearch {
         }
         Ok(StepChoice::plain(0.0))
     }
+    fn deterministic(&self) -> bool {
+        true
+    }
 }
 
 /// The KL-adaptive step of PPO-style training (as in rl_games and skrl): keep the last step
@@ -243,6 +269,9 @@ impl StepSizeRule for KlAdaptive {
         };
         Ok(StepChoice::plain(h.clamp(self.h_min, self.h_max)))
     }
+    fn deterministic(&self) -> bool {
+        true
+    }
 }
 
 /// A step size and where it came from.
@@ -275,6 +304,9 @@ impl MetaStateRule for Fixed {
     fn choose(&self, _: usize, _: &[f64], _: &mut Rng) -> StepChoice {
         StepChoice::plain(self.0)
     }
+    fn deterministic(&self) -> bool {
+        true
+    }
 }
 
 /// The thesis's linearly decreasing step size α/t.
@@ -287,6 +319,9 @@ impl MetaStateRule for Decreasing {
     }
     fn choose(&self, t: usize, _: &[f64], _: &mut Rng) -> StepChoice {
         StepChoice::plain(self.0 / t.max(1) as f64)
+    }
+    fn deterministic(&self) -> bool {
+        true
     }
 }
 
@@ -340,6 +375,9 @@ impl MetaStateRule for Greedy {
             h: self.model.greedy(self.iteration, x).h,
             model_version: self.version,
         }
+    }
+    fn deterministic(&self) -> bool {
+        true
     }
 }
 

@@ -189,7 +189,7 @@ fn the_meta_state_carries_the_batchs_importance_estimates_when_asked() {
     assert_eq!(x.len(), c.meta_state_dim());
     // Computing them draws no random numbers: the thesis's part of x is the same.
     let plain_config = config();
-    let plain = episode(&plain_config).meta_state();
+    let plain = episode(&plain_config).meta_state().to_vec();
     assert_eq!(&x[..plain.len()], &plain[..]);
     for (i, &h) in [0.5, 2.0].iter().enumerate() {
         let e = ep.importance_estimate(h).unwrap();
