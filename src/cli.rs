@@ -180,7 +180,12 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
 
 /// Writes the report of an experiment whose seeds are all scored, and says where it is.
 fn finish_experiment(dir: &ExperimentDir, started: Instant) -> anyhow::Result<()> {
+    let meter = experiment::Meter::start();
     report::write_experiment_report(dir.root())?;
+    // The report's own time is in the next report (`metastep report --run DIR`).
+    let mut info = dir.info()?;
+    info.budget.add("reports", meter.stop(0));
+    dir.write_info(&info)?;
     println!(
         "experiment {} done in {:.0} s\n  report: {}",
         dir.root().display(),

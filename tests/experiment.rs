@@ -30,6 +30,7 @@ fn an_experiment_scores_every_method_on_every_seed_and_its_report_rebuilds() {
     let dir = ExperimentDir::open(&root).unwrap();
     let info = dir.info().unwrap();
     assert_eq!((info.seeds, info.base_seed, info.runs.len()), (2, 3, 2));
+    let mut generation_steps = 0;
     for (s, seed_runs) in info.runs.iter().enumerate() {
         let explore = seed_runs.explore.as_ref().expect("an exploration run");
         for (path, explore_name) in [
@@ -45,6 +46,13 @@ fn an_experiment_scores_every_method_on_every_seed_and_its_report_rebuilds() {
             let sm = summary(&run);
             assert_eq!(sm.tuples_sent, 24 * 5);
             assert_eq!(sm.learner.tuples_accepted, sm.tuples_sent);
+            // Every meta-step draws a batch of at least one step per trajectory.
+            let sampled: u64 = sm.samplers.iter().map(|s| s.env_steps).sum();
+            assert!(
+                sampled >= sm.tuples_sent * c.npg.batch_size as u64,
+                "{sampled}"
+            );
+            generation_steps += sampled + sm.evaluator.env_steps;
             assert_no_leftovers(&run);
         }
     }
@@ -53,10 +61,11 @@ fn an_experiment_scores_every_method_on_every_seed_and_its_report_rebuilds() {
     let csv = std::fs::read_to_string(dir.evaluations_csv()).unwrap();
     let mut methods: BTreeMap<String, Vec<String>> = BTreeMap::new();
     let mut start: BTreeMap<(String, String, String), Vec<String>> = BTreeMap::new();
-    let mut rows = 0;
+    let (mut rows, mut steps_made) = (0, 0u64);
     for line in csv.lines().skip(1) {
         let f: Vec<&str> = line.split(',').collect();
         rows += 1;
+        steps_made += u64::from(f[4] != "0");
         let of_split = methods.entry(f[1].to_string()).or_default();
         if !of_split.iter().any(|m| m == f[2]) {
             of_split.push(f[2].to_string());
@@ -118,7 +127,24 @@ fn an_experiment_scores_every_method_on_every_seed_and_its_report_rebuilds() {
     assert_ne!(first("test"), first("validation"));
     assert_ne!(first("test"), first("shift"));
 
+    // The budget: the jobs' steps are the generation's, every scored meta-step drew a
+    // training and a scoring batch, and the report sets the whole against its floor.
+    let budget = &info.budget;
+    let phase = |name: &str| budget.phases[name];
+    assert_eq!(phase("generation").env_steps, generation_steps);
+    let cfg = dir.config().unwrap();
+    let per_step = (cfg.npg.batch_size + cfg.eval.score_batch) as u64;
+    assert!(phase("scoring").env_steps >= steps_made * per_step);
+    assert!(phase("refits").seconds > 0.0 && phase("refits").env_steps == 0);
+    assert_eq!(
+        budget.env_steps,
+        budget.phases.values().map(|p| p.env_steps).sum::<u64>()
+    );
+    assert!(budget.cores >= 1 && budget.env_steps_per_s.is_some_and(|s| s > 0.0));
+    assert!(phase("reports").seconds > 0.0);
     let report = std::fs::read_to_string(root.join("report.md")).unwrap();
+    assert!(report.contains("## Where the time went"), "{report}");
+    assert!(report.contains("× its floor"), "{report}");
     assert!(report.contains("2 of 2 seeds scored"), "{report}");
     assert!(
         report.contains("## Chosen on validation, reported on test"),

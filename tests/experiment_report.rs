@@ -56,6 +56,7 @@ fn nav2d_experiment(name: &str, seeds: usize) -> (PathBuf, ExperimentDir) {
         runs: Vec::new(),
         scored: Vec::new(),
         seed_seconds: Vec::new(),
+        budget: Default::default(),
     };
     let dir = ExperimentDir::create(&root, &Config::for_env(EnvKind::Nav2d), &info).unwrap();
     (root, dir)
@@ -89,6 +90,7 @@ fn report_numbers_are_the_csv_numbers_and_rebuild_identically() {
         runs: Vec::new(),
         scored: Vec::new(),
         seed_seconds: Vec::new(),
+        budget: Default::default(),
     };
     let dir = ExperimentDir::create(&root, &config, &info).unwrap();
     for seed in 0..2 {
@@ -98,6 +100,7 @@ fn report_numbers_are_the_csv_numbers_and_rebuild_identically() {
         fqi_it1.returns[0][2] -= 3.0;
         dir.append(&SeedScores {
             seed,
+            phases: Vec::new(),
             curves: vec![
                 fqi_it1,
                 curve("fqi-thesis", -9.0, 2.0 + 0.02 * s, 6.0, 0),
@@ -329,6 +332,7 @@ fn a_resume_keeps_the_complete_rows_of_the_scored_seeds_only() {
     for seed in [1, 12] {
         dir.append(&SeedScores {
             seed,
+            phases: Vec::new(),
             curves: vec![curve("fqi", 1.0, 0.5, 2.0, 0)],
             validation: Vec::new(),
             shift: Vec::new(),

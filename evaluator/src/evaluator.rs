@@ -94,6 +94,7 @@ pub fn run(run: &RunDir) -> Result<EvaluatorStats> {
     }
     e.stats.finished = outcome.is_ok();
     e.stats.seconds = e.started.elapsed().as_secs_f64();
+    e.stats.env_steps = metastep_method::npg::env_steps();
     write_json(&run.stats_path(Who::Evaluator), &e.stats)?;
     outcome.map(|()| e.stats)
 }
@@ -196,6 +197,7 @@ impl Evaluator<'_> {
         self.stats.latest = Some(report);
         self.last_version = Some(version);
         self.stats.seconds = self.started.elapsed().as_secs_f64();
+        self.stats.env_steps = metastep_method::npg::env_steps();
         write_json(&self.run.stats_path(Who::Evaluator), &self.stats)
     }
 }

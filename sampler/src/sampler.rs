@@ -542,6 +542,7 @@ impl Sampler<'_> {
         self.record_metrics();
         self.metrics.flush();
         self.stats.seconds = self.started.elapsed().as_secs_f64();
+        self.stats.env_steps = metastep_method::npg::env_steps();
         self.stats.tuples_per_s = self.stats.tuples_sent as f64 / self.stats.seconds.max(1e-9);
         write_json(
             &self.run.stats_path(Who::Sampler(self.stats.id)),

@@ -34,6 +34,10 @@ pub struct ExperimentInfo {
     /// `metastep status` and of the launcher).
     #[serde(default)]
     pub seed_seconds: Vec<f64>,
+    /// Where the time went: each phase's wall and CPU seconds and environment steps, and
+    /// the environment's own speed (empty in folders written before it was recorded).
+    #[serde(default)]
+    pub budget: super::Budget,
 }
 
 impl ExperimentInfo {

@@ -9,8 +9,11 @@
 //!
 //! `dir` is the experiment folder's layout, `score` the scoring of one seed.
 
+mod budget;
 mod dir;
 mod score;
+
+pub use budget::{Budget, Meter, PhaseCost};
 
 pub use dir::{
     csv_bytes, ExperimentDir, ExperimentInfo, SeedRuns, EVALUATIONS_HEADER, EVALUATIONS_HEADER_V1,
@@ -71,6 +74,7 @@ pub fn create(
         runs: Vec::new(),
         scored: Vec::new(),
         seed_seconds: Vec::new(),
+        budget: Budget::default(),
     };
     let dir = ExperimentDir::create(&root, &config, &info)?;
     eprintln!(
@@ -122,9 +126,13 @@ fn score_every_seed(
     started: Instant,
 ) -> anyhow::Result<()> {
     job::record_launcher(dir.root())?;
+    info.budget.cores = budget::cores();
     if let Some(search) = &config.eval.optimum {
         if !dir.optimum_csv().exists() {
+            let meter = Meter::start();
             find_optima(dir, config, search)?;
+            info.budget.add("optimum", meter.stop(0));
+            dir.write_info(&info)?;
         }
     }
     let seeds = info.seeds;
@@ -142,14 +150,16 @@ fn score_every_seed(
             cfg.seed,
             cfg.run.explore
         );
-        let main = complete_run(dir, &mut info, s, Arm::Main, &cfg)?;
+        let meter = Meter::start();
+        let (main, main_steps) = complete_run(dir, &mut info, s, Arm::Main, &cfg)?;
         let mut alt = cfg.clone();
         alt.run.explore = other;
         eprintln!(
             "metastep: seed {}/{seeds}: exploration ablation run with {other}",
             s + 1
         );
-        let alt_run = complete_run(dir, &mut info, s, Arm::Explore, &alt)?;
+        let (alt_run, alt_steps) = complete_run(dir, &mut info, s, Arm::Explore, &alt)?;
+        let generation = meter.stop(main_steps + alt_steps);
         eprintln!(
             "metastep: seed {}/{seeds}: fitting the ablations and scoring every method",
             s + 1
@@ -170,6 +180,10 @@ fn score_every_seed(
         dir.append(&scored)?;
         info.scored.push(s);
         info.seed_seconds.push(seed_started.elapsed().as_secs_f64());
+        info.budget.add("generation", generation);
+        for (phase, cost) in &scored.phases {
+            info.budget.add(phase, *cost);
+        }
         dir.write_info(&info)?;
         eprintln!(
             "metastep: seed {}/{seeds} scored ({:.0} s so far; {} left, ETA {})",
@@ -180,6 +194,11 @@ fn score_every_seed(
                 .map_or("unknown".into(), crate::progress::clock)
         );
     }
+    info.budget.env_steps_per_s = Some(budget::env_speed(
+        config,
+        std::time::Duration::from_millis(500),
+    ));
+    dir.write_info(&info)?;
     eprintln!(
         "metastep: every seed scored in {:.0} s",
         started.elapsed().as_secs_f64()
@@ -220,14 +239,15 @@ enum Arm {
 
 /// Seed `s`'s run of `arm`, run to its end: the one `info` records (kept if it completed,
 /// resumed if not), else a new one, recorded in `experiment.json` before it starts so that
-/// a resume finds it.
+/// a resume finds it. With the environment steps its processes made now (none for a run
+/// kept as it was).
 fn complete_run(
     dir: &ExperimentDir,
     info: &mut ExperimentInfo,
     s: usize,
     arm: Arm,
     cfg: &Config,
-) -> anyhow::Result<RunDir> {
+) -> anyhow::Result<(RunDir, u64)> {
     let entry = info.runs.iter().position(|r| r.seed == s);
     let recorded = entry.and_then(|i| match arm {
         Arm::Main => Some(info.runs[i].main.clone()),
@@ -239,13 +259,13 @@ fn complete_run(
             .is_ok_and(|s| s.learner.finished && s.evaluator.finished);
         if done {
             eprintln!("metastep: {} is complete: kept", run.root().display());
-        } else {
-            eprintln!("metastep: resuming {}", run.root().display());
-            let config = job::prepare_resume(&run)?;
-            let summary = job::run_job(&run, &config, true)?;
-            crate::summary::report_and_print(&run, &summary)?;
+            return Ok((run, 0));
         }
-        return Ok(run);
+        eprintln!("metastep: resuming {}", run.root().display());
+        let config = job::prepare_resume(&run)?;
+        let summary = job::run_job(&run, &config, true)?;
+        crate::summary::report_and_print(&run, &summary)?;
+        return Ok((run, job_env_steps(&summary)));
     }
     let name = match arm {
         Arm::Main => format!("seed{s}"),
@@ -265,5 +285,11 @@ fn complete_run(
     dir.write_info(info)?;
     let summary = job::run_job(&run, cfg, false)?;
     crate::summary::report_and_print(&run, &summary)?;
-    Ok(run)
+    let steps = job_env_steps(&summary);
+    Ok((run, steps))
+}
+
+/// The environment steps a job's processes reported: its samplers' and its evaluator's.
+fn job_env_steps(summary: &Summary) -> u64 {
+    summary.samplers.iter().map(|s| s.env_steps).sum::<u64>() + summary.evaluator.env_steps
 }

@@ -11,6 +11,7 @@
 //! from an independent scoring batch), and the experiment folder (`ExperimentDir`) appends
 //! the rows, a seed at a time, so that a crash loses at most the seed in progress.
 
+use super::{Meter, PhaseCost};
 use metastep_common::run::{read_json, read_tuple_log, RunDir, Summary};
 use metastep_common::Result;
 use metastep_method::config::{Config, FqiTarget, MetaReward, MetaStateKind};
@@ -59,6 +60,9 @@ impl MetaStateRule for Projected {
         let x: Vec<f64> = self.columns.iter().map(|&c| x[c]).collect();
         self.greedy.choose(t, &x, rng)
     }
+    fn deterministic(&self) -> bool {
+        MetaStateRule::deterministic(&self.greedy)
+    }
 }
 
 /// One seed's scores: every method's curves on each split and the feature importances of
@@ -75,6 +79,8 @@ pub struct SeedScores {
     pub shift: Vec<Curve>,
     /// (model, [(feature, importance)]) for the run's model and the meta-state ablations.
     pub importances: Vec<(String, Vec<(String, f64)>)>,
+    /// What each phase of the scoring cost: `refits`, `scoring`, `hindsight`.
+    pub phases: Vec<(&'static str, PhaseCost)>,
 }
 
 /// What [`score_seed`] gets from the runs of one seed.
@@ -169,6 +175,7 @@ pub fn score_seed(inputs: SeedInputs) -> Result<SeedScores> {
         explore,
     } = inputs;
     let _span = tracing::info_span!("score_seed", seed, tuples = data.len()).entered();
+    let meter = Meter::start();
     let ablations = Ablations {
         config: &config,
         data: &data,
@@ -183,16 +190,24 @@ pub fn score_seed(inputs: SeedInputs) -> Result<SeedScores> {
     if let Some(run) = explore {
         rules.extend(ablations.exploration(run)?);
     }
+    let mut phases = vec![("refits", meter.stop(0))];
+    let meter = Meter::start();
     let validation = evaluate(&config, Split::Validation, &rules, |name| name != ORACLE);
     let shift = evaluate(&config, Split::Shift, &rules, |name| name != ORACLE);
     let mut curves = evaluate(&config, Split::Test, &rules, |_| true);
-    curves.extend(hindsight_curve(&config)?);
+    phases.push(("scoring", meter.stop(0)));
+    if config.eval.hindsight.is_some() {
+        let meter = Meter::start();
+        curves.extend(hindsight_curve(&config)?);
+        phases.push(("hindsight", meter.stop(0)));
+    }
     Ok(SeedScores {
         seed,
         curves,
         validation,
         shift,
         importances,
+        phases,
     })
 }
 

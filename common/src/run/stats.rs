@@ -47,6 +47,10 @@ pub struct SamplerStats {
     pub seconds: f64,
     /// tuples_sent / seconds.
     pub tuples_per_s: f64,
+    /// Environment steps this process made (since its last start; 0 in files written
+    /// before it was recorded).
+    #[serde(default)]
+    pub env_steps: u64,
 }
 
 /// What the learner counted.
@@ -107,6 +111,10 @@ pub struct EvaluatorStats {
     pub restarts: u64,
     /// Seconds since the evaluator started.
     pub seconds: f64,
+    /// Environment steps this process made scoring models (since its last start; 0 in
+    /// files written before it was recorded).
+    #[serde(default)]
+    pub env_steps: u64,
 }
 
 /// One launch of a run (`segments.json`): started by `metastep run`, or by `--resume`

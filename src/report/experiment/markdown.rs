@@ -5,7 +5,7 @@ use super::super::choice::{spearman, Choice};
 use super::super::method_stats::{at, MethodStats};
 use super::super::stats::Estimate;
 use super::{Plot, Report};
-use crate::experiment::HINDSIGHT;
+use crate::experiment::{PhaseCost, HINDSIGHT};
 use metastep_method::pipeline::mean_after_start;
 use std::fmt::Write as _;
 
@@ -43,6 +43,7 @@ impl<'a> Report<'a> {
                     .join(", ")
             );
         }
+        self.budget_table(&mut md);
         let _ = writeln!(md, "\n## Plots\n");
         for (file, caption) in plots {
             let _ = writeln!(md, "{caption}:\n\n![{caption}](plots/{file})\n");
@@ -355,6 +356,61 @@ impl<'a> Report<'a> {
             );
         }
         md
+    }
+
+    /// Where the time went (`experiment.json`'s budget): each phase's wall and CPU time,
+    /// how busy the cores were, its environment steps, and the whole against its floor.
+    fn budget_table(&self, md: &mut String) {
+        let budget = &self.info.budget;
+        if budget.phases.is_empty() {
+            return;
+        }
+        let cores = budget.cores;
+        // The reports' own phase stays in `experiment.json`: a report rebuilt from the same
+        // folder is the same report.
+        let phases: Vec<(&String, &PhaseCost)> = budget
+            .phases
+            .iter()
+            .filter(|(name, _)| *name != "reports")
+            .collect();
+        let mut total = PhaseCost::default();
+        for (_, cost) in &phases {
+            total.add(**cost);
+        }
+        let _ = writeln!(
+            md,
+            "\n## Where the time went\n\nWall and CPU seconds (this process and the jobs' \
+             processes) per phase, summed over the seeds scored; core use is CPU seconds per \
+             wall second and core ({cores} cores); `experiment.json` also has the reports' \
+             time.\n\n\
+             | phase | wall s | share | CPU s | core use | environment steps |\n\
+             | --- | ---: | ---: | ---: | ---: | ---: |"
+        );
+        let all = "all".to_string();
+        for (name, cost) in phases.into_iter().chain([(&all, &total)]) {
+            let _ = writeln!(
+                md,
+                "| {name} | {:.1} | {:.0}% | {:.1} | {:.0}% | {} |",
+                cost.seconds,
+                100.0 * cost.seconds / total.seconds.max(1e-9),
+                cost.cpu_seconds,
+                100.0 * cost.utilisation(cores),
+                cost.env_steps
+            );
+        }
+        if let (Some(speed), Some(floor)) = (
+            budget.env_steps_per_s,
+            budget.floor_seconds(total.env_steps),
+        ) {
+            let _ = writeln!(
+                md,
+                "\nThe environment alone steps {:.1} M steps/s on one core of this machine \
+                 (random actions); the floor, every step of the experiment at that speed on \
+                 every core, is {floor:.1} s: the experiment took {:.1}× its floor.",
+                speed / 1e6,
+                total.seconds / floor.max(1e-9)
+            );
+        }
     }
 
     /// One row per method.
