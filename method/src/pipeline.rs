@@ -168,14 +168,7 @@ pub fn run_meta_episode_on(
     rule: &dyn StepSizeRule,
     meta_horizon: usize,
 ) -> Trace {
-    let mut hook = RuleOnly {
-        rule,
-        meta_states: true,
-    };
-    match run_meta_episode_with(config, task, streams, meta_horizon, &mut hook) {
-        Ok(trace) => trace,
-        Err(never) => match never {},
-    }
+    run_rule(config, task, streams, meta_horizon, (rule, true))
 }
 
 /// As [`run_meta_episode`], but the steps of the trace carry no meta states (`x` and
@@ -187,11 +180,19 @@ pub fn score_meta_episode(
     rule: &dyn StepSizeRule,
     meta_horizon: usize,
 ) -> Trace {
-    let mut hook = RuleOnly {
-        rule,
-        meta_states: false,
-    };
-    match run_meta_episode_with(config, config.task(), streams, meta_horizon, &mut hook) {
+    run_rule(config, config.task(), streams, meta_horizon, (rule, false))
+}
+
+/// The meta-episode loop with `rule` alone, the steps with their meta states or without.
+fn run_rule(
+    config: &Config,
+    task: Task,
+    streams: EpisodeStreams,
+    meta_horizon: usize,
+    (rule, meta_states): (&dyn StepSizeRule, bool),
+) -> Trace {
+    let mut hook = RuleOnly { rule, meta_states };
+    match run_meta_episode_with(config, task, streams, meta_horizon, &mut hook) {
         Ok(trace) => trace,
         Err(never) => match never {},
     }
