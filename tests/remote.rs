@@ -704,9 +704,12 @@ fn a_remote_host_that_comes_back_resumes_its_samplers_and_the_budget_holds() {
     let base = scratch("remote-back");
     let (mut launch, run, endpoint) = head(&base, 150, 40, 2, &[]);
     let first = Remote::start(&base, &endpoint, 2, 400, &[], &[]);
+    // Sampler 2 well short of its budget when the host goes, so it is resumed. Sampler 1 may
+    // have finished by then on busy cores (it starts first): a finished id is not run again,
+    // and the host gets a new id in its place.
     wait_until("remote tuples acknowledged on the head", || {
         let s: SamplerStats = read_json(&run.stats_path(Who::Sampler(2))).ok()?;
-        (s.tuples_acked > 0 && !s.finished).then_some(())
+        (s.tuples_acked > 0 && s.tuples_acked < 1000 && !s.finished).then_some(())
     });
     drop(first); // the whole host: attach, bridge and samplers
                  // Its bridge's liveliness token is gone before the host joins again.
@@ -719,13 +722,19 @@ fn a_remote_host_that_comes_back_resumes_its_samplers_and_the_budget_holds() {
     std::fs::create_dir_all(&again).unwrap();
     let mut second = Remote::start(&again, &endpoint, 2, 400, &[], &[]);
     assert!(second.wait().success(), "{}", second.log());
-    assert!(second.log().contains("resuming [1, 2]"), "{}", second.log());
+    let resumed = resumed_ids(&second.log());
+    assert!(
+        resumed.contains(&2) && resumed.iter().all(|id| [1, 2].contains(id)),
+        "{}",
+        second.log()
+    );
     assert!(launch.wait().success(), "{}", launch.log());
-    // The same two ids made exactly their budget across both hosts' lives.
-    assert_exact(&run, &[1, 2], 400 * 5);
-    assert_eq!(run.claimed_samplers().unwrap().len(), 3);
+    // Every remote id made exactly its budget across both hosts' lives.
+    let ids: Vec<u32> = (1..=4 - resumed.len() as u32).collect();
+    assert_exact(&run, &ids, 400 * 5);
+    assert_eq!(run.claimed_samplers().unwrap().len(), 1 + ids.len());
     let logged = metastep_common::run::read_tuple_log(&run.tuple_log()).unwrap();
-    for id in [1, 2] {
+    for id in ids {
         let mut seqs: Vec<u64> = logged
             .tuples
             .iter()
@@ -737,6 +746,20 @@ fn a_remote_host_that_comes_back_resumes_its_samplers_and_the_budget_holds() {
     }
     assert_no_leftovers(&run);
     second.assert_no_leftovers(&again);
+}
+
+/// The ids an attach says it resumes: `… (resuming [2, 3])` in its log.
+fn resumed_ids(log: &str) -> Vec<u32> {
+    let start = log
+        .find("(resuming [")
+        .expect("the attach says what it resumes")
+        + 11;
+    let end = start + log[start..].find(']').expect("a closed list");
+    log[start..end]
+        .split(", ")
+        .filter(|s| !s.is_empty())
+        .map(|s| s.parse().expect("an id"))
+        .collect()
 }
 
 #[test]
