@@ -41,6 +41,7 @@
 //! ```
 #![warn(missing_docs)]
 
+mod block;
 mod check;
 pub mod config;
 pub mod env;

@@ -7,6 +7,7 @@
 //! Trees fit in parallel, each from its own random stream, and predictions sum the trees in
 //! index order: a seed gives the same model and the same bits whatever the thread count.
 
+use crate::block::{self, Columns, Mask, Step, BLOCK};
 use crate::matrix::Matrix;
 use crate::rng::{self, Rng};
 use crate::{Error, Result};
@@ -125,6 +126,26 @@ impl Tree {
         }
     }
 
+    /// Adds to `sums[state]` the leaf value that each state of `columns` reaches.
+    fn walk_block(&self, columns: &Columns, pending: &mut Vec<(u32, Mask)>, sums: &mut [f64]) {
+        let nodes = &self.nodes[..];
+        let step = |i: usize| {
+            let n = nodes[i];
+            if n.feature == LEAF {
+                Step::Leaf
+            } else {
+                Step::Split {
+                    feature: n.feature,
+                    threshold: n.value,
+                    right: n.right,
+                }
+            }
+        };
+        block::walk(columns, pending, 0, step, |i, m| {
+            block::for_each_state(m, |state| sums[state] += nodes[i].value)
+        });
+    }
+
     /// Number of nodes.
     pub fn len(&self) -> usize {
         self.nodes.len()
@@ -215,12 +236,28 @@ impl ExtraTrees {
         s / self.trees.len() as f64
     }
 
-    /// Predictions for every row of `x` (rows in parallel; each row's sum in tree order).
+    /// [`ExtraTrees::predict`] for every row of `x`, with the same results: blocks of rows in
+    /// parallel, each tree walked by a whole block before the next ([`crate::block`]), each
+    /// row's sum in tree order.
     pub fn predict_many(&self, x: &Matrix) -> Vec<f64> {
-        (0..x.rows())
+        let starts: Vec<usize> = (0..x.rows()).step_by(BLOCK).collect();
+        let blocks: Vec<Vec<f64>> = starts
             .into_par_iter()
-            .map(|i| self.predict(x.row(i)))
-            .collect()
+            .map_init(
+                || (Columns::default(), Vec::new()),
+                |(columns, pending), start| {
+                    let end = (start + BLOCK).min(x.rows());
+                    columns.fill(x.row_block(start..end), end - start);
+                    let mut sums = vec![0.0; end - start];
+                    for t in &self.trees {
+                        t.walk_block(columns, pending, &mut sums);
+                    }
+                    let n = self.trees.len() as f64;
+                    sums.iter().map(|s| s / n).collect()
+                },
+            )
+            .collect();
+        blocks.concat()
     }
 
     /// Checks the structure of a model that came from outside (a file, a message): at least
@@ -599,6 +636,25 @@ pub(crate) mod tests {
             ExtraTrees::fit(&xtr, &ytr, &params(100, MinSamplesSplit::Fraction(0.01)), 0).unwrap();
         let score = r2(&m.predict_many(&xte), &yte);
         assert!(score > 0.85, "held-out R² {score}");
+    }
+
+    #[test]
+    fn predictions_of_many_rows_are_each_rows_own_bit_for_bit() {
+        // Fully grown trees, more rows than a block and a last block that is not full, NaN
+        // and values on the thresholds themselves, which `<=` sends left.
+        let (x, y) = friedman(800, 4, 0.5, &mut derive(11, &[]));
+        let m = ExtraTrees::fit(&x, &y, &params(7, MinSamplesSplit::Count(2)), 3).unwrap();
+        let (mut rows, _) = friedman(2 * crate::block::BLOCK + 45, 4, 0.5, &mut derive(12, &[]));
+        let split = m.trees()[0].nodes()[0];
+        let mut on_threshold = vec![0.5; 4];
+        on_threshold[split.feature as usize] = split.value;
+        rows.push_row(&on_threshold);
+        rows.push_row(&[f64::NAN, 0.5, f64::NAN, 0.5]);
+        let many = m.predict_many(&rows);
+        assert_eq!(many.len(), rows.rows());
+        for (i, got) in many.iter().enumerate() {
+            assert_eq!(got.to_bits(), m.predict(rows.row(i)).to_bits(), "row {i}");
+        }
     }
 
     #[test]

@@ -14,12 +14,13 @@
 //! through a bitmap) yields the pieces of Q(x, ·): no per-state sort, no allocation, and the
 //! cost of a state is the nodes its walks visit plus one word per 64 segments.
 //!
-//! A tree is walked by a block of states at once: each split on x partitions the list of
-//! states that reach it, without a branch per state, and a split on h hands the whole list to
-//! both sides. A walk of one state at a time would branch on every split it meets, and about
-//! half of those branches go the way the processor did not guess.
+//! A tree is walked by a block of states at once, as a bitmask ([`crate::block`]): a split on
+//! x compares the states that reach it eight at a time, and a split on h hands the whole mask
+//! to both sides. A walk of one state at a time would branch on every split it meets, and
+//! about half of those branches go the way the processor did not guess.
 
 use super::{clip, DoubleQ, GreedyChoice};
+use crate::block::{self, Columns, Mask, Step, BLOCK};
 use crate::matrix::Matrix;
 use crate::trees::{ExtraTrees, Node, LEAF};
 use rayon::prelude::*;
@@ -63,10 +64,10 @@ pub struct ExactMax {
 /// Reusable buffers of [`ExactMax`]'s maxima: one per thread.
 #[derive(Debug, Default)]
 pub struct PieceScratch {
-    /// The lists of states of a block walk (see [`Walk::tree`]).
-    arena: Vec<u32>,
-    /// The subtrees a block walk has still to visit, with their lists in `arena`.
-    pending: Vec<Pending>,
+    /// The block's states by column (see [`crate::block`]).
+    columns: Columns,
+    /// The subtrees a block walk has still to visit, with the states that reach them.
+    pending: Vec<(u32, Mask)>,
     /// Per state of the block walked last, the leaves its walks reached, tree after tree.
     reached: Vec<Vec<Reached>>,
     changes: Changes,
@@ -97,9 +98,6 @@ impl Changes {
     }
 }
 
-/// States walked together, tree by tree (see [`ExactMax::max_many`]).
-const BLOCK: usize = 128;
-
 /// A leaf that a state's walk reached: the first segment it covers, its ensemble and value.
 /// Every walk reaches its first leaf at segment 1 and no other there, so in a state's list a
 /// new tree begins exactly where `a == 1`.
@@ -110,21 +108,12 @@ struct Reached {
     value: f64,
 }
 
-/// A subtree to walk for the states `arena[lo..hi]`.
-#[derive(Debug, Clone, Copy)]
-struct Pending {
-    node: u32,
-    lo: u32,
-    hi: u32,
-}
-
 impl ExactMax {
     /// [`ExactMax::max`] for every row of `x`, blocks of rows in parallel, with the same
     /// results.
     ///
     /// Each tree walks a whole block of states before the next tree: its nodes stay in the
-    /// first-level cache and its splits partition the block's list without a branch per
-    /// state.
+    /// first-level cache and its splits divide the block's mask eight states at a time.
     pub fn max_many(&self, x: &Matrix) -> Vec<GreedyChoice> {
         let starts: Vec<usize> = (0..x.rows()).step_by(BLOCK).collect();
         let blocks: Vec<Vec<GreedyChoice>> = starts
@@ -212,14 +201,17 @@ impl ExactMax {
             s.reached.resize_with(states, Vec::new);
         }
         s.reached[..states].iter_mut().for_each(Vec::clear);
-        let walk = Walk {
-            xs,
-            cols: xs.len() / states,
-            states,
-        };
+        s.columns.fill(xs, states);
         for (e, ens) in self.ensembles.iter().enumerate() {
             for &root in &ens.roots {
-                walk.tree(&ens.nodes, root, e as u32, s);
+                walk_tree(
+                    &ens.nodes,
+                    root,
+                    e as u32,
+                    &s.columns,
+                    &mut s.pending,
+                    &mut s.reached,
+                );
             }
         }
     }
@@ -368,93 +360,40 @@ fn compile(tree: &[Node], hf: u32, code: &impl Fn(f64) -> u32, last: u32, out: &
     }
 }
 
-/// The states of a block walk: `states` rows of `xs` (row-major, `cols` columns).
-struct Walk<'a> {
-    xs: &'a [f64],
-    cols: usize,
-    states: usize,
-}
-
-impl Walk<'_> {
-    /// Walks the tree at `root` of ensemble `e` for every state, pushing onto
-    /// `s.reached[state]` every leaf that state reaches for some h. A split on the meta state
-    /// sends each state the way its row goes; a split on h sends the whole list both ways,
-    /// left first, so each state's leaves of the tree arrive in increasing h.
-    ///
-    /// The lists live in `s.arena`: a split on x keeps its left list in place and puts its
-    /// right list above everything in use, without a branch per state (each state is written
-    /// to both sides and only its own side's cursor moves); a split on h copies the list
-    /// above for its right side. A side without states is not walked, and the right sides
-    /// wait in `s.pending`, last in first out, so a list is never overwritten before its
-    /// subtree is walked and the stack does not grow with the tree's depth.
-    fn tree(&self, nodes: &[FlatNode], root: u32, e: u32, s: &mut PieceScratch) {
-        let (arena, pending) = (&mut s.arena, &mut s.pending);
-        arena.clear();
-        arena.extend(0..self.states as u32);
-        pending.clear();
-        let (mut i, mut lo, mut hi) = (root as usize, 0, self.states);
-        loop {
-            let n = nodes[i];
-            if n.code == LEAF {
-                for &state in &arena[lo..hi] {
-                    s.reached[state as usize].push(Reached {
-                        a: n.right,
-                        e,
-                        value: n.value,
-                    });
-                }
-                let Some(p) = pending.pop() else { return };
-                arena.truncate(p.hi as usize);
-                (i, lo, hi) = (p.node as usize, p.lo as usize, p.hi as usize);
-                continue;
-            }
-            let top = arena.len();
-            if n.code == H_SPLIT {
-                arena.extend_from_within(lo..hi);
-                pending.push(Pending {
-                    node: n.right,
-                    lo: top as u32,
-                    hi: arena.len() as u32,
-                });
-                i += 1;
-                continue;
-            }
-            let f = n.code as usize;
-            if hi - lo == 1 {
-                // One state left (one state's walk, or deep in the tree): no list to partition.
-                let state = arena[lo] as usize;
-                i = if self.xs[state * self.cols + f] <= n.value {
-                    i + 1
-                } else {
-                    n.right as usize
-                };
-                continue;
-            }
-            arena.resize(top + (hi - lo), 0);
-            let (mut l, mut r) = (lo, top);
-            for k in lo..hi {
-                let state = arena[k];
-                let left = self.xs[state as usize * self.cols + f] <= n.value;
-                arena[l] = state;
-                arena[r] = state;
-                l += usize::from(left);
-                r += usize::from(!left);
-            }
-            arena.truncate(r);
-            if r == top {
-                (i, hi) = (i + 1, l);
-            } else if l == lo {
-                (i, lo, hi) = (n.right as usize, top, r);
-            } else {
-                pending.push(Pending {
-                    node: n.right,
-                    lo: top as u32,
-                    hi: r as u32,
-                });
-                (i, hi) = (i + 1, l);
-            }
+/// Walks the tree at `root` of ensemble `e` for every state of `states`, pushing onto
+/// `reached[state]` every leaf that state reaches for some h. A split on the meta state sends
+/// each state the way its value goes; a split on h sends every state both ways, left first,
+/// so each state's leaves of the tree arrive in increasing h.
+fn walk_tree(
+    nodes: &[FlatNode],
+    root: u32,
+    e: u32,
+    states: &Columns,
+    pending: &mut Vec<(u32, Mask)>,
+    reached: &mut [Vec<Reached>],
+) {
+    let step = |i: usize| {
+        let n = nodes[i];
+        match n.code {
+            LEAF => Step::Leaf,
+            H_SPLIT => Step::Both { right: n.right },
+            f => Step::Split {
+                feature: f,
+                threshold: n.value,
+                right: n.right,
+            },
         }
-    }
+    };
+    block::walk(states, pending, root, step, |i, m| {
+        let n = nodes[i];
+        block::for_each_state(m, |state| {
+            reached[state].push(Reached {
+                a: n.right,
+                e,
+                value: n.value,
+            })
+        })
+    });
 }
 
 #[cfg(test)]
