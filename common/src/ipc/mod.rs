@@ -879,7 +879,14 @@ mod tests {
             .with_max_level(tracing::Level::TRACE)
             .finish();
         let run_id = format!("logs{:x}", std::process::id());
+        // tracing caches each callsite's interest for the whole process, and while a single
+        // dispatcher is registered it asks the default of whichever thread reaches the
+        // callsite first: a sibling test's thread, which has none, would cache "never" for
+        // iceoryx2's callsites and leave this capture empty (seen in CI; tokio-rs/tracing
+        // #2874). With a second dispatcher alive, every registered one is asked.
+        let _second = tracing::Dispatch::new(tracing_subscriber::registry());
         tracing::subscriber::with_default(subscriber, || {
+            tracing::callsite::rebuild_interest_cache();
             iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Trace);
             let bus = Bus::join(&run_id, "launcher").unwrap();
             let services = bus.create_services().unwrap();
