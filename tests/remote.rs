@@ -251,15 +251,23 @@ fn assert_exact(run: &RunDir, remote_ids: &[u32], per_remote: u64) -> Summary {
     s
 }
 
-/// What the remote samplers `ids` put on the bridge: every tuple once, and each resend (a
-/// tuple whose acknowledgement took longer than the resend delay, as on 2 busy cores).
-fn remote_sends(run: &RunDir, ids: &[u32]) -> u64 {
-    ids.iter()
-        .map(|&id| {
-            let s = read_json::<SamplerStats>(&run.stats_path(Who::Sampler(id))).unwrap();
-            s.tuples_sent + s.resends
-        })
-        .sum()
+/// The head's bridge forwarded every tuple the remote samplers `ids` sent, and no copy beyond
+/// what they put on the bridge: each tuple once and each resend (a tuple whose
+/// acknowledgement took longer than the resend delay, as on 2 busy cores). A resend still on
+/// its way when the job ends is not forwarded, so with resends the count lies between.
+fn assert_forwarded(run: &RunDir, ids: &[u32]) {
+    let bridge: serde_json::Value = read_json(&run.root().join("bridge.json")).unwrap();
+    let forwarded = bridge["forwarded"].as_u64().expect("a count");
+    let (mut sent, mut resends) = (0, 0);
+    for &id in ids {
+        let s = read_json::<SamplerStats>(&run.stats_path(Who::Sampler(id))).unwrap();
+        sent += s.tuples_sent;
+        resends += s.resends;
+    }
+    assert!(
+        (sent..=sent + resends).contains(&forwarded),
+        "sent {sent}, resent {resends}: {bridge}"
+    );
 }
 
 #[test]
@@ -271,8 +279,8 @@ fn a_head_and_a_remote_host_of_two_samplers_complete_with_exact_accounting() {
     assert!(launch.wait().success(), "{}", launch.log());
     let s = assert_exact(&run, &[1, 2], 20 * 5);
     assert_eq!(s.samplers.len(), 3);
+    assert_forwarded(&run, &[1, 2]);
     let bridge: serde_json::Value = read_json(&run.root().join("bridge.json")).unwrap();
-    assert_eq!(bridge["forwarded"], remote_sends(&run, &[1, 2]), "{bridge}");
     assert_eq!(
         bridge["hosts"]["far"],
         serde_json::json!([1, 2]),
@@ -460,8 +468,7 @@ fn two_runs_on_one_zenoh_network_never_exchange_a_message() {
     assert_exact(&run_a, &[1], 7 * 5);
     assert_exact(&run_b, &[1], 11 * 5);
     for (run, n) in [(&run_a, 7 * 5), (&run_b, 11 * 5)] {
-        let bridge: serde_json::Value = read_json(&run.root().join("bridge.json")).unwrap();
-        assert_eq!(bridge["forwarded"], remote_sends(run, &[1]), "{bridge}");
+        assert_forwarded(run, &[1]);
         assert_eq!(summary(run).learner.tuples_accepted, 20 * 5 + n);
     }
 }
