@@ -12,6 +12,9 @@
 //! The comparisons are those of [`crate::trees::Tree::predict`] (`x <= t`, false for NaN), so
 //! every state reaches exactly the leaves its own walk would.
 
+use crate::matrix::Matrix;
+use rayon::prelude::*;
+
 /// States walked together: a mask of one word.
 pub(crate) const BLOCK: usize = 64;
 
@@ -63,6 +66,25 @@ impl Columns {
         }
         out & m
     }
+}
+
+/// `per_block(scratch, rows, states)` for every block of [`BLOCK`] rows of `x` (row-major,
+/// the last block possibly shorter), blocks in parallel with one scratch per thread, the
+/// results concatenated in row order.
+pub(crate) fn par_blocks<S: Send, T: Send>(
+    x: &Matrix,
+    scratch: impl Fn() -> S + Send + Sync,
+    per_block: impl Fn(&mut S, &[f64], usize) -> Vec<T> + Send + Sync,
+) -> Vec<T> {
+    let starts: Vec<usize> = (0..x.rows()).step_by(BLOCK).collect();
+    let blocks: Vec<Vec<T>> = starts
+        .into_par_iter()
+        .map_init(scratch, |s, start| {
+            let end = (start + BLOCK).min(x.rows());
+            per_block(s, x.row_block(start..end), end - start)
+        })
+        .collect();
+    blocks.into_iter().flatten().collect()
 }
 
 /// What a walk meets at a node of a tree in pre-order (a split's left child is the next

@@ -7,7 +7,7 @@
 //! Trees fit in parallel, each from its own random stream, and predictions sum the trees in
 //! index order: a seed gives the same model and the same bits whatever the thread count.
 
-use crate::block::{self, Columns, Mask, Step, BLOCK};
+use crate::block::{self, Columns, Mask, Step};
 use crate::matrix::Matrix;
 use crate::rng::{self, Rng};
 use crate::{Error, Result};
@@ -240,24 +240,16 @@ impl ExtraTrees {
     /// parallel, each tree walked by a whole block before the next ([`crate::block`]), each
     /// row's sum in tree order.
     pub fn predict_many(&self, x: &Matrix) -> Vec<f64> {
-        let starts: Vec<usize> = (0..x.rows()).step_by(BLOCK).collect();
-        let blocks: Vec<Vec<f64>> = starts
-            .into_par_iter()
-            .map_init(
-                || (Columns::default(), Vec::new()),
-                |(columns, pending), start| {
-                    let end = (start + BLOCK).min(x.rows());
-                    columns.fill(x.row_block(start..end), end - start);
-                    let mut sums = vec![0.0; end - start];
-                    for t in &self.trees {
-                        t.walk_block(columns, pending, &mut sums);
-                    }
-                    let n = self.trees.len() as f64;
-                    sums.iter().map(|s| s / n).collect()
-                },
-            )
-            .collect();
-        blocks.concat()
+        let scratch = || (Columns::default(), Vec::new());
+        block::par_blocks(x, scratch, |(columns, pending), rows, states| {
+            columns.fill(rows, states);
+            let mut sums = vec![0.0; states];
+            for t in &self.trees {
+                t.walk_block(columns, pending, &mut sums);
+            }
+            let n = self.trees.len() as f64;
+            sums.iter().map(|s| s / n).collect()
+        })
     }
 
     /// Checks the structure of a model that came from outside (a file, a message): at least

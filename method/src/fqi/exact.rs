@@ -20,10 +20,9 @@
 //! about half of those branches go the way the processor did not guess.
 
 use super::{clip, DoubleQ, GreedyChoice};
-use crate::block::{self, Columns, Mask, Step, BLOCK};
+use crate::block::{self, Columns, Mask, Step};
 use crate::matrix::Matrix;
 use crate::trees::{ExtraTrees, Node, LEAF};
-use rayon::prelude::*;
 
 /// In [`FlatNode::code`]: a split on h that some segments reaching it pass on each side;
 /// below it, the feature of a split on the meta state; [`LEAF`] for a leaf.
@@ -115,18 +114,10 @@ impl ExactMax {
     /// Each tree walks a whole block of states before the next tree: its nodes stay in the
     /// first-level cache and its splits divide the block's mask eight states at a time.
     pub fn max_many(&self, x: &Matrix) -> Vec<GreedyChoice> {
-        let starts: Vec<usize> = (0..x.rows()).step_by(BLOCK).collect();
-        let blocks: Vec<Vec<GreedyChoice>> = starts
-            .into_par_iter()
-            .map_init(PieceScratch::default, |s, start| {
-                let end = (start + BLOCK).min(x.rows());
-                self.walk_block(x.row_block(start..end), end - start, s);
-                (0..end - start)
-                    .map(|state| self.choose(state, s))
-                    .collect()
-            })
-            .collect();
-        blocks.concat()
+        block::par_blocks(x, PieceScratch::default, |s, rows, states| {
+            self.walk_block(rows, states, s);
+            (0..states).map(|state| self.choose(state, s)).collect()
+        })
     }
 
     /// Compiles `q` for maxima over `[lo, hi]` with clipping weight `lambda`.
@@ -456,7 +447,7 @@ mod tests {
         let mut rng = derive(9, &[]);
         // More rows than a block, and a last block that is not full.
         let mut x = Matrix::with_cols(3);
-        for _ in 0..2 * BLOCK + 37 {
+        for _ in 0..2 * crate::block::BLOCK + 37 {
             x.push_row(&[rng.random(), rng.random(), rng.random()]);
         }
         let many = exact.max_many(&x);
