@@ -9,8 +9,9 @@ use crate::progress::Progress;
 use crate::summary::summarize;
 use anyhow::{bail, Context};
 use metastep_common::ipc::{self, Bus, Listener, Receiver, Role, Sender};
+use metastep_common::run::tfevents::SessionStatus;
 use metastep_common::run::{
-    read_json, write_json, LearnerStats, RunDir, SamplerStats, Summary, Who,
+    read_json, write_json, write_session, LearnerStats, RunDir, SamplerStats, Summary, Who,
 };
 use metastep_common::wire::{self, Control};
 use metastep_common::Error;
@@ -81,6 +82,8 @@ pub fn prepare_resume(run: &RunDir) -> anyhow::Result<Config> {
     ipc::remove_run_files(run.run_id());
     run.clear_finishing();
     let _ = std::fs::remove_file(run.summary_path());
+    // The session goes on: its end is written again when it ends.
+    write_session(run, &config, None)?;
     Ok(config)
 }
 
@@ -129,6 +132,15 @@ pub fn run_job_with(
     clock.end(started.elapsed().as_secs_f64(), ended)?;
     let summary = summarize(run, config, progress.rejected);
     write_json(&run.summary_path(), &summary)?;
+    let finished = summary.learner.finished && summary.evaluator.finished;
+    let status = match ended {
+        "stopped" => None,
+        "completed" if finished => Some(SessionStatus::Success),
+        _ => Some(SessionStatus::Failure),
+    };
+    if let Err(e) = write_session(run, config, status) {
+        tracing::warn!(%e, "the run's TensorBoard hyperparameters could not be written");
+    }
     result?;
     // A sampler that ended early (killed, say) costs only its unsent tuples: the run
     // completes and says so. The learner and the evaluator must finish.

@@ -55,7 +55,7 @@ pub fn unix_now() -> f64 {
 }
 
 /// This machine's host name (as TensorBoard's writers put it in a file name).
-fn host_name() -> String {
+pub(super) fn host_name() -> String {
     let mut buf = [0u8; 256];
     // SAFETY: the buffer is valid for its length; gethostname NUL-terminates within it or
     // truncates, and we stop at the first NUL.

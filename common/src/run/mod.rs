@@ -10,15 +10,18 @@
 //! - `samplers/{id}.claim`, `samplers/{id}.json`, `learner.json`, `evaluator.json` — who took
 //!   part and what each process counted,
 //! - `metrics.csv`, `tb/{process}/` — every process's scalars over time, as CSV and as
-//!   TensorBoard event files,
+//!   TensorBoard event files; `tb/` itself the run's configuration as TensorBoard
+//!   hyperparameters,
 //! - `summary.json` — the run's accounting, `logs/` — each process's log.
 
+mod hparams;
 mod metrics;
 mod scores;
 mod stats;
 pub mod tfevents;
 mod tuple_log;
 
+pub use hparams::{config_hparams, write_session};
 pub use metrics::{read_metrics, unix_now, MetricRow, Metrics, RateMeter, METRICS_HEADER};
 pub use scores::{read_scores, ScoreRow, ScoresCsv};
 pub use stats::{EvaluatorStats, LearnerStats, SamplerStats, Segment, Summary};
@@ -129,6 +132,7 @@ impl RunDir {
             &RunInfo::now(dir.run_id.clone(), stamp),
         )?;
         write_config(&dir.config_path(), config)?;
+        write_session(&dir, config, None)?;
         Ok(dir)
     }
 

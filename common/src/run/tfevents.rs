@@ -15,6 +15,10 @@
 //! (field 2, a 32-bit float). proto3 leaves out a scalar field equal to zero (step 0), but
 //! not a member of a `oneof` that is set, so `simple_value` 0.0 is written. A test checks the
 //! bytes against a file TensorBoard itself wrote.
+//!
+//! A run's hyperparameters go the same way, as the summaries of TensorBoard's hparams plugin
+//! (a session's start with its resolved configuration, and its end), so that TensorBoard's
+//! HParams tab can filter and compare runs; checked against its own writer's bytes too.
 
 use std::io::{self, Write};
 
@@ -43,10 +47,7 @@ fn bytes_field(out: &mut Vec<u8>, field: u32, bytes: &[u8]) {
 /// The `Event` message header fields every event has: `wall_time` and `step` (left out at 0).
 fn event_head(wall_time: f64, step: i64) -> Vec<u8> {
     let mut e = Vec::with_capacity(64);
-    if wall_time != 0.0 {
-        e.push(1 << 3 | 1);
-        e.extend_from_slice(&wall_time.to_le_bytes());
-    }
+    double_field(&mut e, 1, wall_time);
     if step != 0 {
         e.push(2 << 3);
         // int64 is encoded as the two's complement u64 (ten bytes for a negative step).
@@ -73,6 +74,108 @@ pub fn scalar_event(wall_time: f64, step: i64, tag: &str, value: f32) -> Vec<u8>
     let mut e = event_head(wall_time, step);
     bytes_field(&mut e, 5, &summary);
     e
+}
+
+/// A hyperparameter's value as TensorBoard's hparams plugin keeps it (a
+/// `google.protobuf.Value`: number, string or bool).
+#[derive(Debug, Clone, PartialEq)]
+pub enum HParamValue {
+    /// `number_value` (field 2, double): integers too.
+    Number(f64),
+    /// `string_value` (field 3).
+    Text(String),
+    /// `bool_value` (field 4).
+    Bool(bool),
+}
+
+/// How a session (a run) ended, as the hparams plugin's `Status` enum numbers it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SessionStatus {
+    /// `STATUS_SUCCESS`.
+    Success = 1,
+    /// `STATUS_FAILURE`.
+    Failure = 2,
+}
+
+/// The tags the hparams plugin looks for (`tensorboard.plugins.hparams.metadata`).
+const SESSION_START_TAG: &str = "_hparams_/session_start_info";
+const SESSION_END_TAG: &str = "_hparams_/session_end_info";
+
+/// Appends a double field (wire type 1) unless it is 0, as proto3 does.
+fn double_field(out: &mut Vec<u8>, field: u32, v: f64) {
+    if v != 0.0 {
+        varint(out, u64::from(field << 3 | 1));
+        out.extend_from_slice(&v.to_le_bytes());
+    }
+}
+
+/// An `Event` holding one hparams-plugin summary: a `Summary.Value` with `tag` (field 1),
+/// the plugin's null tensor (field 8: a float tensor of shape `[0]`, six bytes) and
+/// `metadata` (field 9) whose `plugin_data` names the plugin and carries `content`, an
+/// `HParamsPluginData` message (its `version` 0 left out). Fields in number order, as
+/// protobuf's serializers write them.
+fn hparams_event(wall_time: f64, tag: &str, content: &[u8]) -> Vec<u8> {
+    const NULL_TENSOR: [u8; 6] = [0x08, 0x01, 0x12, 0x02, 0x12, 0x00];
+    let mut plugin_data = Vec::with_capacity(content.len() + 16);
+    bytes_field(&mut plugin_data, 1, b"hparams");
+    bytes_field(&mut plugin_data, 2, content);
+    let mut metadata = Vec::with_capacity(plugin_data.len() + 4);
+    bytes_field(&mut metadata, 1, &plugin_data);
+    let mut value = Vec::with_capacity(metadata.len() + tag.len() + 16);
+    bytes_field(&mut value, 1, tag.as_bytes());
+    bytes_field(&mut value, 8, &NULL_TENSOR);
+    bytes_field(&mut value, 9, &metadata);
+    let mut summary = Vec::with_capacity(value.len() + 4);
+    bytes_field(&mut summary, 1, &value);
+    let mut e = event_head(wall_time, 0);
+    bytes_field(&mut e, 5, &summary);
+    e
+}
+
+/// The bytes of the `Event` that starts an hparams session (what TensorBoard's
+/// `hparams_pb` writes): `SessionStartInfo` with the `hparams` map (field 1; entries in key
+/// order, as deterministic serialization writes a map), `group_name` (field 4) and
+/// `start_time_secs` (field 5), as `HParamsPluginData.session_start_info` (field 3).
+pub fn session_start_event(
+    wall_time: f64,
+    group_name: &str,
+    start_time_secs: f64,
+    hparams: &std::collections::BTreeMap<String, HParamValue>,
+) -> Vec<u8> {
+    let mut info = Vec::new();
+    for (name, v) in hparams {
+        let mut value = Vec::with_capacity(16);
+        match v {
+            HParamValue::Number(x) => {
+                value.push(2 << 3 | 1);
+                value.extend_from_slice(&x.to_le_bytes());
+            }
+            HParamValue::Text(s) => bytes_field(&mut value, 3, s.as_bytes()),
+            HParamValue::Bool(b) => value.extend_from_slice(&[4 << 3, u8::from(*b)]),
+        }
+        let mut entry = Vec::with_capacity(name.len() + value.len() + 4);
+        bytes_field(&mut entry, 1, name.as_bytes());
+        bytes_field(&mut entry, 2, &value);
+        bytes_field(&mut info, 1, &entry);
+    }
+    if !group_name.is_empty() {
+        bytes_field(&mut info, 4, group_name.as_bytes());
+    }
+    double_field(&mut info, 5, start_time_secs);
+    let mut content = Vec::with_capacity(info.len() + 4);
+    bytes_field(&mut content, 3, &info);
+    hparams_event(wall_time, SESSION_START_TAG, &content)
+}
+
+/// The bytes of the `Event` that ends an hparams session: `SessionEndInfo` with `status`
+/// (field 1) and `end_time_secs` (field 2), as `HParamsPluginData.session_end_info`
+/// (field 4).
+pub fn session_end_event(wall_time: f64, status: SessionStatus, end_time_secs: f64) -> Vec<u8> {
+    let mut info = vec![1 << 3, status as u8];
+    double_field(&mut info, 2, end_time_secs);
+    let mut content = Vec::with_capacity(info.len() + 2);
+    bytes_field(&mut content, 4, &info);
+    hparams_event(wall_time, SESSION_END_TAG, &content)
 }
 
 /// `data` framed as one TFRecord.
@@ -102,6 +205,11 @@ impl<W: Write> EventWriter<W> {
     pub fn scalar(&mut self, wall_time: f64, step: i64, tag: &str, value: f64) -> io::Result<()> {
         self.out
             .write_all(&record(&scalar_event(wall_time, step, tag, value as f32)))
+    }
+
+    /// Appends an event given as its `Event` message bytes (e.g. [`session_start_event`]).
+    pub fn event(&mut self, event: &[u8]) -> io::Result<()> {
+        self.out.write_all(&record(event))
     }
 
     /// Flushes what was written (TensorBoard reads a live file as it grows).
