@@ -6,6 +6,7 @@ use crate::job::live_launcher;
 use anyhow::bail;
 use clap::Args;
 use metastep_common::run::RunDir;
+use metastep_method::config::Config;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -25,6 +26,20 @@ pub struct AttachArgs {
     pub link: crate::bridge::ConnectArgs,
     #[command(flatten)]
     pub remote: crate::bridge::RemoteAttachArgs,
+}
+
+/// Why a sampler may not join a run that collects in rounds, or `None` when it may: round k
+/// acts with the model fit on exactly rounds 1 … k − 1 of the job's own samplers, which a
+/// sampler that joins (and whose tuples arrive when they arrive) would change.
+pub fn refusal_under_rounds(config: &Config) -> Option<String> {
+    (config.run.rounds > 0).then(|| {
+        format!(
+            "the run collects in rounds (`run.rounds` = {}), so no sampler \
+             can join it: each round's model is fit on exactly the rounds of the job's own \
+             samplers; start a run with more `--samplers`, or one without rounds",
+            config.run.rounds
+        )
+    })
 }
 
 /// Claims ids for the samplers, starts them and restarts any a signal kills, until all
@@ -52,6 +67,9 @@ pub fn run(args: AttachArgs) -> anyhow::Result<()> {
         );
     }
     let config = run.config()?;
+    if let Some(why) = refusal_under_rounds(&config) {
+        bail!("{}: {why}", run.root().display());
+    }
     let mut samplers = Vec::new();
     for _ in 0..args.samplers {
         let id = run.claim_sampler_id()?;

@@ -3,6 +3,7 @@
 
 use crate::experiment::{self, ExperimentDir};
 use crate::{job, report};
+use anyhow::bail;
 use clap::Args;
 use metastep_common::run::RunDir;
 use metastep_common::Error;
@@ -126,6 +127,14 @@ pub fn resolve_config(args: &RunArgs) -> anyhow::Result<Config> {
     Ok(config)
 }
 
+/// Remote samplers join a running job as more samplers, which a run in rounds cannot take.
+fn check_listen(args: &RunArgs, config: &Config) -> anyhow::Result<()> {
+    match crate::attach::refusal_under_rounds(config) {
+        Some(why) if args.listen.listens() => bail!("--listen: {why}"),
+        _ => Ok(()),
+    }
+}
+
 /// `metastep run`: a single run, an experiment, or the resume of either.
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let started = Instant::now();
@@ -155,10 +164,12 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
                 return Ok(());
             }
             let config = job::prepare_resume(&run)?;
+            check_listen(&args, &config)?;
             (run, config, true)
         }
         None => {
             let config = resolve_config(&args)?;
+            check_listen(&args, &config)?;
             metastep_common::run::private_dir(&args.out)?;
             (
                 RunDir::create(&args.out, &args.exp, &config)?,

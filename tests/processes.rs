@@ -274,6 +274,32 @@ fn an_attached_sampler_contributes_and_the_totals_still_add_up() {
 }
 
 #[test]
+fn a_run_in_rounds_refuses_an_attached_sampler_and_goes_on() {
+    // Round k acts with the model fit on exactly the job's own rounds before it: a sampler
+    // that joined would change that, so attach says why and claims nothing.
+    let (mut launch, run) = start_heavy("attach-rounds", "[run]\nrounds = 2", 100_000);
+    wait_until("the first acknowledged tuples", || {
+        sampler_stats(&run, 0).filter(|s| s.tuples_acked > 0)
+    });
+    let attach = attach_one_sampler(&run, 5).output().unwrap();
+    let err = String::from_utf8_lossy(&attach.stderr);
+    assert!(!attach.status.success(), "attach must be refused: {err}");
+    assert!(
+        err.contains("`run.rounds` = 2") && err.contains("--samplers"),
+        "{err}"
+    );
+    assert_eq!(
+        run.claimed_samplers().unwrap().len(),
+        2,
+        "only the job's own two samplers hold ids"
+    );
+    // Still running (a stop, not a crash): the refusal touched nothing of the job.
+    signal(launch.pid(), libc::SIGINT);
+    assert_eq!(launch.wait().code(), Some(130), "{}", launch.log());
+    assert_no_leftovers(&run);
+}
+
+#[test]
 fn a_sampler_that_joins_late_acts_with_the_newest_model_from_its_start() {
     // ε = 0: with a model every h is greedy and names its model; without one, uniform.
     let (mut launch, run) = start_heavy(

@@ -399,6 +399,27 @@ fn a_wrong_credential_is_refused_and_counted_and_the_right_one_joins() {
 }
 
 #[test]
+fn a_run_in_rounds_does_not_listen_for_remote_samplers() {
+    let base = scratch("remote-rounds");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let out = metastep()
+        .args(["run", "--rounds", "2", "--listen", &endpoint, "--out"])
+        .arg(base.join("runs"))
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("--listen") && err.contains("`run.rounds` = 2"),
+        "{err}"
+    );
+    assert!(
+        !base.join("runs").exists(),
+        "no run folder for a run that cannot start"
+    );
+}
+
+#[test]
 fn a_head_beyond_loopback_without_credentials_does_not_start() {
     let base = scratch("remote-open");
     let out = metastep()

@@ -266,6 +266,14 @@ impl Head<'_> {
         if self.run.is_finishing() || self.run.summary_path().exists() {
             return refused("the job is finishing: its sampling phase is over");
         }
+        match self.run.config() {
+            Ok(config) => {
+                if let Some(why) = crate::attach::refusal_under_rounds(&config) {
+                    return refused(&why);
+                }
+            }
+            Err(e) => return refused(&format!("the head cannot read its config: {e}")),
+        }
         let config_toml = match std::fs::read_to_string(self.run.config_path()) {
             Ok(t) => t,
             Err(e) => return refused(&format!("the head cannot read its config: {e}")),
