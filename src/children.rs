@@ -3,7 +3,7 @@
 //! reaped — on success, on error, and when the launcher unwinds.
 
 use anyhow::{bail, Context};
-use metastep_common::run::RunDir;
+use metastep_common::run::{read_json, RunDir, SamplerStats, Who};
 use std::ffi::OsStr;
 use std::os::unix::process::CommandExt;
 use std::path::Path;
@@ -154,9 +154,15 @@ impl OwnSampler {
         })
     }
 
-    /// Starts sampler `id` again, continuing its sequence where the learner says.
+    /// Starts sampler `id` again, continuing its sequence where the learner says, with the
+    /// budget it recorded (an attached or a remote sampler's own `--meta-episodes`; the
+    /// run's share for one that recorded none).
     pub fn resume(run: &RunDir, id: u32) -> anyhow::Result<Self> {
-        Self::resume_for(run, id, None)
+        let budget = read_json::<SamplerStats>(&run.stats_path(Who::Sampler(id)))
+            .ok()
+            .map(|s| s.meta_episodes_budget)
+            .filter(|&b| b > 0);
+        Self::resume_for(run, id, budget)
     }
 
     /// [`OwnSampler::resume`] of a sampler that runs `meta_episodes` in all.

@@ -168,6 +168,8 @@ struct Job<'a> {
     samplers: Vec<OwnSampler>,
     /// Remote samplers to wait for before the sampling phase may end.
     wait_for_remote: usize,
+    /// Remote samplers of a resumed run that run here because their host did not come back.
+    taken_over: usize,
 }
 
 fn supervise(
@@ -195,7 +197,7 @@ fn supervise(
         .listens()
         .then(|| crate::bridge::HeadBridge::start(run, &extras.listen))
         .transpose()?;
-    let mut job = Job::start(run, config, &bus, resume)?;
+    let mut job = Job::start(run, config, &bus, resume, extras.listen.listens())?;
     job.wait_for_remote = extras.listen.wait_for_remote();
     // A stop signal at any moment, sampling or finishing, is a stop: every child is told
     // to end and the run can be resumed.
@@ -211,12 +213,15 @@ fn supervise(
 impl<'a> Job<'a> {
     /// Starts the learner, the evaluator and the samplers: on a resume, every sampler of the
     /// run that had not finished continues where it stopped, and those an interrupted
-    /// launcher had not started yet start.
+    /// launcher had not started yet start. A remote host's unfinished samplers wait for it
+    /// to rejoin when the resumed run `listens` (its bridge hands them over after the
+    /// acknowledgement timeout: [`Job::take_over`]), and run here at once when it does not.
     fn start(
         run: &'a RunDir,
         config: &'a Config,
         bus: &'a Bus,
         resume: bool,
+        listens: bool,
     ) -> anyhow::Result<Self> {
         let mut job = Job {
             run,
@@ -230,6 +235,7 @@ impl<'a> Job<'a> {
             evaluator: Supervised::start(run, "evaluator")?,
             samplers: Vec::new(),
             wait_for_remote: 0,
+            taken_over: 0,
         };
         let mut claimed = 0;
         if resume {
@@ -237,8 +243,22 @@ impl<'a> Job<'a> {
                 claimed += 1;
                 let done = read_json::<SamplerStats>(&run.stats_path(Who::Sampler(id)))
                     .is_ok_and(|s| s.finished);
-                if !done {
-                    job.samplers.push(OwnSampler::resume(run, id)?);
+                match run.remote_sampler(id) {
+                    _ if done => {}
+                    Some((host, _)) if listens => eprintln!(
+                        "metastep: sampler {id} ran on host {host}: waiting up to {} s \
+                         (`run.ack_timeout_s`) for the host to rejoin and resume it, then it \
+                         runs here",
+                        config.run.ack_timeout_s
+                    ),
+                    Some((host, _)) => {
+                        eprintln!(
+                            "metastep: sampler {id} ran on host {host}; this resume does not \
+                             listen for it (--listen), so it runs here"
+                        );
+                        job.samplers.push(OwnSampler::resume(run, id)?);
+                    }
+                    None => job.samplers.push(OwnSampler::resume(run, id)?),
                 }
             }
         }
@@ -258,6 +278,7 @@ impl<'a> Job<'a> {
             woken?;
             self.learner.keep_alive(self.run)?;
             self.evaluator.keep_alive(self.run)?;
+            self.take_over()?;
             for p in &mut self.samplers {
                 p.restart_if_crashed(self.run, self.config.run.sampler_restarts)?;
                 check_rounds_can_go_on(self.run, self.config, p)?;
@@ -275,6 +296,27 @@ impl<'a> Job<'a> {
         Ok(())
     }
 
+    /// Runs here the samplers of a resumed run whose host did not come back for them (the
+    /// head's bridge hands them over: [`RunDir::record_takeover`]), with their own budget.
+    fn take_over(&mut self) -> anyhow::Result<()> {
+        for (id, _) in self.run.claimed_samplers()? {
+            let Some(host) = self.run.taken_over(id) else {
+                continue;
+            };
+            if self.samplers.iter().any(|p| p.id == id) {
+                continue;
+            }
+            eprintln!(
+                "metastep: host {host} did not rejoin within {} s of the resume: its sampler \
+                 {id} runs here",
+                self.config.run.ack_timeout_s
+            );
+            self.samplers.push(OwnSampler::resume(self.run, id)?);
+            self.taken_over += 1;
+        }
+        Ok(())
+    }
+
     /// Whether as many remote samplers as the job waits for have joined.
     fn remote_joined(&self) -> anyhow::Result<bool> {
         if self.wait_for_remote == 0 {
@@ -286,7 +328,7 @@ impl<'a> Job<'a> {
             .iter()
             .filter(|(id, _)| self.run.remote_sampler(*id).is_some())
             .count();
-        Ok(joined >= self.wait_for_remote)
+        Ok(joined + self.taken_over >= self.wait_for_remote)
     }
 
     /// Phase 2: the learner's last refit, then the evaluator's last score.

@@ -817,3 +817,120 @@ fn a_remote_cannot_speak_for_a_sampler_it_does_not_hold_and_garbage_is_counted()
     let s = assert_exact(&run, &[1], 5 * 5);
     assert_eq!(s.learner.tuples_accepted, 20 * 5 + 5 * 5, "{kinds}");
 }
+
+/// A head of one local sampler and a remote host of one sampler ([`REMOTE_SHARE`]
+/// meta-episodes of heavy batches), stopped by Ctrl-C while the remote is well short of its budget, its host
+/// killed with it. Returns the run and the scratch folder.
+/// Long enough (about 8 s on 2 idle cores) that the stop finds it well short of its end.
+const REMOTE_SHARE: u64 = 2000;
+
+fn stopped_with_a_remote_share(name: &str, ack_timeout_s: u32) -> (RunDir, PathBuf) {
+    let base = scratch(name);
+    let config = write_config(
+        &base,
+        150,
+        &format!("[run]\nrefit_every = 200\nack_timeout_s = {ack_timeout_s}"),
+    );
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let mut launch = Launch::with_config(
+        &base,
+        &config,
+        10,
+        &[
+            "--samplers",
+            "1",
+            "--listen",
+            &endpoint,
+            "--wait-for-remote",
+            "1",
+        ],
+    );
+    let run = launch.run_dir();
+    wait_until("the head's bridge", || {
+        run.root().join("bridge.json").exists().then_some(())
+    });
+    let first = Remote::start(&base, &endpoint, 1, REMOTE_SHARE, &[], &[]);
+    wait_until("remote tuples acknowledged on the head", || {
+        let s: SamplerStats = read_json(&run.stats_path(Who::Sampler(1))).ok()?;
+        // Well short: under half of its tuples (the stats come every 500 ms).
+        (s.tuples_acked > 0 && s.tuples_acked < REMOTE_SHARE * 5 / 2).then_some(())
+    });
+    signal(launch.pid(), libc::SIGINT);
+    assert_eq!(launch.wait().code(), Some(130), "{}", launch.log());
+    drop(first); // the whole host
+    (run, base)
+}
+
+/// The resume of `run` listening on a fresh port, its launcher's files under `base/name`.
+fn resume_listening(run: &RunDir, base: &Path, name: &str) -> (Launch, String) {
+    let dir = base.join(name);
+    std::fs::create_dir_all(&dir).unwrap();
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let root = run.root().to_str().unwrap();
+    let launch = Launch::start(&dir, &["--resume", root, "--listen", &endpoint]);
+    (launch, endpoint)
+}
+
+/// Sampler `id` made exactly `n` tuples, sequences 0..n, each logged once.
+fn assert_dense(run: &RunDir, id: u32, n: u64) {
+    let logged = metastep_common::run::read_tuple_log(&run.tuple_log()).unwrap();
+    let mut seqs: Vec<u64> = logged
+        .tuples
+        .iter()
+        .filter(|t| t.provenance.sampler_id == id)
+        .map(|t| t.provenance.seq)
+        .collect();
+    seqs.sort();
+    assert_eq!(seqs, (0..n).collect::<Vec<_>>(), "sampler {id}");
+}
+
+#[test]
+fn a_resumed_head_waits_for_its_remote_host_which_resumes_its_sampler() {
+    let (run, base) = stopped_with_a_remote_share("remote-resume-back", 120);
+    let (mut resumed, endpoint) = resume_listening(&run, &base, "resume");
+    wait_until("the resumed head to wait for the host", || {
+        resumed.log().contains("waiting up to 120 s").then_some(())
+    });
+    let again = base.join("again");
+    std::fs::create_dir_all(&again).unwrap();
+    let mut host = Remote::start(&again, &endpoint, 1, REMOTE_SHARE, &[], &[]);
+    assert!(host.wait().success(), "{}", host.log());
+    assert_eq!(resumed_ids(&host.log()), [1], "{}", host.log());
+    assert!(resumed.wait().success(), "{}", resumed.log());
+    assert!(
+        !resumed.log().contains("did not rejoin"),
+        "{}",
+        resumed.log()
+    );
+    assert_exact(&run, &[1], REMOTE_SHARE * 5);
+    assert_dense(&run, 1, REMOTE_SHARE * 5);
+    assert_eq!(run.claimed_samplers().unwrap().len(), 2);
+    assert_no_leftovers(&run);
+    host.assert_no_leftovers(&again);
+}
+
+#[test]
+fn a_resumed_head_runs_the_samplers_of_a_host_that_does_not_come_back() {
+    let (run, base) = stopped_with_a_remote_share("remote-resume-gone", 10);
+    let (mut resumed, _) = resume_listening(&run, &base, "resume");
+    assert!(resumed.wait().success(), "{}", resumed.log());
+    let log = resumed.log();
+    assert!(log.contains("waiting up to 10 s"), "{log}");
+    assert!(
+        log.contains("host far did not rejoin within 10 s of the resume: its sampler 1 runs here"),
+        "{log}"
+    );
+    // Its own budget (the attach's meta-episodes, not the run's share), every tuple once.
+    let stats: SamplerStats = read_json(&run.stats_path(Who::Sampler(1))).unwrap();
+    assert!(stats.finished, "{stats:?}");
+    assert_eq!(stats.meta_episodes_budget, REMOTE_SHARE);
+    assert_dense(&run, 1, REMOTE_SHARE * 5);
+    let s = summary(&run);
+    assert_eq!(
+        s.learner.tuples_accepted,
+        10 * 5 + REMOTE_SHARE * 5,
+        "{s:?}"
+    );
+    assert_eq!(run.remote_sampler(1), None, "the sampler ran here");
+    assert_no_leftovers(&run);
+}

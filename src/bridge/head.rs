@@ -8,7 +8,7 @@ use metastep_common::ipc::{Bus, Receiver, Rejects, Role, Sender};
 use metastep_common::run::{read_json, write_json, RunDir, SamplerStats, Who};
 use metastep_common::wire::{self, JoinMessage};
 use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -106,6 +106,10 @@ struct Head<'a> {
     model: Option<u64>,
     /// When each host's bridge was last seen alive.
     seen: BTreeMap<String, Instant>,
+    /// The hosts that held samplers before the run was resumed and have not come back since:
+    /// if one stays away for the run's acknowledgement timeout, its unfinished samplers are
+    /// handed to the launcher to run here (on a live run a host that goes is marked lost).
+    resumed: BTreeSet<String>,
 }
 
 pub(super) fn head_loop(
@@ -132,11 +136,15 @@ pub(super) fn head_loop(
         acks_put: Instant::now(),
         model: None,
         seen: BTreeMap::new(),
+        resumed: BTreeSet::new(),
     };
-    // The hosts of a resumed run hold their ids still (the claims are the record).
+    // The hosts of a resumed run hold their ids still (the claims are the record), and are
+    // waited for from now.
     for (id, _) in run.claimed_samplers()? {
         if let Some((host, _)) = run.remote_sampler(id) {
-            stats.hosts.entry(host).or_default().push(id);
+            stats.hosts.entry(host.clone()).or_default().push(id);
+            head.seen.insert(host.clone(), Instant::now());
+            head.resumed.insert(host);
         }
     }
     let mut last_stats = Instant::now();
@@ -339,7 +347,11 @@ impl Head<'_> {
             return Ok(Vec::new());
         }
         let mut out = Vec::new();
-        for &id in held {
+        // Not one the launcher has taken over.
+        for &id in held
+            .iter()
+            .filter(|&&id| self.run.remote_sampler(id).is_some())
+        {
             let path = self.run.stats_path(Who::Sampler(id));
             let last = std::fs::read_to_string(&path).unwrap_or_default();
             let finished = serde_json::from_str::<SamplerStats>(&last).is_ok_and(|s| s.finished);
@@ -377,13 +389,20 @@ impl Head<'_> {
 
     /// Marks lost the unfinished samplers of a host whose bridge has not been alive for the
     /// run's acknowledgement timeout: the launcher then stops waiting for them (until the
-    /// host joins again and resumes them). Returns the hosts alive now.
-    pub(super) fn watch_hosts(&mut self, stats: &HeadBridgeStats) -> anyhow::Result<Vec<String>> {
+    /// host joins again and resumes them). A host that held samplers before the run was
+    /// resumed and has not come back within that time has them taken over instead: the
+    /// launcher runs them here, so the resumed run still makes its whole budget. Returns the
+    /// hosts alive now.
+    pub(super) fn watch_hosts(
+        &mut self,
+        stats: &mut HeadBridgeStats,
+    ) -> anyhow::Result<Vec<String>> {
         let alive = self.link.alive_hosts(Duration::from_millis(200))?;
         for host in &alive {
             self.seen.insert(host.clone(), Instant::now());
+            self.resumed.remove(host);
         }
-        for (host, ids) in &stats.hosts {
+        for (host, ids) in &mut stats.hosts {
             if self
                 .seen
                 .get(host)
@@ -391,14 +410,26 @@ impl Head<'_> {
             {
                 continue;
             }
-            for &id in ids {
+            let take_over = self.resumed.remove(host);
+            let mut taken = Vec::new();
+            for &id in ids.iter() {
                 let finished = read_json::<SamplerStats>(&self.run.stats_path(Who::Sampler(id)))
                     .is_ok_and(|s| s.finished);
-                if !finished && self.run.remote_sampler(id).is_some_and(|(_, lost)| !lost) {
-                    tracing::warn!(%host, id, "remote host gone: sampler marked lost");
-                    self.run.record_remote_sampler(id, host, true)?;
+                match self.run.remote_sampler(id) {
+                    Some(_) if !finished && take_over => {
+                        tracing::warn!(%host, id, "remote host not back: sampler taken over");
+                        self.run.record_takeover(id, host)?;
+                        taken.push(id);
+                    }
+                    Some((_, false)) if !finished => {
+                        tracing::warn!(%host, id, "remote host gone: sampler marked lost");
+                        self.run.record_remote_sampler(id, host, true)?;
+                    }
+                    _ => {}
                 }
             }
+            // The host speaks for them no more.
+            ids.retain(|id| !taken.contains(id));
         }
         Ok(alive)
     }

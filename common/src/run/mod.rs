@@ -457,15 +457,36 @@ impl RunDir {
         )
     }
 
-    /// The remote host of claimed sampler `id`, and whether it is lost; `None` for a
-    /// sampler of this machine.
-    pub fn remote_sampler(&self, id: u32) -> Option<(String, bool)> {
+    /// Hands claimed sampler `id`, which `host` held before the run was resumed and did not
+    /// come back for, to the launcher, which runs it on this machine.
+    pub fn record_takeover(&self, id: u32, host: &str) -> Result<()> {
+        write_atomic(
+            &self.root.join("samplers").join(format!("{id}.claim")),
+            format!("takeover {host}").as_bytes(),
+        )
+    }
+
+    /// The host whose sampler `id` the launcher is to take over ([`RunDir::record_takeover`]).
+    pub fn taken_over(&self, id: u32) -> Option<String> {
+        let (word, host) = self.claim_of_host(id)?;
+        (word == "takeover").then_some(host)
+    }
+
+    /// A claim that names a host: its word (`remote`, `lost`, `takeover`) and the host.
+    fn claim_of_host(&self, id: u32) -> Option<(String, String)> {
         let text =
             std::fs::read_to_string(self.root.join("samplers").join(format!("{id}.claim"))).ok()?;
         let (word, host) = text.trim().split_once(' ')?;
-        match word {
-            "remote" => Some((host.to_string(), false)),
-            "lost" => Some((host.to_string(), true)),
+        Some((word.to_string(), host.to_string()))
+    }
+
+    /// The remote host of claimed sampler `id`, and whether it is lost; `None` for a
+    /// sampler of this machine.
+    pub fn remote_sampler(&self, id: u32) -> Option<(String, bool)> {
+        let (word, host) = self.claim_of_host(id)?;
+        match word.as_str() {
+            "remote" => Some((host, false)),
+            "lost" => Some((host, true)),
             _ => None,
         }
     }
