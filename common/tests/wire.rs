@@ -323,6 +323,41 @@ proptest! {
     }
 
     #[test]
+    fn mutated_tuples_frames_and_joins_are_refused_or_read_whole(
+        edits in proptest::collection::vec((any::<usize>(), any::<u8>()), 1..4),
+        cut in any::<usize>(),
+    ) {
+        // Structure-aware: a valid message of each kind with one to three bytes changed past
+        // its magic (lengths, counts, ids, floats), and the same cut short, so the decoders'
+        // deep paths are reached rather than their first check.
+        let tuple = wire::encode_tuple(&sample_tuple());
+        let frame = wire::encode_frame([tuple.as_slice(), tuple.as_slice()]);
+        let join = wire::encode_join(&wire::JoinMessage::Request { host: "far".into(), samplers: 2 });
+        for good in [&tuple, &frame, &join] {
+            let mut m = good.clone();
+            for &(at, byte) in &edits {
+                let i = 4 + at % (m.len() - 4);
+                m[i] = byte;
+            }
+            if let Ok(t) = wire::decode_tuple(&m) {
+                // What decodes is a valid tuple that makes the same round trip.
+                prop_assert_eq!(wire::decode_tuple(&wire::encode_tuple(&t)).unwrap(), t);
+            }
+            if let Ok(parts) = wire::decode_frame(&m) {
+                for part in parts {
+                    let _ = wire::decode_tuple(part);
+                    let _ = wire::sampler_of(part);
+                }
+            }
+            let _ = wire::decode_join(&m);
+            let short = &m[..cut % m.len()];
+            let _ = wire::decode_tuple(short);
+            let _ = wire::decode_frame(short);
+            let _ = wire::decode_join(short);
+        }
+    }
+
+    #[test]
     fn corrupted_models_are_rejected_or_safe(pos in 0usize..4096, byte in any::<u8>()) {
         // Flip one payload byte and fix the checksum, as a hostile writer could: the decoder
         // must reject the structure or return a model whose walks are safe.
