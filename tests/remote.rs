@@ -286,8 +286,49 @@ fn a_head_and_a_remote_host_of_two_samplers_complete_with_exact_accounting() {
         serde_json::json!([1, 2]),
         "{bridge}"
     );
+    assert_remote_metrics_on_the_head(&run, &remote.mirror(&base), &[1, 2], 20);
     assert_no_leftovers(&run);
     remote.assert_no_leftovers(&base);
+}
+
+/// The remote samplers' metrics reached the head's run folder: their rows in its
+/// `metrics.csv` exactly as the mirror has them (each once, in order), and their TensorBoard
+/// series in `tb/sampler-{id}/`, ending at `meta_episodes`.
+fn assert_remote_metrics_on_the_head(
+    run: &RunDir,
+    mirror: &RunDir,
+    ids: &[u32],
+    meta_episodes: u64,
+) {
+    use metastep_common::run::read_metrics;
+    use metastep_common::run::tfevents::read_event_file;
+    let (head, _) = read_metrics(&run.metrics_path()).unwrap();
+    let (there, _) = read_metrics(&mirror.metrics_path()).unwrap();
+    for id in ids {
+        let process = format!("sampler/{id}");
+        let of = |rows: &[metastep_common::run::MetricRow]| -> Vec<_> {
+            rows.iter()
+                .filter(|r| r.process == process)
+                .cloned()
+                .collect()
+        };
+        let (ours, theirs) = (of(&head), of(&there));
+        assert!(!theirs.is_empty(), "the mirror has no rows of {process}");
+        assert_eq!(ours, theirs, "{process}");
+        let tb = run.tb_dir(&process);
+        let files: Vec<_> = std::fs::read_dir(&tb).unwrap().flatten().collect();
+        let scalars: Vec<_> = files
+            .iter()
+            .flat_map(|f| read_event_file(&f.path()).unwrap())
+            .filter(|s| s.tag == format!("{process}/meta_episodes"))
+            .collect();
+        assert_eq!(
+            scalars.last().map(|s| s.value),
+            Some(meta_episodes as f32),
+            "{process} in {}",
+            tb.display()
+        );
+    }
 }
 
 #[test]

@@ -1,11 +1,13 @@
 //! The head's half: a thread of the launcher of `metastep run --listen` between the run's
 //! shared memory and zenoh.
 
-use super::{ListenArgs, ACKS_AGAIN, POLL, STATS_EVERY};
+use super::{ListenArgs, MetricsChunk, ACKS_AGAIN, POLL, STATS_EVERY};
 use anyhow::Context;
 use metastep_common::ipc::remote::{self, Inbox, Link};
 use metastep_common::ipc::{Bus, Receiver, Rejects, Role, Sender};
-use metastep_common::run::{read_json, write_json, RunDir, SamplerStats, Who};
+use metastep_common::run::{
+    metric_rows, read_json, write_json, Metrics, RunDir, SamplerStats, Who,
+};
 use metastep_common::wire::{self, JoinMessage};
 use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, BTreeSet};
@@ -33,6 +35,8 @@ pub struct HeadBridgeStats {
     pub auth_refused: u64,
     /// Frames, stats and queries refused as malformed or forged.
     pub rejected: Rejects,
+    /// Remote samplers' metric rows written into the head's `metrics.csv` and `tb/`.
+    pub metric_rows: u64,
     /// The hosts whose bridges were alive at the last look (every 500 ms).
     pub alive: Vec<String>,
     /// Whether it is serving (false once the launcher stopped it).
@@ -106,6 +110,11 @@ struct Head<'a> {
     model: Option<u64>,
     /// When each host's bridge was last seen alive.
     seen: BTreeMap<String, Instant>,
+    metrics_in: Inbox,
+    /// How far each remote mirror's `metrics.csv` has been written here, by (host, mirror).
+    metrics_at: BTreeMap<(String, String), u64>,
+    /// A metrics writer per remote sampler: its rows go where a local sampler's would.
+    metrics: BTreeMap<u32, Metrics>,
     /// The hosts that held samplers before the run was resumed and have not come back since:
     /// if one stays away for the run's acknowledgement timeout, its unfinished samplers are
     /// handed to the launcher to run here (on a live run a host that goes is marked lost).
@@ -131,6 +140,9 @@ pub(super) fn head_loop(
         models: bus.model_receiver()?,
         tuples_in: link.subscribe("tuples/*")?,
         stats_in: link.subscribe("stats/*")?,
+        metrics_in: link.subscribe("metrics/*")?,
+        metrics_at: BTreeMap::new(),
+        metrics: BTreeMap::new(),
         ack_timeout: Duration::from_secs_f64(config.run.ack_timeout_s),
         last_acks: None,
         acks_put: Instant::now(),
@@ -155,6 +167,7 @@ pub(super) fn head_loop(
         head.forward_models(stats)?;
         link.queries("join", &join, |q| Some(head.answer_join(q, stats)));
         link.queries("model", &model_q, |_| head.newest_model_file());
+        head.take_metrics(stats);
         head.take_stats(stats);
         if last_stats.elapsed() >= STATS_EVERY {
             last_stats = Instant::now();
@@ -360,6 +373,68 @@ impl Head<'_> {
             }
         }
         Ok(out)
+    }
+
+    /// Remote samplers' metric rows into the run's `metrics.csv` and `tb/sampler-{id}/`, as
+    /// a local sampler's are: only rows of samplers the host holds, each chunk's lines once.
+    pub(super) fn take_metrics(&mut self, stats: &mut HeadBridgeStats) {
+        let mut chunks = Vec::new();
+        Link::poll(
+            &self.metrics_in,
+            |host, bytes| match serde_json::from_slice::<MetricsChunk>(&bytes) {
+                Ok(c) => chunks.push((host.to_string(), c)),
+                Err(e) => stats
+                    .rejected
+                    .record("metrics", "invalid_content", &host, &e),
+            },
+        );
+        if chunks.is_empty() {
+            return;
+        }
+        for (host, chunk) in chunks {
+            let at = self
+                .metrics_at
+                .entry((host.clone(), chunk.mirror))
+                .or_insert(0);
+            let end = chunk.offset + chunk.text.len() as u64;
+            // Both ends fall on line breaks: what was had is whole lines at the start.
+            let Some(new) = usize::try_from(at.saturating_sub(chunk.offset))
+                .ok()
+                .and_then(|skip| chunk.text.get(skip..))
+            else {
+                continue; // all of it had already
+            };
+            *at = (*at).max(end);
+            let held = stats.hosts.get(&host).cloned().unwrap_or_default();
+            let (rows, unreadable) = metric_rows(new);
+            for _ in 0..unreadable {
+                stats
+                    .rejected
+                    .record("metrics", "invalid_content", &host, &"an unreadable row");
+            }
+            for row in rows {
+                let id = row
+                    .process
+                    .strip_prefix("sampler/")
+                    .and_then(|i| i.parse().ok());
+                let Some(id) = id.filter(|id| held.contains(id)) else {
+                    let why = format!("{} is not one of the host's samplers", row.process);
+                    stats
+                        .rejected
+                        .record("metrics", "foreign_sampler", &host, &why);
+                    continue;
+                };
+                let run = self.run;
+                self.metrics
+                    .entry(id)
+                    .or_insert_with(|| Metrics::open(run, &row.process))
+                    .record(&row);
+                stats.metric_rows += 1;
+            }
+        }
+        for m in self.metrics.values_mut() {
+            m.flush();
+        }
     }
 
     /// Remote samplers' stats into the run folder, where the launcher and `status` read

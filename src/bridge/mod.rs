@@ -60,6 +60,25 @@ const STATS_EVERY: Duration = Duration::from_millis(500);
 #[cfg(feature = "remote")]
 const FRAME_TUPLES: usize = 2048;
 
+/// A piece of a remote mirror's `metrics.csv`, whole lines from byte `offset` on: its
+/// samplers' metrics on their way into the head's run folder. The head appends what it
+/// has not had from that mirror yet, so a chunk put twice (a bridge restarted between its
+/// put and its note of it) is written once.
+#[cfg(feature = "remote")]
+#[derive(Debug, serde::Serialize, serde::Deserialize)]
+struct MetricsChunk {
+    /// The mirror's run id (a host that comes back makes a new mirror, counted from 0).
+    mirror: String,
+    /// Where `text` starts in the mirror's `metrics.csv`.
+    offset: u64,
+    /// Whole lines.
+    text: String,
+}
+
+/// The most of a mirror's `metrics.csv` one chunk carries.
+#[cfg(feature = "remote")]
+const METRICS_CHUNK_BYTES: u64 = 1 << 20;
+
 /// What a flag of the feature `remote` says in a build without it.
 pub fn needs_remote_feature(flag: &str) -> anyhow::Error {
     anyhow::anyhow!(

@@ -1,11 +1,13 @@
 //! The remote half, the process `metastep bridge`: the mirror's learner, as far as its
 //! samplers can tell.
 
-use super::{BridgeArgs, FRAME_TUPLES, POLL, STATS_EVERY};
+use super::{BridgeArgs, MetricsChunk, FRAME_TUPLES, METRICS_CHUNK_BYTES, POLL, STATS_EVERY};
 use metastep_common::ipc::remote::{self, Inbox, Link};
 use metastep_common::ipc::{Bus, Rejects, Role, Sender};
-use metastep_common::run::{RunDir, Who};
+use metastep_common::run::{write_atomic, RunDir, Who};
 use metastep_common::wire::{self, ModelNotice};
+use std::io::{Read, Seek, SeekFrom};
+use std::path::PathBuf;
 use std::time::Instant;
 
 /// Drops every k-th frame of tuples instead of sending it (`METASTEP_BRIDGE_DROP_EVERY`):
@@ -40,6 +42,8 @@ pub fn bridge(args: BridgeArgs) -> anyhow::Result<()> {
     let (mut frames, mut dropped) = (0u64, 0u64);
     let mut rejected = Rejects::default();
     let mut last_stats = Instant::now();
+    let metrics_key = format!("metrics/{}", remote::key_chunk(&args.host));
+    let mut metrics_out = MetricsOut::open(&mirror);
     tracing::info!(ids = ?args.ids, "bridge up");
     loop {
         let stopping = bus.wait(&listener, POLL).is_err();
@@ -57,7 +61,13 @@ pub fn bridge(args: BridgeArgs) -> anyhow::Result<()> {
         relay_models(&mirror, &models_in, &models, &mut rejected)?;
         if stopping || last_stats.elapsed() >= STATS_EVERY {
             last_stats = Instant::now();
-            forward_stats(&mirror, &link, &args.ids)?;
+            // Stats read first and put last: a sampler flushes its metrics before it writes
+            // its stats, so the head has every metric of a sampler it sees finished.
+            let stats = read_stats(&mirror, &args.ids);
+            metrics_out.forward(&mirror, &link, &metrics_key)?;
+            for (id, bytes) in stats {
+                link.put(&format!("stats/{id}"), bytes)?;
+            }
         }
         if stopping {
             tracing::info!(
@@ -138,11 +148,54 @@ pub fn save_model(mirror: &RunDir, bytes: &[u8]) -> metastep_common::Result<Mode
     })
 }
 
-pub(super) fn forward_stats(mirror: &RunDir, link: &Link, ids: &[u32]) -> anyhow::Result<()> {
-    for &id in ids {
-        if let Ok(bytes) = std::fs::read(mirror.stats_path(Who::Sampler(id))) {
-            link.put(&format!("stats/{id}"), bytes)?;
-        }
+/// The samplers' stats files, as they are now.
+fn read_stats(mirror: &RunDir, ids: &[u32]) -> Vec<(u32, Vec<u8>)> {
+    ids.iter()
+        .filter_map(|&id| Some((id, std::fs::read(mirror.stats_path(Who::Sampler(id))).ok()?)))
+        .collect()
+}
+
+/// How much of the mirror's `metrics.csv` has gone to the head; noted in the mirror, so that
+/// a restarted bridge goes on from there.
+struct MetricsOut {
+    offset: u64,
+    note: PathBuf,
+}
+
+impl MetricsOut {
+    fn open(mirror: &RunDir) -> MetricsOut {
+        let note = mirror.root().join("metrics.forwarded");
+        let offset = std::fs::read_to_string(&note)
+            .ok()
+            .and_then(|t| t.trim().parse().ok())
+            .unwrap_or(0);
+        MetricsOut { offset, note }
     }
-    Ok(())
+
+    /// Puts the whole lines added to the mirror's `metrics.csv` since the last put (at most
+    /// [`METRICS_CHUNK_BYTES`]; the rest next time).
+    fn forward(&mut self, mirror: &RunDir, link: &Link, key: &str) -> anyhow::Result<()> {
+        let path = mirror.metrics_path();
+        let Ok(mut file) = std::fs::File::open(&path) else {
+            return Ok(()); // no sampler has written one yet
+        };
+        file.seek(SeekFrom::Start(self.offset))?;
+        let mut bytes = Vec::new();
+        file.take(METRICS_CHUNK_BYTES).read_to_end(&mut bytes)?;
+        let Some(end) = bytes.iter().rposition(|&b| b == b'\n') else {
+            return Ok(());
+        };
+        bytes.truncate(end + 1);
+        let chunk = MetricsChunk {
+            mirror: mirror.run_id().to_string(),
+            offset: self.offset,
+            text: String::from_utf8_lossy(&bytes).into_owned(),
+        };
+        link.put(key, serde_json::to_vec(&chunk)?)?;
+        self.offset += bytes.len() as u64;
+        if let Err(e) = write_atomic(&self.note, self.offset.to_string().as_bytes()) {
+            tracing::warn!(%e, "how far the metrics went not noted");
+        }
+        Ok(())
+    }
 }

@@ -142,17 +142,22 @@ impl Metrics {
 
     /// Records `name` = `value` at `step`, now; written within a second.
     pub fn scalar(&mut self, name: &str, step: u64, value: f64) {
-        let wall_time = unix_now();
         let row = MetricRow {
-            wall_time,
+            wall_time: unix_now(),
             process: self.process.clone(),
             name: name.to_string(),
             step,
             value,
         };
+        self.record(&row);
+    }
+
+    /// Records a row made elsewhere, with its own wall time (a remote sampler's, which the
+    /// head's bridge writes into the head's run folder); written within a second.
+    pub fn record(&mut self, row: &MetricRow) {
         if let Some(tb) = &mut self.tb {
-            let step = i64::try_from(step).unwrap_or(i64::MAX);
-            if let Err(e) = tb.scalar(wall_time, step, &row.tag(), value) {
+            let step = i64::try_from(row.step).unwrap_or(i64::MAX);
+            if let Err(e) = tb.scalar(row.wall_time, step, &row.tag(), row.value) {
                 self.tb = None;
                 self.failed(&Error::Io {
                     path: PathBuf::from("tb"),
@@ -161,7 +166,7 @@ impl Metrics {
             }
         }
         // Serializing into memory cannot fail for these field types.
-        let _ = self.pending.serialize(&row);
+        let _ = self.pending.serialize(row);
         if self.last_flush.elapsed() >= FLUSH_EVERY {
             self.flush();
         }
@@ -251,6 +256,23 @@ pub fn read_metrics(path: &Path) -> Result<(Vec<MetricRow>, usize)> {
             format!("is not a metrics file: its first line is not `{METRICS_HEADER}`"),
         ));
     }
+    Ok(rows_of(reader))
+}
+
+/// The rows of a piece of `metrics.csv` (whole lines; its header line, if there, left out),
+/// and how many lines were unreadable.
+pub fn metric_rows(text: &str) -> (Vec<MetricRow>, usize) {
+    let body = text
+        .strip_prefix(&format!("{METRICS_HEADER}\n"))
+        .unwrap_or(text);
+    let reader = csv::ReaderBuilder::new()
+        .has_headers(false)
+        .flexible(true)
+        .from_reader(body.as_bytes());
+    rows_of(reader)
+}
+
+fn rows_of<R: std::io::Read>(mut reader: csv::Reader<R>) -> (Vec<MetricRow>, usize) {
     let (mut rows, mut skipped) = (Vec::new(), 0);
     for row in reader.deserialize::<MetricRow>() {
         match row {
@@ -258,5 +280,5 @@ pub fn read_metrics(path: &Path) -> Result<(Vec<MetricRow>, usize)> {
             Err(_) => skipped += 1,
         }
     }
-    Ok((rows, skipped))
+    (rows, skipped)
 }

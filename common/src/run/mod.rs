@@ -22,7 +22,9 @@ pub mod tfevents;
 mod tuple_log;
 
 pub use hparams::{config_hparams, write_session};
-pub use metrics::{read_metrics, unix_now, MetricRow, Metrics, RateMeter, METRICS_HEADER};
+pub use metrics::{
+    metric_rows, read_metrics, unix_now, MetricRow, Metrics, RateMeter, METRICS_HEADER,
+};
 pub use scores::{read_scores, ScoreRow, ScoresCsv};
 pub use stats::{EvaluatorStats, LearnerStats, SamplerStats, Segment, Summary};
 pub use tuple_log::{read_tuple_log, TupleLog};
