@@ -553,38 +553,83 @@ pub const MAX_FRAME_BYTES: usize = 4 * 1024 * 1024;
 /// Packs messages (encoded tuples, acknowledgement tables, notices) into one bridge frame,
 /// so that a network message carries many tuples.
 pub fn encode_frame<'a>(messages: impl IntoIterator<Item = &'a [u8]>) -> Vec<u8> {
-    let mut out = Vec::with_capacity(1024);
-    out.extend_from_slice(FRAME_MAGIC);
-    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
-    out.extend_from_slice(&0u32.to_le_bytes());
-    let mut count = 0u32;
+    let mut packer = FramePacker::new(usize::MAX);
+    packer.bytes_limit = usize::MAX;
     for m in messages {
-        out.extend_from_slice(&(m.len() as u32).to_le_bytes());
-        out.extend_from_slice(m);
-        count += 1;
+        packer.push(m);
     }
-    out[6..10].copy_from_slice(&count.to_le_bytes());
-    out
+    packer.finish().pop().unwrap_or_else(empty_frame)
 }
 
 /// Packs `messages` into as few frames as fit [`MAX_FRAME_BYTES`] and `max_messages` each,
 /// in order.
 pub fn encode_frames(messages: &[Vec<u8>], max_messages: usize) -> Vec<Vec<u8>> {
-    let mut frames = Vec::new();
-    let mut start = 0;
-    while start < messages.len() {
-        let (mut end, mut bytes) = (start, FRAME_HEADER);
-        while end < messages.len()
-            && end - start < max_messages
-            && (end == start || bytes + 4 + messages[end].len() <= MAX_FRAME_BYTES)
-        {
-            bytes += 4 + messages[end].len();
-            end += 1;
-        }
-        frames.push(encode_frame(messages[start..end].iter().map(Vec::as_slice)));
-        start = end;
+    let mut packer = FramePacker::new(max_messages);
+    for m in messages {
+        packer.push(m);
     }
-    frames
+    packer.finish()
+}
+
+fn empty_frame() -> Vec<u8> {
+    let mut out = Vec::with_capacity(1024);
+    out.extend_from_slice(FRAME_MAGIC);
+    out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());
+    out.extend_from_slice(&0u32.to_le_bytes());
+    out
+}
+
+/// Bridge frames packed as messages come, each message copied once, straight into its frame
+/// (a bridge takes tuples out of shared memory into frames with no copy in between): a frame
+/// holds at most `max_messages` and [`MAX_FRAME_BYTES`] (a single larger message gets a
+/// frame of its own).
+pub struct FramePacker {
+    max_messages: usize,
+    bytes_limit: usize,
+    frame: Vec<u8>,
+    count: u32,
+    done: Vec<Vec<u8>>,
+}
+
+impl FramePacker {
+    /// An empty packer of frames of at most `max_messages` messages.
+    pub fn new(max_messages: usize) -> FramePacker {
+        FramePacker {
+            max_messages,
+            bytes_limit: MAX_FRAME_BYTES,
+            frame: empty_frame(),
+            count: 0,
+            done: Vec::new(),
+        }
+    }
+
+    /// Appends `m`, starting a new frame first when the current one is full.
+    pub fn push(&mut self, m: &[u8]) {
+        let full = self.count as usize >= self.max_messages
+            || self.frame.len() + 4 + m.len() > self.bytes_limit;
+        if self.count > 0 && full {
+            self.close();
+        }
+        self.frame
+            .extend_from_slice(&(m.len() as u32).to_le_bytes());
+        self.frame.extend_from_slice(m);
+        self.count += 1;
+    }
+
+    fn close(&mut self) {
+        let mut frame = std::mem::replace(&mut self.frame, empty_frame());
+        frame[6..10].copy_from_slice(&self.count.to_le_bytes());
+        self.done.push(frame);
+        self.count = 0;
+    }
+
+    /// Every frame, in order (none if nothing was pushed).
+    pub fn finish(mut self) -> Vec<Vec<u8>> {
+        if self.count > 0 {
+            self.close();
+        }
+        self.done
+    }
 }
 
 /// The sampler a payload of the `tuples` service speaks for (a tuple's, or a notice's),

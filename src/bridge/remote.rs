@@ -47,9 +47,10 @@ pub fn bridge(args: BridgeArgs) -> anyhow::Result<()> {
     tracing::info!(ids = ?args.ids, "bridge up");
     loop {
         let stopping = bus.wait(&listener, POLL).is_err();
-        let mut batch: Vec<Vec<u8>> = Vec::new();
-        tuples.drain(|bytes, _| batch.push(bytes.to_vec()))?;
-        for frame in wire::encode_frames(&batch, FRAME_TUPLES) {
+        // Each tuple copied once, out of shared memory into its frame.
+        let mut packer = wire::FramePacker::new(FRAME_TUPLES);
+        tuples.drain(|bytes, _| packer.push(bytes))?;
+        for frame in packer.finish() {
             frames += 1;
             if knob.is_some_and(|k| frames % k == 0) {
                 dropped += 1;
