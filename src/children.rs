@@ -272,7 +272,7 @@ impl Supervised {
 
 /// Fails with [`Error::Stopped`] once SIGINT or SIGTERM has reached this process: a child
 /// that has ended since is part of the stop.
-fn stopping() -> anyhow::Result<()> {
+pub(crate) fn stopping() -> anyhow::Result<()> {
     if metastep_common::ipc::termination_requested() {
         return Err(metastep_common::Error::Stopped.into());
     }

@@ -120,6 +120,10 @@ pub fn run_job_with(
     let mut progress =
         Progress::new(per_sampler * config.data.meta_horizon as u64 * config.run.samplers as u64);
     let result = supervise(run, config, resume, extras, &mut progress);
+    // A stop that came after the job's work but before its summary is a stop too: the
+    // resume finds nothing left to do but the finish.
+    metastep_common::process::hold_at(run.root(), "summary");
+    let result = result.and_then(|()| children::stopping());
     // Every child has been reaped by now (Proc's drop): nothing of the run is alive.
     let removed = ipc::remove_run_files(run.run_id());
     ipc::unregister_run(run.run_id());

@@ -578,6 +578,21 @@ enum Moment {
     Sampling,
     /// While the learner makes its final refit (the samplers have ended).
     FinalRefit,
+    /// While the evaluator scores the final model (held there by `METASTEP_HOLD_AT`).
+    FinalScore,
+    /// After every process has ended, before the summary is written (held there too).
+    Summary,
+}
+
+impl Moment {
+    /// Where the run is held for this moment, if it is.
+    fn hold(self) -> Option<&'static str> {
+        match self {
+            Moment::FinalScore => Some("final-score"),
+            Moment::Summary => Some("summary"),
+            _ => None,
+        }
+    }
 }
 
 /// Ctrl-C at any moment is a stop, never a crash: sent to the launcher alone or, as a
@@ -586,7 +601,14 @@ enum Moment {
 /// the budget.
 #[test]
 fn ctrl_c_at_any_moment_to_the_launcher_or_its_group_is_a_stop_and_resumes_exactly() {
-    for moment in [Moment::AtStart, Moment::Sampling, Moment::FinalRefit] {
+    let moments = [
+        Moment::AtStart,
+        Moment::Sampling,
+        Moment::FinalRefit,
+        Moment::FinalScore,
+        Moment::Summary,
+    ];
+    for moment in moments {
         for group in [false, true] {
             let name = format!(
                 "ctrl-c-{moment:?}-{}",
@@ -594,9 +616,23 @@ fn ctrl_c_at_any_moment_to_the_launcher_or_its_group_is_a_stop_and_resumes_exact
             );
             // One final refit of every tuple (refit_every above the budget), long enough to
             // be caught in.
-            let (mut launch, run) = start_heavy(&name, "[run]\nrefit_every = 100000", 1200);
+            let base = scratch(&name);
+            let config = write_config(&base, 150, "[run]\nrefit_every = 100000");
+            let env: Vec<_> = moment
+                .hold()
+                .map(|h| ("METASTEP_HOLD_AT", h))
+                .into_iter()
+                .collect();
+            let mut launch = Launch::with_config_env(&base, &config, 1200, &[], &env);
+            let run = launch.run_dir();
             match moment {
                 Moment::AtStart => {}
+                Moment::FinalScore | Moment::Summary => {
+                    let mark = run.root().join(format!("hold.{}", moment.hold().unwrap()));
+                    wait_until("the run to reach the moment", || {
+                        mark.exists().then_some(())
+                    });
+                }
                 Moment::Sampling => flowing(&run),
                 Moment::FinalRefit => wait_until("the final refit", || {
                     let log = std::fs::read_to_string(run.log_path("learner")).ok()?;

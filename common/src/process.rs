@@ -107,3 +107,21 @@ pub fn finish(name: &str, result: anyhow::Result<()>) -> ExitCode {
         }
     }
 }
+
+/// A test's hold at a named moment of a process (`METASTEP_HOLD_AT=moment`): the process
+/// marks it with the file `hold.{moment}` in the run folder and waits there until it is
+/// asked to stop (at most two minutes), so that a test can signal it at exactly that moment
+/// (the final score, the summary) instead of guessing with sleeps. Unset, nothing happens.
+pub fn hold_at(run_root: &std::path::Path, moment: &str) {
+    if std::env::var("METASTEP_HOLD_AT").ok().as_deref() != Some(moment) {
+        return;
+    }
+    let mark = run_root.join(format!("hold.{moment}"));
+    let _ = std::fs::write(&mark, std::process::id().to_string());
+    tracing::info!(moment, "holding until asked to stop (METASTEP_HOLD_AT)");
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(120);
+    while !crate::ipc::termination_requested() && std::time::Instant::now() < deadline {
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    let _ = std::fs::remove_file(&mark);
+}

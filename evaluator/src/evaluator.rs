@@ -135,6 +135,9 @@ impl Evaluator<'_> {
                         finish = Finish::After(final_version);
                     }
                 })?;
+            if matches!(finish, Finish::After(_)) {
+                metastep_common::process::hold_at(self.run.root(), "final-score");
+            }
             let newest = self
                 .models
                 .newest_model(self.last_version, &mut self.stats.rejected)?;

@@ -166,10 +166,31 @@ impl Launch {
 
     /// `metastep run --config CONFIG --meta-episodes N` plus `extra` arguments.
     pub fn with_config(base: &Path, config: &Path, meta_episodes: u64, extra: &[&str]) -> Launch {
+        Launch::with_config_env(base, config, meta_episodes, extra, &[])
+    }
+
+    /// [`Launch::with_config`] with more environment variables for the launcher and its
+    /// children (e.g. `METASTEP_HOLD_AT`).
+    pub fn with_config_env(
+        base: &Path,
+        config: &Path,
+        meta_episodes: u64,
+        extra: &[&str],
+        env: &[(&str, &str)],
+    ) -> Launch {
         let n = meta_episodes.to_string();
-        let mut args = vec!["--config", config.to_str().unwrap(), "--meta-episodes", &n];
-        args.extend_from_slice(extra);
-        Launch::start(base, &args)
+        let mut command = metastep();
+        command
+            .args([
+                "run",
+                "--config",
+                config.to_str().unwrap(),
+                "--meta-episodes",
+                &n,
+            ])
+            .args(extra)
+            .envs(env.iter().copied());
+        Launch::spawn(base, command)
     }
 
     pub fn pid(&self) -> u32 {
