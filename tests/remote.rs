@@ -535,28 +535,31 @@ fn two_runs_on_one_zenoh_network_never_exchange_a_message() {
     }
 }
 
-#[test]
-fn a_remote_host_that_dies_is_marked_lost_and_the_job_completes() {
-    let base = scratch("remote-lost");
-    let config = write_config(&base, 150, "[run]\nrefit_every = 200\nack_timeout_s = 10");
+/// A head of one local sampler of 10 meta-episodes on `config` that waits for one remote
+/// sampler, listening on a fresh loopback port, once its bridge is up.
+fn head_waiting_for_one(base: &Path, config: &Path) -> (Launch, RunDir, String) {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let mut launch = Launch::with_config(
-        &base,
-        &config,
-        10,
-        &[
-            "--samplers",
-            "1",
-            "--listen",
-            &endpoint,
-            "--wait-for-remote",
-            "1",
-        ],
-    );
+    let args = [
+        "--samplers",
+        "1",
+        "--listen",
+        &endpoint,
+        "--wait-for-remote",
+        "1",
+    ];
+    let launch = Launch::with_config(base, config, 10, &args);
     let run = launch.run_dir();
     wait_until("the head's bridge", || {
         run.root().join("bridge.json").exists().then_some(())
     });
+    (launch, run, endpoint)
+}
+
+#[test]
+fn a_remote_host_that_dies_is_marked_lost_and_the_job_completes() {
+    let base = scratch("remote-lost");
+    let config = write_config(&base, 150, "[run]\nrefit_every = 200\nack_timeout_s = 10");
+    let (mut launch, run, endpoint) = head_waiting_for_one(&base, &config);
     let remote = Remote::start(&base, &endpoint, 1, 100_000, &[], &[]);
     wait_until("the remote sampler's stats on the head", || {
         let s: SamplerStats = read_json(&run.stats_path(Who::Sampler(1))).ok()?;
@@ -802,16 +805,8 @@ fn a_remote_host_that_comes_back_resumes_its_samplers_and_the_budget_holds() {
     let ids: Vec<u32> = (1..=4 - resumed.len() as u32).collect();
     assert_exact(&run, &ids, 400 * 5);
     assert_eq!(run.claimed_samplers().unwrap().len(), 1 + ids.len());
-    let logged = metastep_common::run::read_tuple_log(&run.tuple_log()).unwrap();
     for id in ids {
-        let mut seqs: Vec<u64> = logged
-            .tuples
-            .iter()
-            .filter(|t| t.provenance.sampler_id == id)
-            .map(|t| t.provenance.seq)
-            .collect();
-        seqs.sort();
-        assert_eq!(seqs, (0..2000).collect::<Vec<_>>(), "sampler {id}");
+        assert_dense(&run, id, 2000);
     }
     assert_no_leftovers(&run);
     second.assert_no_leftovers(&again);
@@ -872,24 +867,7 @@ fn stopped_with_a_remote_share(name: &str, ack_timeout_s: u32) -> (RunDir, PathB
         150,
         &format!("[run]\nrefit_every = 200\nack_timeout_s = {ack_timeout_s}"),
     );
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let mut launch = Launch::with_config(
-        &base,
-        &config,
-        10,
-        &[
-            "--samplers",
-            "1",
-            "--listen",
-            &endpoint,
-            "--wait-for-remote",
-            "1",
-        ],
-    );
-    let run = launch.run_dir();
-    wait_until("the head's bridge", || {
-        run.root().join("bridge.json").exists().then_some(())
-    });
+    let (mut launch, run, endpoint) = head_waiting_for_one(&base, &config);
     let first = Remote::start(&base, &endpoint, 1, REMOTE_SHARE, &[], &[]);
     wait_until("remote tuples acknowledged on the head", || {
         let s: SamplerStats = read_json(&run.stats_path(Who::Sampler(1))).ok()?;
