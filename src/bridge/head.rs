@@ -108,6 +108,8 @@ struct Head<'a> {
     last_acks: Option<Vec<u8>>,
     acks_put: Instant,
     model: Option<u64>,
+    /// Why every join is refused, decided once from the run's config (a run in rounds).
+    refusal: Option<String>,
     /// When each host's bridge was last seen alive.
     seen: BTreeMap<String, Instant>,
     metrics_in: Inbox,
@@ -147,6 +149,7 @@ pub(super) fn head_loop(
         last_acks: None,
         acks_put: Instant::now(),
         model: None,
+        refusal: crate::attach::refusal_under_rounds(&config),
         seen: BTreeMap::new(),
         resumed: BTreeSet::new(),
     };
@@ -287,13 +290,8 @@ impl Head<'_> {
         if self.run.is_finishing() || self.run.summary_path().exists() {
             return refused("the job is finishing: its sampling phase is over");
         }
-        match self.run.config() {
-            Ok(config) => {
-                if let Some(why) = crate::attach::refusal_under_rounds(&config) {
-                    return refused(&why);
-                }
-            }
-            Err(e) => return refused(&format!("the head cannot read its config: {e}")),
+        if let Some(why) = &self.refusal {
+            return refused(why);
         }
         let config_toml = match std::fs::read_to_string(self.run.config_path()) {
             Ok(t) => t,

@@ -121,8 +121,14 @@ pub struct Launch {
 
 impl Launch {
     pub fn start(base: &Path, args: &[&str]) -> Launch {
+        Launch::start_env(base, args, &[])
+    }
+
+    /// [`Launch::start`] with more environment variables for the launcher and its children
+    /// (e.g. `METASTEP_HOLD_AT`).
+    pub fn start_env(base: &Path, args: &[&str], env: &[(&str, &str)]) -> Launch {
         let mut command = metastep();
-        command.arg("run").args(args);
+        command.arg("run").args(args).envs(env.iter().copied());
         Launch::spawn(base, command)
     }
 
@@ -169,8 +175,7 @@ impl Launch {
         Launch::with_config_env(base, config, meta_episodes, extra, &[])
     }
 
-    /// [`Launch::with_config`] with more environment variables for the launcher and its
-    /// children (e.g. `METASTEP_HOLD_AT`).
+    /// [`Launch::with_config`] with more environment variables ([`Launch::start_env`]).
     pub fn with_config_env(
         base: &Path,
         config: &Path,
@@ -179,18 +184,9 @@ impl Launch {
         env: &[(&str, &str)],
     ) -> Launch {
         let n = meta_episodes.to_string();
-        let mut command = metastep();
-        command
-            .args([
-                "run",
-                "--config",
-                config.to_str().unwrap(),
-                "--meta-episodes",
-                &n,
-            ])
-            .args(extra)
-            .envs(env.iter().copied());
-        Launch::spawn(base, command)
+        let mut args = vec!["--config", config.to_str().unwrap(), "--meta-episodes", &n];
+        args.extend_from_slice(extra);
+        Launch::start_env(base, &args, env)
     }
 
     pub fn pid(&self) -> u32 {
