@@ -506,22 +506,13 @@ fn two_runs_on_one_zenoh_network_never_exchange_a_message() {
         "{}",
         unnamed.log()
     );
-    // One remote for each run, both through A's endpoint.
-    let mut remotes = Vec::new();
-    for (run, dir) in [(&run_a, "for-a"), (&run_b, "for-b")] {
+    // One remote for each run, both through A's endpoint: B's first. B's remote reaches head B
+    // only through A's router, which goes when run A ends; run A cannot end before its own
+    // remote has joined and finished, so B's is done while A's router is sure to be up.
+    for (run, dir, n) in [(&run_b, "for-b", 11), (&run_a, "for-a", 7)] {
         let base = base_a.join(dir);
         std::fs::create_dir_all(&base).unwrap();
-        let n = if dir == "for-a" { 7 } else { 11 };
-        remotes.push(Remote::start(
-            &base,
-            &endpoint_a,
-            1,
-            n,
-            &["--run-id", run.run_id()],
-            &[],
-        ));
-    }
-    for r in &mut remotes {
+        let mut r = Remote::start(&base, &endpoint_a, 1, n, &["--run-id", run.run_id()], &[]);
         assert!(r.wait().success(), "{}", r.log());
     }
     assert!(head_a.wait().success(), "{}", head_a.log());
