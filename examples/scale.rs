@@ -107,7 +107,7 @@ fn measure(n: usize, bound: usize) -> anyhow::Result<Point> {
     std::fs::write("/proc/self/clear_refs", "5")?;
     let started = Instant::now();
     let canonical = data.canonical_bounded(bound);
-    let range = (config.meta.h_min, config.meta.h_max);
+    let range = config.meta.action_range();
     let tuples_fit = canonical.len();
     let (model, report) = FqiModel::fit_reporting(&canonical, &config.fqi, range, 1)?;
     let refit_seconds = started.elapsed().as_secs_f64();

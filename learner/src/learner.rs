@@ -299,7 +299,7 @@ impl Learner<'_> {
             .dataset
             .canonical_bounded(self.config.run.refit_max_tuples);
         let fqi = self.config.fqi.clone();
-        let range = (self.config.meta.h_min, self.config.meta.h_max);
+        let range = self.config.meta.action_range();
         let seed = rng::model_seed(self.config.seed, self.stats.model_versions + 1);
         // The model's dataset size is what the learner held; past the bound the fit used
         // `data.len()` of those tuples (the metrics say both).

@@ -502,8 +502,11 @@ pub fn natural_direction(
 pub struct MetaStep {
     /// Meta state before the step (empty from [`MetaEpisode::advance`]).
     pub x: Vec<f64>,
-    /// The step size chosen.
+    /// The step size chosen: the step length along the unit natural direction.
     pub h: f64,
+    /// The meta action that chose it, what the tuple records: h itself, or the KL bound the
+    /// learned rule chose under `meta.kl_action` ([`MetaEpisode::step_length`]).
+    pub action: f64,
     /// Meta state after the step (empty from [`MetaEpisode::advance`]).
     pub x_next: Vec<f64>,
     /// Meta reward L = Ĵ(θ′) − Ĵ(θ).
@@ -529,11 +532,12 @@ pub struct StepEffect {
 }
 
 impl MetaStep {
-    /// The meta-tuple (x, h, x′, L) this step makes, with where it came from.
+    /// The meta-tuple (x, h, x′, L) this step makes, with where it came from; its h is the
+    /// meta action.
     pub fn into_tuple(self, provenance: Provenance) -> MetaTuple {
         MetaTuple {
             x: self.x,
-            h: self.h,
+            h: self.action,
             x_next: self.x_next,
             reward: self.reward,
             j_next: self.j_next,
@@ -661,8 +665,9 @@ impl<'c> MetaEpisode<'c> {
                 .meta
                 .meta_state
                 .build(&self.theta, &self.estimate.grad, &self.context);
-        for &h in &self.config.meta.importance_steps {
-            x.extend(self.importance_features(h));
+        // In the learned rule's units: a step length, or a KL bound (`meta.kl_action`).
+        for &a in &self.config.meta.importance_steps {
+            x.extend(self.importance_features(self.step_length(a)));
         }
         x
     }
@@ -725,6 +730,22 @@ impl<'c> MetaEpisode<'c> {
             })
             .sum();
         Some(quadratic + self.config.npg.damping)
+    }
+
+    /// The step length of the learned rule's meta action `action`: the action itself in step
+    /// units (the thesis), or, under `meta.kl_action`, the trust-region step of the KL bound
+    /// δ = `action`, sqrt(2δ / dᵀ(F + δI)d), at most `eval.baseline_h_max`: the step of
+    /// [`crate::schedule::TrustRegion`], bit for bit. A flat F, or the guard (which makes no
+    /// step whatever the length), gives the cap, as there.
+    pub fn step_length(&self, action: f64) -> f64 {
+        if self.config.meta.kl_action.is_none() {
+            return action;
+        }
+        let top = self.config.eval.baseline_h_max(self.config.meta.h_max);
+        match self.fisher_norm_sq() {
+            Some(q) if q > 0.0 => (2.0 * action / q).sqrt().min(top),
+            _ => top,
+        }
     }
 
     /// The step size and effect of the last meta-step made; `None` before the first.
@@ -847,6 +868,7 @@ impl<'c> MetaEpisode<'c> {
         Ok(MetaStep {
             x: Vec::new(),
             h,
+            action: h,
             x_next: Vec::new(),
             reward,
             j,

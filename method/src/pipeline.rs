@@ -9,7 +9,7 @@
 use crate::config::Config;
 use crate::npg::MetaEpisode;
 use crate::rng::{self, purpose, Rng};
-use crate::schedule::{StepChoice, StepSizeRule, Uniform};
+use crate::schedule::{self, StepChoice, StepSizeRule, Uniform};
 use crate::task::Task;
 use crate::tuple::{MetaTuple, Provenance};
 use crate::Error;
@@ -300,11 +300,13 @@ pub fn run_meta_episode_with<H: MetaStepHook + ?Sized>(
             .rule()
             .choose_at(t, &mut ep, &mut rule_rng)
             .and_then(|choice| {
-                let step = if hook.meta_states() {
-                    ep.step(choice.h)?
+                let h = schedule::step_length(hook.rule(), &ep, &choice);
+                let mut step = if hook.meta_states() {
+                    ep.step(h)?
                 } else {
-                    ep.advance(choice.h)?
+                    ep.advance(h)?
                 };
+                step.action = choice.h;
                 Ok((step, choice))
             });
         match made {
@@ -347,10 +349,8 @@ pub fn generate(config: &Config, sampler_id: u32, episodes: std::ops::Range<u64>
         episodes = episodes.end - episodes.start
     )
     .entered();
-    let rule = Uniform {
-        h_min: config.meta.h_min,
-        h_max: config.meta.h_max,
-    };
+    let (h_min, h_max) = config.meta.action_range();
+    let rule = Uniform { h_min, h_max };
     let traces: Vec<(u64, Trace)> = episodes
         .into_par_iter()
         .map(|e| {
@@ -686,11 +686,18 @@ fn grow<'c>(
     let mut chose: Vec<(f64, Vec<usize>)> = Vec::new();
     for &m in &b.rules {
         // A deterministic rule draws nothing: its stream is the one it would have alone.
+        // Rules share a meta-episode by the step they make, whatever units they chose it in.
         match rules[m].choose_at(t, &mut b.ep, &mut rule_rng.clone()) {
-            Ok(c) => match chose.iter_mut().find(|(h, _)| h.to_bits() == c.h.to_bits()) {
-                Some((_, members)) => members.push(m),
-                None => chose.push((c.h, vec![m])),
-            },
+            Ok(c) => {
+                let step = schedule::step_length(rules[m], &b.ep, &c);
+                match chose
+                    .iter_mut()
+                    .find(|(h, _)| h.to_bits() == step.to_bits())
+                {
+                    Some((_, members)) => members.push(m),
+                    None => chose.push((step, vec![m])),
+                }
+            }
             Err(e) => out.push((vec![m], Outcome::Failed(e), None)),
         }
     }

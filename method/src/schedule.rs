@@ -34,6 +34,28 @@ pub trait StepSizeRule: Send + Sync {
     fn deterministic(&self) -> bool {
         false
     }
+    /// Whether the rule's h is the learned rule's meta action — true for the learned rule
+    /// and the exploration that makes its data — which under `meta.kl_action` is a KL bound
+    /// the meta-episode turns into a step ([`step_length`]); false (the default) for a rule
+    /// that sets the step length itself, as every baseline does.
+    fn chooses_meta_action(&self) -> bool {
+        false
+    }
+}
+
+/// The step length a meta-episode makes for `choice` of `rule`: its meta action's step
+/// ([`MetaEpisode::step_length`]) for the learned rule and its exploration, h itself for
+/// every other rule.
+pub fn step_length<R: StepSizeRule + ?Sized>(
+    rule: &R,
+    ep: &MetaEpisode<'_>,
+    choice: &StepChoice,
+) -> f64 {
+    if rule.chooses_meta_action() {
+        ep.step_length(choice.h)
+    } else {
+        choice.h
+    }
 }
 
 /// A rule that picks h from the meta state x alone (thesis eq. 4.32 for the learned one).
@@ -51,6 +73,10 @@ pub trait MetaStateRule: Send + Sync {
     fn deterministic(&self) -> bool {
         false
     }
+    /// Whether h is the learned rule's meta action ([`StepSizeRule::chooses_meta_action`]).
+    fn chooses_meta_action(&self) -> bool {
+        false
+    }
 }
 
 impl<R: MetaStateRule> StepSizeRule for R {
@@ -62,6 +88,9 @@ impl<R: MetaStateRule> StepSizeRule for R {
     }
     fn deterministic(&self) -> bool {
         MetaStateRule::deterministic(self)
+    }
+    fn chooses_meta_action(&self) -> bool {
+        MetaStateRule::chooses_meta_action(self)
     }
 }
 
@@ -341,6 +370,9 @@ impl MetaStateRule for Uniform {
     fn choose(&self, _: usize, _: &[f64], rng: &mut Rng) -> StepChoice {
         StepChoice::plain(self.h_min + (self.h_max - self.h_min) * rng.random::<f64>())
     }
+    fn chooses_meta_action(&self) -> bool {
+        true
+    }
 }
 
 /// The greedy rule h* = argmax_h Q(x, h) of one FQI iteration (thesis eq. 4.32).
@@ -379,6 +411,9 @@ impl MetaStateRule for Greedy {
     fn deterministic(&self) -> bool {
         true
     }
+    fn chooses_meta_action(&self) -> bool {
+        true
+    }
 }
 
 /// With probability 1 − ε the greedy rule of the latest model, otherwise h ~ U(h_min, h_max);
@@ -403,6 +438,9 @@ impl MetaStateRule for EpsilonGreedy {
             Some(g) if !explore => g.choose(t, x, rng),
             _ => self.uniform.choose(t, x, rng),
         }
+    }
+    fn chooses_meta_action(&self) -> bool {
+        true
     }
 }
 

@@ -120,10 +120,8 @@ pub fn run(run: &RunDir, options: &SamplerOptions) -> Result<SamplerStats> {
     let config = run.config()?;
     let _span = tracing::info_span!("sampler", id = options.id).entered();
     let bus = Bus::join(run.run_id(), &format!("sampler-{}", options.id))?;
-    let uniform = Uniform {
-        h_min: config.meta.h_min,
-        h_max: config.meta.h_max,
-    };
+    let (h_min, h_max) = config.meta.action_range();
+    let uniform = Uniform { h_min, h_max };
     let rule = match options.explore.unwrap_or(config.run.explore) {
         Explore::Uniform => Rule::Uniform(uniform),
         Explore::EpsilonGreedy(epsilon) => Rule::EpsilonGreedy(EpsilonGreedy {

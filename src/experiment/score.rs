@@ -63,6 +63,9 @@ impl MetaStateRule for Projected {
     fn deterministic(&self) -> bool {
         MetaStateRule::deterministic(&self.greedy)
     }
+    fn chooses_meta_action(&self) -> bool {
+        true
+    }
 }
 
 /// One seed's scores: every method's curves on each split and the feature importances of
@@ -430,7 +433,7 @@ impl Ablations<'_> {
     }
 
     fn range(&self) -> (f64, f64) {
-        (self.config.meta.h_min, self.config.meta.h_max)
+        self.config.meta.action_range()
     }
 
     /// The seed of ablation fit `tag`: apart from every model version's.

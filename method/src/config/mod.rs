@@ -12,8 +12,9 @@ mod sections;
 pub use file::{preset, preset_config, ConfigFile, PRESETS};
 pub use run::{Durability, Explore, RunSettings};
 pub use sections::{
-    lambda_in_range, DataConfig, EvalConfig, FqiConfig, FqiTarget, HindsightConfig, MetaConfig,
-    MetaReward, MetaStateKind, NpgConfig, OptimumConfig, OptimumSearch, PolicyConfig, ShiftConfig,
+    lambda_in_range, DataConfig, EvalConfig, FqiConfig, FqiTarget, HindsightConfig, KlAction,
+    MetaConfig, MetaReward, MetaStateKind, NpgConfig, OptimumConfig, OptimumSearch, PolicyConfig,
+    ShiftConfig,
 };
 
 use crate::env::{EnvKind, EnvParams};
@@ -94,6 +95,7 @@ impl Config {
                 h_min: 0.0,
                 h_max: d.h_max,
                 importance_steps: Vec::new(),
+                kl_action: None,
             },
             data: DataConfig {
                 meta_episodes: 1000,

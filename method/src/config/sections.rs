@@ -146,6 +146,27 @@ pub struct MetaConfig {
     /// trajectories; empty (the thesis's meta state): none.
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub importance_steps: Vec<f64>,
+    /// The learned rule's meta action in trust-region units: a KL bound δ in [low, high],
+    /// stepped as h = sqrt(2δ / dᵀF d) along the unit natural direction d (at most
+    /// `eval.baseline_h_max`), as the trust region steps. The same δ then means the same
+    /// change of policy in every state and at every σ, where a step length's effect grows
+    /// with the Fisher matrix. `importance_steps` are then KL bounds too. None (the thesis):
+    /// the meta action is the step length h in [`h_min`, `h_max`].
+    ///
+    /// [`h_min`]: MetaConfig::h_min
+    /// [`h_max`]: MetaConfig::h_max
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub kl_action: Option<KlAction>,
+}
+
+/// The range of the learned rule's meta action in trust-region units (`meta.kl_action`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct KlAction {
+    /// Smallest KL bound δ.
+    pub low: f64,
+    /// Largest KL bound δ.
+    pub high: f64,
 }
 
 /// Phase 1 data generation (thesis Algorithm 10).
@@ -533,7 +554,32 @@ impl MetaConfig {
                 ),
             ));
         }
+        if let Some(kl) = &self.kl_action {
+            check::non_negative("meta.kl_action.low", kl.low)?;
+            if !(kl.high.is_finite() && kl.high > kl.low) {
+                return Err(Error::config(
+                    "meta.kl_action.high",
+                    format!(
+                        "must be finite and > meta.kl_action.low = {}, got {}",
+                        kl.low, kl.high
+                    ),
+                ));
+            }
+        }
         Ok(())
+    }
+
+    /// The range of the learned rule's meta action: what its exploration draws from and its
+    /// greedy choice maximizes over. [`h_min`, `h_max`] in step lengths, or the KL bounds
+    /// of `kl_action`.
+    ///
+    /// [`h_min`]: MetaConfig::h_min
+    /// [`h_max`]: MetaConfig::h_max
+    pub fn action_range(&self) -> (f64, f64) {
+        match &self.kl_action {
+            Some(kl) => (kl.low, kl.high),
+            None => (self.h_min, self.h_max),
+        }
     }
 }
 

@@ -1,0 +1,154 @@
+//! The learned rule's meta action in trust-region units (`meta.kl_action`): a KL bound δ the
+//! meta-episode steps as the trust region does, while the tuple keeps δ.
+
+use metastep_method::config::{Config, KlAction};
+use metastep_method::env::EnvKind;
+use metastep_method::npg::MetaEpisode;
+use metastep_method::pipeline::{self, EpisodeStreams};
+use metastep_method::rng::{derive, Rng};
+use metastep_method::schedule::{MetaStateRule, StepChoice, TrustRegion};
+use metastep_method::tuple::Provenance;
+
+fn in_kl_units(env: EnvKind) -> Config {
+    let mut c = Config::for_env(env);
+    c.data.meta_episodes = 6;
+    c.data.meta_horizon = 5;
+    c.npg.batch_size = 8;
+    c.meta.kl_action = Some(KlAction {
+        low: 0.0,
+        high: 0.5,
+    });
+    c.meta.importance_steps = vec![0.05, 0.2];
+    c.eval.baseline_h_max = Some(4.0 * c.meta.h_max);
+    c.validate().unwrap();
+    c
+}
+
+/// A learned rule's stand-in: always the meta action δ.
+struct Action(f64);
+impl MetaStateRule for Action {
+    fn name(&self) -> String {
+        format!("action({})", self.0)
+    }
+    fn choose(&self, _: usize, _: &[f64], _: &mut Rng) -> StepChoice {
+        StepChoice::plain(self.0)
+    }
+    fn chooses_meta_action(&self) -> bool {
+        true
+    }
+}
+
+fn provenance() -> Provenance {
+    Provenance {
+        sampler_id: 0,
+        meta_episode: 0,
+        step: 0,
+        seq: 0,
+        model_version: None,
+    }
+}
+
+fn streams(c: &Config) -> EpisodeStreams {
+    EpisodeStreams::new(c, 0, 3)
+}
+
+#[test]
+fn a_meta_action_in_kl_units_steps_as_the_trust_region_and_the_tuple_keeps_the_kl() {
+    for env in [EnvKind::Nav2d, EnvKind::Minigolf, EnvKind::Cartpole] {
+        let c = in_kl_units(env);
+        let top = c.eval.baseline_h_max(c.meta.h_max);
+        for delta in [0.01, 0.3] {
+            let learned = pipeline::run_meta_episode(&c, streams(&c), &Action(delta), 5);
+            let trust = TrustRegion {
+                delta,
+                h_min: c.meta.h_min,
+                h_max: top,
+            };
+            let baseline = pipeline::run_meta_episode(&c, streams(&c), &trust, 5);
+            assert!(
+                learned.error.is_none() && baseline.error.is_none(),
+                "{env:?}"
+            );
+            assert_eq!(learned.steps.len(), 5);
+            for (a, b) in learned.steps.iter().zip(&baseline.steps) {
+                // The same step, bit for bit, so the same meta-episode …
+                assert_eq!(a.h.to_bits(), b.h.to_bits(), "{env:?} δ = {delta}");
+                assert_eq!(a.j_next.to_bits(), b.j_next.to_bits(), "{env:?}");
+                // … but the learned rule's tuple records its meta action, the baseline's h.
+                assert_eq!(a.action, delta);
+                assert_eq!(b.action, b.h);
+                assert_eq!(a.clone().into_tuple(provenance()).h, delta);
+            }
+            assert!(
+                learned.steps.iter().any(|s| s.h != delta),
+                "{env:?}: a KL is no length"
+            );
+        }
+    }
+}
+
+#[test]
+fn the_step_of_a_kl_bound_is_the_second_order_trust_region_step_within_the_cap() {
+    let c = in_kl_units(EnvKind::Nav2d);
+    let top = c.eval.baseline_h_max(c.meta.h_max);
+    let context = c.task().env.context_space().sample(&mut derive(1, &[]));
+    let ep = MetaEpisode::start(&c, context, derive(2, &[])).unwrap();
+    let q = ep.fisher_norm_sq().expect("a step is made");
+    for delta in [0.0, 1e-3, 0.1, 0.5] {
+        let h = ep.step_length(delta);
+        assert_eq!(h, (2.0 * delta / q).sqrt().min(top));
+        assert!(h <= top);
+        // Its second-order KL is the bound, where the cap does not hold it back.
+        if h < top {
+            assert!((h * h * q / 2.0 - delta).abs() <= 1e-12 * delta.max(1.0));
+        }
+    }
+    assert_eq!(ep.step_length(1e12), top, "a huge bound stops at the cap");
+    // In step units the action is the length.
+    let plain = Config::for_env(EnvKind::Nav2d);
+    let context = plain.task().env.context_space().sample(&mut derive(1, &[]));
+    let ep = MetaEpisode::start(&plain, context, derive(2, &[])).unwrap();
+    assert_eq!(ep.step_length(0.7), 0.7);
+}
+
+#[test]
+fn generation_in_kl_units_explores_the_kl_range_and_the_features_are_at_kl_bounds() {
+    let c = in_kl_units(EnvKind::Minigolf);
+    let data = pipeline::generate(&c, 0, 0..6);
+    assert_eq!(data.tuples.len(), 6 * 5);
+    let (low, high) = c.meta.action_range();
+    assert!(data.tuples.iter().all(|t| (low..=high).contains(&t.h)));
+    // The importance features of the first meta state are those of the trust-region steps
+    // of the bounds, not of steps of those lengths.
+    let first = &data.tuples[0];
+    let streams = EpisodeStreams::new(&c, 0, 0);
+    let ep = MetaEpisode::start(&c, streams.context.clone(), streams.env_rng).unwrap();
+    let base = c.meta_state_names(c.meta.meta_state).len();
+    for (k, &delta) in c.meta.importance_steps.iter().enumerate() {
+        let h = ep.step_length(delta);
+        let e = ep.importance_estimate(h).unwrap();
+        assert_eq!(
+            first.x[base + 2 * k],
+            e.j - ep.estimate().j,
+            "gain at δ = {delta}"
+        );
+        assert_eq!(first.x[base + 2 * k + 1], e.kl, "KL at δ = {delta}");
+    }
+}
+
+#[test]
+fn a_kl_action_range_out_of_order_names_its_field() {
+    let mut c = in_kl_units(EnvKind::Nav2d);
+    c.meta.kl_action = Some(KlAction {
+        low: 0.5,
+        high: 0.5,
+    });
+    let e = c.validate().unwrap_err().to_string();
+    assert!(e.contains("meta.kl_action.high"), "{e}");
+    c.meta.kl_action = Some(KlAction {
+        low: -1.0,
+        high: 0.5,
+    });
+    let e = c.validate().unwrap_err().to_string();
+    assert!(e.contains("meta.kl_action.low"), "{e}");
+}
