@@ -23,6 +23,20 @@ fn finite_and(field: &str, v: f64, ok: bool, what: &str) -> Result<()> {
     }
 }
 
+/// A range `[low, high]` of non-negative values, `high` finite and above `low`; the errors
+/// name `low_field` or `high_field`.
+pub fn range_above_zero(low_field: &str, low: f64, high_field: &str, high: f64) -> Result<()> {
+    non_negative(low_field, low)?;
+    if high.is_finite() && high > low {
+        Ok(())
+    } else {
+        Err(Error::config(
+            high_field,
+            format!("must be finite and > {low_field} = {low}, got {high}"),
+        ))
+    }
+}
+
 /// `v` is a count of at least `min`.
 pub fn at_least(field: &str, v: usize, min: usize) -> Result<()> {
     if v >= min {

@@ -544,27 +544,9 @@ impl MetaConfig {
         for &h in &self.importance_steps {
             check::positive("meta.importance_steps", h)?;
         }
-        check::non_negative("meta.h_min", self.h_min)?;
-        if !(self.h_max.is_finite() && self.h_max > self.h_min) {
-            return Err(Error::config(
-                "meta.h_max",
-                format!(
-                    "must be finite and > meta.h_min = {}, got {}",
-                    self.h_min, self.h_max
-                ),
-            ));
-        }
+        check::range_above_zero("meta.h_min", self.h_min, "meta.h_max", self.h_max)?;
         if let Some(kl) = &self.kl_action {
-            check::non_negative("meta.kl_action.low", kl.low)?;
-            if !(kl.high.is_finite() && kl.high > kl.low) {
-                return Err(Error::config(
-                    "meta.kl_action.high",
-                    format!(
-                        "must be finite and > meta.kl_action.low = {}, got {}",
-                        kl.low, kl.high
-                    ),
-                ));
-            }
+            check::range_above_zero("meta.kl_action.low", kl.low, "meta.kl_action.high", kl.high)?;
         }
         Ok(())
     }
