@@ -667,7 +667,11 @@ impl<'c> MetaEpisode<'c> {
                 .build(&self.theta, &self.estimate.grad, &self.context);
         // In the learned rule's units: a step length, or a KL bound (`meta.kl_action`).
         for &a in &self.config.meta.importance_steps {
-            x.extend(self.importance_features(self.step_length(a)));
+            let h = match self.config.meta.kl_action {
+                Some(_) => self.kl_step_length(a),
+                None => a,
+            };
+            x.extend(self.importance_features(h));
         }
         x
     }
@@ -733,19 +737,66 @@ impl<'c> MetaEpisode<'c> {
     }
 
     /// The step length of the learned rule's meta action `action`: the action itself in step
-    /// units (the thesis), or, under `meta.kl_action`, the trust-region step of the KL bound
-    /// δ = `action`, sqrt(2δ / dᵀ(F + δI)d), at most `eval.baseline_h_max`: the step of
-    /// [`crate::schedule::TrustRegion`], bit for bit. A flat F, or the guard (which makes no
-    /// step whatever the length), gives the cap, as there.
-    pub fn step_length(&self, action: f64) -> f64 {
-        if self.config.meta.kl_action.is_none() {
-            return action;
+    /// units (the thesis), or, under `meta.kl_action`, the step of the KL bound δ = `action`
+    /// as [`crate::schedule::TrustRegion`] makes it, bit for bit
+    /// ([`MetaEpisode::kl_step_length`]), or as TRPO's line search makes it when
+    /// `meta.kl_action.line_search` is set ([`MetaEpisode::line_search_step`], shrinking by
+    /// 0.8 up to ten times); the longest step is `eval.baseline_h_max`. An error where the
+    /// line search's estimates are not finite.
+    pub fn step_length(&self, action: f64) -> Result<f64> {
+        let Some(kl) = &self.config.meta.kl_action else {
+            return Ok(action);
+        };
+        if kl.line_search {
+            let top = self.config.eval.baseline_h_max(self.config.meta.h_max);
+            return self.line_search_step(action, 0.8, 10, top);
         }
+        Ok(self.kl_step_length(action))
+    }
+
+    /// The trust-region step of the KL bound δ = `action`, sqrt(2δ / dᵀ(F + δI)d), at most
+    /// `eval.baseline_h_max`; a flat F, or the guard (which makes no step whatever the
+    /// length), gives that cap. Where the importance features of a KL bound are taken.
+    pub fn kl_step_length(&self, action: f64) -> f64 {
         let top = self.config.eval.baseline_h_max(self.config.meta.h_max);
+        self.trust_region_step(action).map_or(top, |h| h.min(top))
+    }
+
+    /// The step whose second-order KL estimate equals δ: sqrt(2δ / dᵀ(F + δI)d) for the unit
+    /// natural direction d; `None` when the guard holds the step back or F is flat.
+    pub fn trust_region_step(&self, delta: f64) -> Option<f64> {
         match self.fisher_norm_sq() {
-            Some(q) if q > 0.0 => (2.0 * action / q).sqrt().min(top),
-            _ => top,
+            Some(q) if q > 0.0 => Some((2.0 * delta / q).sqrt()),
+            _ => None,
         }
+    }
+
+    /// TRPO's backtracking line search (Schulman et al. 2015, appendix C) on the natural
+    /// direction: from the trust-region step of δ (at most `h_max`), multiply by `shrink`
+    /// until the importance-sampled gain on the current batch is positive and the exact KL
+    /// on its states is at most δ, trying `tries` steps in all; 0 (no step) when none
+    /// passes, as TRPO keeps the old policy, and when the guard holds the step back.
+    pub fn line_search_step(
+        &self,
+        delta: f64,
+        shrink: f64,
+        tries: usize,
+        h_max: f64,
+    ) -> Result<f64> {
+        let Some(full) = self.trust_region_step(delta) else {
+            return Ok(0.0);
+        };
+        let j = self.estimate().j;
+        let mut h = full.min(h_max);
+        for _ in 0..tries {
+            let gain = self.importance_estimate(h)?.j - j;
+            // A NaN gain or KL (a step so long that the estimate broke) fails the test too.
+            if gain > 0.0 && self.exact_kl(h)? <= delta {
+                return Ok(h);
+            }
+            h *= shrink;
+        }
+        Ok(0.0)
     }
 
     /// The step size and effect of the last meta-step made; `None` before the first.

@@ -300,7 +300,7 @@ pub fn run_meta_episode_with<H: MetaStepHook + ?Sized>(
             .rule()
             .choose_at(t, &mut ep, &mut rule_rng)
             .and_then(|choice| {
-                let h = schedule::step_length(hook.rule(), &ep, &choice);
+                let h = schedule::step_length(hook.rule(), &ep, &choice)?;
                 let mut step = if hook.meta_states() {
                     ep.step(h)?
                 } else {
@@ -687,17 +687,17 @@ fn grow<'c>(
     for &m in &b.rules {
         // A deterministic rule draws nothing: its stream is the one it would have alone.
         // Rules share a meta-episode by the step they make, whatever units they chose it in.
-        match rules[m].choose_at(t, &mut b.ep, &mut rule_rng.clone()) {
-            Ok(c) => {
-                let step = schedule::step_length(rules[m], &b.ep, &c);
-                match chose
-                    .iter_mut()
-                    .find(|(h, _)| h.to_bits() == step.to_bits())
-                {
-                    Some((_, members)) => members.push(m),
-                    None => chose.push((step, vec![m])),
-                }
-            }
+        let chosen = rules[m]
+            .choose_at(t, &mut b.ep, &mut rule_rng.clone())
+            .and_then(|c| schedule::step_length(rules[m], &b.ep, &c));
+        match chosen {
+            Ok(step) => match chose
+                .iter_mut()
+                .find(|(h, _)| h.to_bits() == step.to_bits())
+            {
+                Some((_, members)) => members.push(m),
+                None => chose.push((step, vec![m])),
+            },
             Err(e) => out.push((vec![m], Outcome::Failed(e), None)),
         }
     }

@@ -50,11 +50,11 @@ pub fn step_length<R: StepSizeRule + ?Sized>(
     rule: &R,
     ep: &MetaEpisode<'_>,
     choice: &StepChoice,
-) -> f64 {
+) -> Result<f64> {
     if rule.chooses_meta_action() {
         ep.step_length(choice.h)
     } else {
-        choice.h
+        Ok(choice.h)
     }
 }
 
@@ -191,20 +191,11 @@ impl StepSizeRule for TrustRegion {
     }
     fn choose_at(&self, _: usize, ep: &mut MetaEpisode<'_>, _: &mut Rng) -> Result<StepChoice> {
         // Guarded (no step is taken) or a flat Fisher: the largest step.
-        let h = trust_region_step(ep, self.delta).unwrap_or(self.h_max);
+        let h = ep.trust_region_step(self.delta).unwrap_or(self.h_max);
         Ok(StepChoice::plain(h.clamp(self.h_min, self.h_max)))
     }
     fn deterministic(&self) -> bool {
         true
-    }
-}
-
-/// The step whose second-order KL estimate equals δ: sqrt(2δ / dᵀ(F + δI)d) for the unit
-/// natural direction d; `None` when the guard holds the step back or F is flat.
-fn trust_region_step(ep: &MetaEpisode<'_>, delta: f64) -> Option<f64> {
-    match ep.fisher_norm_sq() {
-        Some(q) if q > 0.0 => Some((2.0 * delta / q).sqrt()),
-        _ => None,
     }
 }
 
@@ -242,20 +233,8 @@ impl StepSizeRule for LineSearch {
         format!("ls({})", self.delta)
     }
     fn choose_at(&self, _: usize, ep: &mut MetaEpisode<'_>, _: &mut Rng) -> Result<StepChoice> {
-        let Some(full) = trust_region_step(ep, self.delta) else {
-            return Ok(StepChoice::plain(0.0));
-        };
-        let j = ep.estimate().j;
-        let mut h = full.min(self.h_max);
-        for _ in 0..self.tries {
-            let gain = ep.importance_estimate(h)?.j - j;
-            // A NaN gain or KL (a step so long that the estimate broke) fails the test too.
-            if gain > 0.0 && ep.exact_kl(h)? <= self.delta {
-                return Ok(StepChoice::plain(h));
-            }
-            h *= self.shrink;
-        }
-        Ok(StepChoice::plain(0.0))
+        ep.line_search_step(self.delta, self.shrink, self.tries, self.h_max)
+            .map(StepChoice::plain)
     }
     fn deterministic(&self) -> bool {
         true
@@ -287,7 +266,7 @@ impl StepSizeRule for KlAdaptive {
         format!("kl-adaptive({})", self.target)
     }
     fn choose_at(&self, _: usize, ep: &mut MetaEpisode<'_>, _: &mut Rng) -> Result<StepChoice> {
-        let start = || trust_region_step(ep, self.target).unwrap_or(self.h_max);
+        let start = || ep.trust_region_step(self.target).unwrap_or(self.h_max);
         let h = match ep.previous_step() {
             // A step size of 0 cannot grow by factors: start again from the target's step.
             Some((h, _)) if h <= 0.0 => start(),

@@ -6,7 +6,7 @@ use metastep_method::env::EnvKind;
 use metastep_method::npg::MetaEpisode;
 use metastep_method::pipeline::{self, EpisodeStreams};
 use metastep_method::rng::{derive, Rng};
-use metastep_method::schedule::{MetaStateRule, StepChoice, TrustRegion};
+use metastep_method::schedule::{LineSearch, MetaStateRule, StepChoice, TrustRegion};
 use metastep_method::tuple::Provenance;
 
 fn in_kl_units(env: EnvKind) -> Config {
@@ -17,6 +17,7 @@ fn in_kl_units(env: EnvKind) -> Config {
     c.meta.kl_action = Some(KlAction {
         low: 0.0,
         high: 0.5,
+        line_search: false,
     });
     c.meta.importance_steps = vec![0.05, 0.2];
     c.eval.baseline_h_max = Some(4.0 * c.meta.h_max);
@@ -88,6 +89,30 @@ fn a_meta_action_in_kl_units_steps_as_the_trust_region_and_the_tuple_keeps_the_k
 }
 
 #[test]
+fn with_line_search_a_meta_action_steps_as_trpos_line_search_of_that_bound() {
+    for env in [EnvKind::Nav2d, EnvKind::Minigolf, EnvKind::Cartpole] {
+        let mut c = in_kl_units(env);
+        c.meta.kl_action.as_mut().unwrap().line_search = true;
+        let top = c.eval.baseline_h_max(c.meta.h_max);
+        for delta in [0.01, 0.3] {
+            let learned = pipeline::run_meta_episode(&c, streams(&c), &Action(delta), 5);
+            let trpo = LineSearch::trpo(delta, top);
+            let baseline = pipeline::run_meta_episode(&c, streams(&c), &trpo, 5);
+            assert!(
+                learned.error.is_none() && baseline.error.is_none(),
+                "{env:?}"
+            );
+            assert_eq!(learned.steps.len(), 5);
+            for (a, b) in learned.steps.iter().zip(&baseline.steps) {
+                assert_eq!(a.h.to_bits(), b.h.to_bits(), "{env:?} δ = {delta}");
+                assert_eq!(a.j_next.to_bits(), b.j_next.to_bits(), "{env:?}");
+                assert_eq!(a.action, delta);
+            }
+        }
+    }
+}
+
+#[test]
 fn the_step_of_a_kl_bound_is_the_second_order_trust_region_step_within_the_cap() {
     let c = in_kl_units(EnvKind::Nav2d);
     let top = c.eval.baseline_h_max(c.meta.h_max);
@@ -95,7 +120,7 @@ fn the_step_of_a_kl_bound_is_the_second_order_trust_region_step_within_the_cap()
     let ep = MetaEpisode::start(&c, context, derive(2, &[])).unwrap();
     let q = ep.fisher_norm_sq().expect("a step is made");
     for delta in [0.0, 1e-3, 0.1, 0.5] {
-        let h = ep.step_length(delta);
+        let h = ep.step_length(delta).unwrap();
         assert_eq!(h, (2.0 * delta / q).sqrt().min(top));
         assert!(h <= top);
         // Its second-order KL is the bound, where the cap does not hold it back.
@@ -103,12 +128,16 @@ fn the_step_of_a_kl_bound_is_the_second_order_trust_region_step_within_the_cap()
             assert!((h * h * q / 2.0 - delta).abs() <= 1e-12 * delta.max(1.0));
         }
     }
-    assert_eq!(ep.step_length(1e12), top, "a huge bound stops at the cap");
+    assert_eq!(
+        ep.step_length(1e12).unwrap(),
+        top,
+        "a huge bound stops at the cap"
+    );
     // In step units the action is the length.
     let plain = Config::for_env(EnvKind::Nav2d);
     let context = plain.task().env.context_space().sample(&mut derive(1, &[]));
     let ep = MetaEpisode::start(&plain, context, derive(2, &[])).unwrap();
-    assert_eq!(ep.step_length(0.7), 0.7);
+    assert_eq!(ep.step_length(0.7).unwrap(), 0.7);
 }
 
 #[test]
@@ -125,7 +154,7 @@ fn generation_in_kl_units_explores_the_kl_range_and_the_features_are_at_kl_bound
     let ep = MetaEpisode::start(&c, streams.context.clone(), streams.env_rng).unwrap();
     let base = c.meta_state_names(c.meta.meta_state).len();
     for (k, &delta) in c.meta.importance_steps.iter().enumerate() {
-        let h = ep.step_length(delta);
+        let h = ep.kl_step_length(delta);
         let e = ep.importance_estimate(h).unwrap();
         assert_eq!(
             first.x[base + 2 * k],
@@ -142,12 +171,14 @@ fn a_kl_action_range_out_of_order_names_its_field() {
     c.meta.kl_action = Some(KlAction {
         low: 0.5,
         high: 0.5,
+        line_search: false,
     });
     let e = c.validate().unwrap_err().to_string();
     assert!(e.contains("meta.kl_action.high"), "{e}");
     c.meta.kl_action = Some(KlAction {
         low: -1.0,
         high: 0.5,
+        line_search: false,
     });
     let e = c.validate().unwrap_err().to_string();
     assert!(e.contains("meta.kl_action.low"), "{e}");

@@ -167,6 +167,12 @@ pub struct KlAction {
     pub low: f64,
     /// Largest KL bound δ.
     pub high: f64,
+    /// Step each bound as TRPO's line search does — from its trust-region step, shrunk by
+    /// 0.8 up to ten times until the importance-sampled gain on the batch is positive and
+    /// the exact KL at most δ, else no step — so the learned rule chooses the line search's
+    /// δ at every meta-step. False: the trust-region step itself.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub line_search: bool,
 }
 
 /// Phase 1 data generation (thesis Algorithm 10).
