@@ -497,6 +497,11 @@ pub fn natural_direction(
     Ok(Direction::Step(x.into_iter().map(|v| v / norm).collect()))
 }
 
+/// The factor each backtrack of TRPO's line search multiplies the step by.
+pub const TRPO_SHRINK: f64 = 0.8;
+/// Steps TRPO's line search tries, the full one first.
+pub const TRPO_TRIES: usize = 10;
+
 /// What one meta-step produced: the meta transition and the returns around it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MetaStep {
@@ -740,25 +745,29 @@ impl<'c> MetaEpisode<'c> {
     /// units (the thesis), or, under `meta.kl_action`, the step of the KL bound δ = `action`
     /// as [`crate::schedule::TrustRegion`] makes it, bit for bit
     /// ([`MetaEpisode::kl_step_length`]), or as TRPO's line search makes it when
-    /// `meta.kl_action.line_search` is set ([`MetaEpisode::line_search_step`], shrinking by
-    /// 0.8 up to ten times); the longest step is `eval.baseline_h_max`. An error where the
-    /// line search's estimates are not finite.
+    /// `meta.kl_action.line_search` is set ([`MetaEpisode::line_search_step`] with TRPO's
+    /// settings); the longest step is `eval.baseline_h_max`. An error where the line
+    /// search's estimates are not finite.
     pub fn step_length(&self, action: f64) -> Result<f64> {
-        let Some(kl) = &self.config.meta.kl_action else {
-            return Ok(action);
-        };
-        if kl.line_search {
-            let top = self.config.eval.baseline_h_max(self.config.meta.h_max);
-            return self.line_search_step(action, 0.8, 10, top);
+        match &self.config.meta.kl_action {
+            None => Ok(action),
+            Some(kl) if kl.line_search => {
+                self.line_search_step(action, TRPO_SHRINK, TRPO_TRIES, self.step_cap())
+            }
+            Some(_) => Ok(self.kl_step_length(action)),
         }
-        Ok(self.kl_step_length(action))
+    }
+
+    /// The longest step a KL bound may make: the baselines' (`eval.baseline_h_max`).
+    fn step_cap(&self) -> f64 {
+        self.config.eval.baseline_h_max(self.config.meta.h_max)
     }
 
     /// The trust-region step of the KL bound δ = `action`, sqrt(2δ / dᵀ(F + δI)d), at most
     /// `eval.baseline_h_max`; a flat F, or the guard (which makes no step whatever the
     /// length), gives that cap. Where the importance features of a KL bound are taken.
     pub fn kl_step_length(&self, action: f64) -> f64 {
-        let top = self.config.eval.baseline_h_max(self.config.meta.h_max);
+        let top = self.step_cap();
         self.trust_region_step(action).map_or(top, |h| h.min(top))
     }
 

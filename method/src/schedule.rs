@@ -8,7 +8,7 @@
 //! the last step to the KL it made.
 
 use crate::fqi::FqiModel;
-use crate::npg::MetaEpisode;
+use crate::npg::{MetaEpisode, TRPO_SHRINK, TRPO_TRIES};
 use crate::rng::Rng;
 use crate::Result;
 use rand::Rng as _;
@@ -200,10 +200,7 @@ impl StepSizeRule for TrustRegion {
 }
 
 /// TRPO's backtracking line search (Schulman et al. 2015, appendix C) on the natural
-/// direction: from the trust-region step sqrt(2δ / dᵀF d) (at most `h_max`), shrink by
-/// `shrink` until the importance-sampled gain on the current batch is positive and the exact
-/// KL on its states is at most δ, trying `tries` steps in all; h = 0 (no step) when none
-/// passes, as TRPO keeps the old policy.
+/// direction with a fixed KL bound δ, as [`MetaEpisode::line_search_step`] makes it.
 #[derive(Debug, Clone, PartialEq)]
 pub struct LineSearch {
     /// The KL bound δ.
@@ -217,12 +214,12 @@ pub struct LineSearch {
 }
 
 impl LineSearch {
-    /// TRPO's usual settings: shrink by 0.8, ten tries.
+    /// TRPO's usual settings: shrink by 0.8, ten tries ([`TRPO_SHRINK`], [`TRPO_TRIES`]).
     pub fn trpo(delta: f64, h_max: f64) -> Self {
         LineSearch {
             delta,
-            shrink: 0.8,
-            tries: 10,
+            shrink: TRPO_SHRINK,
+            tries: TRPO_TRIES,
             h_max,
         }
     }

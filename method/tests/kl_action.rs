@@ -6,7 +6,7 @@ use metastep_method::env::EnvKind;
 use metastep_method::npg::MetaEpisode;
 use metastep_method::pipeline::{self, EpisodeStreams};
 use metastep_method::rng::{derive, Rng};
-use metastep_method::schedule::{LineSearch, MetaStateRule, StepChoice, TrustRegion};
+use metastep_method::schedule::{LineSearch, MetaStateRule, StepChoice, StepSizeRule, TrustRegion};
 use metastep_method::tuple::Provenance;
 
 fn in_kl_units(env: EnvKind) -> Config {
@@ -53,33 +53,36 @@ fn streams(c: &Config) -> EpisodeStreams {
     EpisodeStreams::new(c, 0, 3)
 }
 
+/// The meta action δ makes the same meta-episode as `baseline` (the same steps, bit for bit),
+/// while its steps record δ and the baseline's their length.
+fn assert_steps_as(c: &Config, delta: f64, baseline: &dyn StepSizeRule) {
+    let learned = pipeline::run_meta_episode(c, streams(c), &Action(delta), 5);
+    let other = pipeline::run_meta_episode(c, streams(c), baseline, 5);
+    let name = baseline.name();
+    assert!(learned.error.is_none() && other.error.is_none(), "{name}");
+    assert_eq!(learned.steps.len(), 5);
+    for (a, b) in learned.steps.iter().zip(&other.steps) {
+        assert_eq!(a.h.to_bits(), b.h.to_bits(), "{name}");
+        assert_eq!(a.j_next.to_bits(), b.j_next.to_bits(), "{name}");
+        assert_eq!(a.action, delta);
+        assert_eq!(b.action, b.h);
+        assert_eq!(a.clone().into_tuple(provenance()).h, delta);
+    }
+}
+
 #[test]
 fn a_meta_action_in_kl_units_steps_as_the_trust_region_and_the_tuple_keeps_the_kl() {
     for env in [EnvKind::Nav2d, EnvKind::Minigolf, EnvKind::Cartpole] {
         let c = in_kl_units(env);
         let top = c.eval.baseline_h_max(c.meta.h_max);
         for delta in [0.01, 0.3] {
-            let learned = pipeline::run_meta_episode(&c, streams(&c), &Action(delta), 5);
             let trust = TrustRegion {
                 delta,
                 h_min: c.meta.h_min,
                 h_max: top,
             };
-            let baseline = pipeline::run_meta_episode(&c, streams(&c), &trust, 5);
-            assert!(
-                learned.error.is_none() && baseline.error.is_none(),
-                "{env:?}"
-            );
-            assert_eq!(learned.steps.len(), 5);
-            for (a, b) in learned.steps.iter().zip(&baseline.steps) {
-                // The same step, bit for bit, so the same meta-episode …
-                assert_eq!(a.h.to_bits(), b.h.to_bits(), "{env:?} δ = {delta}");
-                assert_eq!(a.j_next.to_bits(), b.j_next.to_bits(), "{env:?}");
-                // … but the learned rule's tuple records its meta action, the baseline's h.
-                assert_eq!(a.action, delta);
-                assert_eq!(b.action, b.h);
-                assert_eq!(a.clone().into_tuple(provenance()).h, delta);
-            }
+            assert_steps_as(&c, delta, &trust);
+            let learned = pipeline::run_meta_episode(&c, streams(&c), &Action(delta), 5);
             assert!(
                 learned.steps.iter().any(|s| s.h != delta),
                 "{env:?}: a KL is no length"
@@ -95,19 +98,7 @@ fn with_line_search_a_meta_action_steps_as_trpos_line_search_of_that_bound() {
         c.meta.kl_action.as_mut().unwrap().line_search = true;
         let top = c.eval.baseline_h_max(c.meta.h_max);
         for delta in [0.01, 0.3] {
-            let learned = pipeline::run_meta_episode(&c, streams(&c), &Action(delta), 5);
-            let trpo = LineSearch::trpo(delta, top);
-            let baseline = pipeline::run_meta_episode(&c, streams(&c), &trpo, 5);
-            assert!(
-                learned.error.is_none() && baseline.error.is_none(),
-                "{env:?}"
-            );
-            assert_eq!(learned.steps.len(), 5);
-            for (a, b) in learned.steps.iter().zip(&baseline.steps) {
-                assert_eq!(a.h.to_bits(), b.h.to_bits(), "{env:?} δ = {delta}");
-                assert_eq!(a.j_next.to_bits(), b.j_next.to_bits(), "{env:?}");
-                assert_eq!(a.action, delta);
-            }
+            assert_steps_as(&c, delta, &LineSearch::trpo(delta, top));
         }
     }
 }
