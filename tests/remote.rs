@@ -851,7 +851,7 @@ fn a_remote_cannot_speak_for_a_sampler_it_does_not_hold_and_garbage_is_counted()
 /// Long enough (about 8 s on 2 idle cores) that the stop finds it well short of its end.
 const REMOTE_SHARE: u64 = 2000;
 
-fn stopped_with_a_remote_share(name: &str, ack_timeout_s: u32) -> (RunDir, PathBuf) {
+fn stopped_with_a_remote_share(name: &str, ack_timeout_s: u32) -> (RunDir, Scratch) {
     let base = scratch(name);
     let config = write_config(
         &base,

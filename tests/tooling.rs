@@ -204,10 +204,8 @@ fn small_experiment(base: &std::path::Path) -> std::path::PathBuf {
 
 #[test]
 fn compare_pairs_experiments_by_seed_and_says_when_it_cannot() {
-    let (a, b) = (
-        small_experiment(&scratch("compare-a")),
-        small_experiment(&scratch("compare-b")),
-    );
+    let (base_a, base_b) = (scratch("compare-a"), scratch("compare-b"));
+    let (a, b) = (small_experiment(&base_a), small_experiment(&base_b));
     let out = scratch("compare-out");
     let read = |dirs: &[&std::path::Path]| {
         let mut args = vec!["compare".to_string()];
@@ -243,7 +241,8 @@ fn compare_pairs_experiments_by_seed_and_says_when_it_cannot() {
         );
     }
     // The same data under other root seeds: nothing to pair.
-    let c = scratch("compare-c").join("other-seeds");
+    let base_c = scratch("compare-c");
+    let c = base_c.join("other-seeds");
     assert!(std::process::Command::new("cp")
         .args(["-r", a.to_str().unwrap(), c.to_str().unwrap()])
         .status()

@@ -69,12 +69,41 @@ pub fn snapshot(root: &Path) -> std::collections::BTreeMap<PathBuf, Vec<u8>> {
     files
 }
 
-/// A folder of its own for one test.
-pub fn scratch(name: &str) -> PathBuf {
+/// A folder of its own for one test: removed when the test that made it passes, kept (and
+/// named on stderr) when it fails, so that its run folders can be read.
+pub fn scratch(name: &str) -> Scratch {
     let dir = std::env::temp_dir().join(format!("metastep-test-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
-    dir
+    Scratch(dir)
+}
+
+/// The folder [`scratch`] made; it derefs to its path. Declare it before the launches that
+/// use it: locals drop in reverse order, so the processes are reaped before it is removed.
+#[derive(Debug)]
+pub struct Scratch(PathBuf);
+
+impl std::ops::Deref for Scratch {
+    type Target = Path;
+    fn deref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl AsRef<Path> for Scratch {
+    fn as_ref(&self) -> &Path {
+        &self.0
+    }
+}
+
+impl Drop for Scratch {
+    fn drop(&mut self) {
+        if std::thread::panicking() {
+            eprintln!("test scratch folder kept: {}", self.0.display());
+        } else {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
 }
 
 /// A small Nav2D configuration for tests: `batch_size` trajectories per batch (which sets
@@ -117,6 +146,9 @@ pub struct Launch {
     child: Child,
     pub base: PathBuf,
     status: Option<ExitStatus>,
+    /// The scratch folder a helper made for this launch alone ([`Launch::owning`]): a field
+    /// drops after [`Drop::drop`], so the group is reaped before the folder goes.
+    scratch: Option<Scratch>,
 }
 
 impl Launch {
@@ -167,7 +199,14 @@ impl Launch {
             child,
             base: base.to_path_buf(),
             status: None,
+            scratch: None,
         }
+    }
+
+    /// This launch, owning the scratch folder it runs in (for helpers that make both).
+    pub fn owning(mut self, scratch: Scratch) -> Launch {
+        self.scratch = Some(scratch);
+        self
     }
 
     /// `metastep run --config CONFIG --meta-episodes N` plus `extra` arguments.
@@ -318,7 +357,7 @@ pub fn nav2d_tuple(sampler_id: u32, seq: u64) -> metastep_method::tuple::MetaTup
 pub fn start_heavy(name: &str, extra: &str, meta_episodes: u64) -> (Launch, RunDir) {
     let base = scratch(name);
     let config = write_config(&base, 150, extra);
-    let launch = Launch::with_config(&base, &config, meta_episodes, &[]);
+    let launch = Launch::with_config(&base, &config, meta_episodes, &[]).owning(base);
     let run = launch.run_dir();
     (launch, run)
 }
