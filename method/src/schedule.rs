@@ -7,6 +7,7 @@
 //! matrix; TRPO's [`LineSearch`] backtracks on the current batch; [`KlAdaptive`] adapts
 //! the last step to the KL it made.
 
+use crate::config::Config;
 use crate::fqi::FqiModel;
 use crate::npg::{MetaEpisode, TRPO_SHRINK, TRPO_TRIES};
 use crate::rng::Rng;
@@ -418,6 +419,59 @@ impl MetaStateRule for EpsilonGreedy {
     fn chooses_meta_action(&self) -> bool {
         true
     }
+}
+
+/// The factor of one adjustment of the KL-adaptive step, as in rl_games and skrl.
+pub const KL_ADAPTIVE_FACTOR: f64 = 1.5;
+
+/// The baselines `config` asks for, in the order the tables list them: every fixed α, α/t,
+/// every trust-region δ, every line-search δ, every KL-adaptive target and every HOOF bound.
+/// Those that set h themselves reach up to `eval.baseline_h_max`. Not the lookahead oracle:
+/// its extra batches are a ceiling's cost, which a caller adds when it wants the row.
+pub fn baselines(config: &Config) -> Vec<Box<dyn StepSizeRule>> {
+    let mut rules: Vec<Box<dyn StepSizeRule>> = Vec::new();
+    for &a in &config.eval.fixed_alphas {
+        rules.push(Box::new(Fixed(a)));
+    }
+    rules.push(Box::new(Decreasing(config.eval.decreasing_alpha)));
+    let (h_min, h_max) = (config.meta.h_min, config.meta.h_max);
+    let top = config.eval.baseline_h_max(h_max);
+    for &delta in &config.eval.trust_region_deltas {
+        rules.push(Box::new(TrustRegion {
+            delta,
+            h_min,
+            h_max: top,
+        }));
+    }
+    for &delta in &config.eval.line_search_deltas {
+        rules.push(Box::new(LineSearch::trpo(delta, top)));
+    }
+    for &target in &config.eval.kl_targets {
+        rules.push(Box::new(KlAdaptive {
+            target,
+            factor: KL_ADAPTIVE_FACTOR,
+            h_min,
+            h_max: top,
+        }));
+    }
+    let grid = hoof_grid(config);
+    for kl_bound in config.eval.hoof_bounds() {
+        rules.push(Box::new(Hoof {
+            grid: grid.clone(),
+            kl_bound,
+        }));
+    }
+    rules
+}
+
+/// HOOF's candidate step sizes: the oracle's spacing over [h_min, h_max], continued up to
+/// `eval.baseline_h_max` (at least `eval.candidates` of them).
+fn hoof_grid(config: &Config) -> Vec<f64> {
+    let (h_min, h_max) = (config.meta.h_min, config.meta.h_max);
+    let top = config.eval.baseline_h_max(h_max);
+    let spacing = (h_max - h_min) / (config.eval.candidates - 1) as f64;
+    let n = ((top - h_min) / spacing).round() as usize + 1;
+    grid(h_min, top, n.max(config.eval.candidates))
 }
 
 #[cfg(test)]

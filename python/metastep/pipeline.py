@@ -1,5 +1,6 @@
 """The method on a gymnasium task of your own: meta-episodes of metastep's NPG, FQI on the
-meta-tuples, and the learned rule against fixed α, the trust region and HOOF."""
+meta-tuples, and the learned rule against fixed α, α/t, the trust region, TRPO's line
+search, the KL-adaptive step and HOOF."""
 
 import numpy as np
 
@@ -26,7 +27,10 @@ def learn_step_size(
     score_batch=50,
     fixed_alphas=None,
     trust_region_deltas=(0.01, 0.1),
+    line_search_deltas=(0.01, 0.1),
+    kl_targets=(0.01, 0.1),
     hoof_kl_bounds=(0.1,),
+    baseline_h_max=None,
     seed=0,
 ):
     """Learns a step-size rule on your task and scores it on held-out contexts.
@@ -45,6 +49,14 @@ def learn_step_size(
     DataFrame when pandas is installed), ``curves`` (mean J per meta-step, by method),
     ``tuples`` and ``failed_episodes``. An exception raised by ``make_env``, ``configure``,
     ``reset`` or ``step`` is raised here.
+
+    The baselines are the method's: every fixed α of ``fixed_alphas`` (by default a grid up
+    to ``h_max``), α/t with α = ``h_max``, the trust-region step ``kl(δ)`` for every δ of
+    ``trust_region_deltas``, TRPO's line search ``ls(δ)`` for every δ of
+    ``line_search_deltas``, the KL-adaptive step for every target of ``kl_targets`` (an
+    empty sequence: none of that family) and HOOF for every bound of ``hoof_kl_bounds``
+    (empty: the method's default bound). Those that set h themselves may step up to
+    ``baseline_h_max`` (default ``h_max``). A bad setting is a ``ValueError`` naming it.
     """
     settings = dict(
         h_max=float(h_max),
@@ -59,7 +71,10 @@ def learn_step_size(
         score_batch=int(score_batch),
         fixed_alphas=None if fixed_alphas is None else [float(a) for a in fixed_alphas],
         trust_region_deltas=[float(d) for d in trust_region_deltas],
+        line_search_deltas=[float(d) for d in line_search_deltas],
+        kl_targets=[float(k) for k in kl_targets],
         hoof_kl_bounds=[float(k) for k in hoof_kl_bounds],
+        baseline_h_max=None if baseline_h_max is None else float(baseline_h_max),
         seed=int(seed),
     )
     low = np.asarray(context_low, dtype=np.float64).reshape(-1)

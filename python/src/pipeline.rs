@@ -1,7 +1,8 @@
 //! The three phases on a user's gymnasium task: meta-episodes of the method's NPG (the
 //! environment's steps in Python, the rest in Rust with the GIL released), FQI on the
-//! meta-tuples, and the evaluation against fixed α, the trust region and HOOF on held-out
-//! contexts under common random numbers.
+//! meta-tuples, and the evaluation against the method's baselines (fixed α, α/t, the trust
+//! region, TRPO's line search, the KL-adaptive step, HOOF) on held-out contexts under
+//! common random numbers.
 
 use crate::user_env::{Raised, Shape, UserEnv};
 use crate::{value_error, FqiModel};
@@ -10,7 +11,7 @@ use metastep_method::env::ContextSpace;
 use metastep_method::fqi::FqiModel as Model;
 use metastep_method::pipeline;
 use metastep_method::registry::{self, EnvSpec, MethodDefaults};
-use metastep_method::schedule::{self, Fixed, Greedy, Hoof, StepSizeRule, TrustRegion};
+use metastep_method::schedule::{self, Greedy, StepSizeRule};
 use metastep_method::tuple::Dataset;
 use numpy::{IntoPyArray, PyReadonlyArray1};
 use pyo3::prelude::*;
@@ -35,7 +36,10 @@ pub struct Settings {
     pub score_batch: usize,
     pub fixed_alphas: Option<Vec<f64>>,
     pub trust_region_deltas: Vec<f64>,
+    pub line_search_deltas: Vec<f64>,
+    pub kl_targets: Vec<f64>,
     pub hoof_kl_bounds: Vec<f64>,
+    pub baseline_h_max: Option<f64>,
     pub seed: u64,
 }
 
@@ -81,30 +85,19 @@ fn config(name: &str, s: &Settings) -> PyResult<Config> {
         .clone()
         .unwrap_or_else(|| MethodDefaults::for_h_max(s.h_max).fixed_alphas);
     c.eval.decreasing_alpha = s.h_max;
+    c.eval.trust_region_deltas = s.trust_region_deltas.clone();
+    c.eval.line_search_deltas = s.line_search_deltas.clone();
+    c.eval.kl_targets = s.kl_targets.clone();
+    c.eval.hoof_kl_bounds = s.hoof_kl_bounds.clone();
+    c.eval.baseline_h_max = s.baseline_h_max;
     c.validate().map_err(value_error)?;
     Ok(c)
 }
 
-/// The rules the learned one is compared with, then the learned one.
-fn rules(c: &Config, s: &Settings, model: Arc<Model>) -> Vec<Box<dyn StepSizeRule>> {
-    let mut rules: Vec<Box<dyn StepSizeRule>> = Vec::new();
-    for &a in &c.eval.fixed_alphas {
-        rules.push(Box::new(Fixed(a)));
-    }
-    for &delta in &s.trust_region_deltas {
-        rules.push(Box::new(TrustRegion {
-            delta,
-            h_min: c.meta.h_min,
-            h_max: c.meta.h_max,
-        }));
-    }
-    let grid = schedule::grid(c.meta.h_min, c.meta.h_max, c.eval.candidates);
-    for &kl_bound in &s.hoof_kl_bounds {
-        rules.push(Box::new(Hoof {
-            grid: grid.clone(),
-            kl_bound,
-        }));
-    }
+/// The rules the learned one is compared with (the method's baselines for `c`), then the
+/// learned one.
+fn rules(c: &Config, model: Arc<Model>) -> Vec<Box<dyn StepSizeRule>> {
+    let mut rules = schedule::baselines(c);
     rules.push(Box::new(Greedy::last(model)));
     rules
 }
@@ -148,7 +141,7 @@ pub fn learn_step_size<'py>(
             (c.meta.h_min, c.meta.h_max),
             c.seed,
         )?);
-        let rules = rules(&c, &settings, Arc::clone(&model));
+        let rules = rules(&c, Arc::clone(&model));
         let refs: Vec<&dyn StepSizeRule> = rules.iter().map(|r| r.as_ref()).collect();
         Ok((
             model,

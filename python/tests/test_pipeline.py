@@ -52,6 +52,9 @@ def test_the_learned_rule_beats_the_worst_fixed_step_on_held_out_contexts():
     fixed = [mean_j[m] for m in method if m.startswith("fixed")]
     assert mean_j[learned[0]] > min(fixed), mean_j
     assert set(out["curves"]) == set(method)
+    # Every baseline family of the method, as the experiments score them.
+    for family in ("fixed(", "2/t", "kl(", "ls(", "kl-adaptive(", "hoof("):
+        assert any(m.startswith(family) for m in method), (family, method)
     assert out["model"].greedy_h(np.zeros((1, out["model"].meta_state_dim))).shape == (1,)
     # Common random numbers: the same seed is the same result.
     again = learn()
@@ -85,3 +88,10 @@ def test_spaces_no_linear_policy_fits_are_refused():
         metastep.learn_step_size(ThreeActions, set_goal, [-1.0], [1.0], horizon=5)
     with pytest.raises(ValueError, match="not finite"):
         metastep.learn_step_size(PointMass, set_goal, [np.nan], [1.0], horizon=5)
+
+
+def test_a_baseline_setting_out_of_range_is_a_value_error_naming_it():
+    with pytest.raises(ValueError, match="eval.line_search_deltas"):
+        learn(line_search_deltas=[-0.1])
+    with pytest.raises(ValueError, match="eval.kl_targets"):
+        learn(kl_targets=[float("nan")])

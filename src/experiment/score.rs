@@ -19,10 +19,7 @@ use metastep_method::fqi::FqiModel;
 use metastep_method::hindsight;
 use metastep_method::pipeline::{self, Curve, Split};
 use metastep_method::rng::{self, purpose, Rng};
-use metastep_method::schedule::{
-    self, Decreasing, Fixed, Greedy, Hoof, KlAdaptive, LineSearch, MetaStateRule, Oracle,
-    StepChoice, StepSizeRule, TrustRegion,
-};
+use metastep_method::schedule::{self, Greedy, MetaStateRule, Oracle, StepChoice, StepSizeRule};
 use metastep_method::tuple::Dataset;
 use std::sync::Arc;
 
@@ -279,61 +276,15 @@ fn iteration_rules(base: &str, model: &Arc<FqiModel>, columns: Option<Vec<usize>
         .collect()
 }
 
-/// HOOF's candidates: the oracle's spacing over [h_min, h_max], continued up to the
-/// baselines' largest step.
-fn hoof_candidates(config: &Config) -> Vec<f64> {
-    let (h_min, h_max) = (config.meta.h_min, config.meta.h_max);
-    let top = config.eval.baseline_h_max(h_max);
-    let spacing = (h_max - h_min) / (config.eval.candidates - 1) as f64;
-    let n = ((top - h_min) / spacing).round() as usize + 1;
-    schedule::grid(h_min, top, n.max(config.eval.candidates))
-}
-
-/// The baselines: every fixed α, α/t, every trust-region δ, every line-search δ, every
-/// KL-adaptive target, every HOOF bound and the oracle. Those that set h themselves reach up
-/// to `eval.baseline_h_max`; the oracle is the ceiling of one-step choice within the learned
-/// rule's range.
+/// The baselines ([`schedule::baselines`]) and the lookahead oracle, the ceiling of
+/// one-step choice within the learned rule's range.
 fn baseline_rules(config: &Config) -> Rules {
-    let mut rules: Rules = Vec::new();
-    let mut push = |rule: Box<dyn StepSizeRule>| rules.push((rule.name(), rule));
-    for &a in &config.eval.fixed_alphas {
-        push(Box::new(Fixed(a)));
-    }
-    push(Box::new(Decreasing(config.eval.decreasing_alpha)));
-    let (h_min, h_max) = (config.meta.h_min, config.meta.h_max);
-    let top = config.eval.baseline_h_max(h_max);
-    for &delta in &config.eval.trust_region_deltas {
-        push(Box::new(TrustRegion {
-            delta,
-            h_min,
-            h_max: top,
-        }));
-    }
-    for &delta in &config.eval.line_search_deltas {
-        push(Box::new(LineSearch::trpo(delta, top)));
-    }
-    for &target in &config.eval.kl_targets {
-        push(Box::new(KlAdaptive {
-            target,
-            factor: 1.5,
-            h_min,
-            h_max: top,
-        }));
-    }
-    let hoof_grid = hoof_candidates(config);
-    for kl_bound in config.eval.hoof_bounds() {
-        push(Box::new(Hoof {
-            grid: hoof_grid.clone(),
-            kl_bound,
-        }));
-    }
-    let candidates = schedule::grid(h_min, h_max, config.eval.candidates);
-    rules.push((
-        ORACLE.into(),
-        Box::new(Oracle {
-            grid: candidates.clone(),
-        }),
-    ));
+    let mut rules: Rules = schedule::baselines(config)
+        .into_iter()
+        .map(|rule| (rule.name(), rule))
+        .collect();
+    let grid = schedule::grid(config.meta.h_min, config.meta.h_max, config.eval.candidates);
+    rules.push((ORACLE.into(), Box::new(Oracle { grid })));
     rules
 }
 
