@@ -180,6 +180,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
     };
     let extras = job::Extras {
         listen: args.listen.clone(),
+        beside: None,
     };
     let summary = job::run_job_with(&run, &config, resume, &extras).inspect_err(|e| {
         if job::is_stop(e) {

@@ -99,6 +99,9 @@ pub fn run_job(run: &RunDir, config: &Config, resume: bool) -> anyhow::Result<Su
 pub struct Extras {
     /// Listen for samplers on other hosts (`metastep run --listen`).
     pub listen: crate::bridge::ListenArgs,
+    /// The job runs beside another of this launcher, which draws the terminal's progress
+    /// bar: this one draws none, and its plain progress lines carry this name.
+    pub beside: Option<String>,
 }
 
 /// [`run_job`] with the [`Extras`] of the command line.
@@ -119,6 +122,9 @@ pub fn run_job_with(
     let per_sampler = config.run.episodes_per_sampler(config.data.meta_episodes);
     let mut progress =
         Progress::new(per_sampler * config.data.meta_horizon as u64 * config.run.samplers as u64);
+    if let Some(name) = &extras.beside {
+        progress = progress.beside(name);
+    }
     let result = supervise(run, config, resume, extras, &mut progress);
     // A stop that came after the job's work but before its summary is a stop too: the
     // resume finds nothing left to do but the finish.

@@ -21,6 +21,8 @@ pub struct Progress {
     /// When the last plain line was printed; none on a terminal.
     last_line: Option<Instant>,
     started: Instant,
+    /// The name plain lines carry when the job runs beside another ([`Progress::beside`]).
+    name: Option<String>,
 }
 
 /// A plain progress line is printed this often when standard output is not a terminal.
@@ -59,7 +61,18 @@ impl Progress {
             rejected: Rejects::default(),
             last_line: (!std::io::stdout().is_terminal()).then(Instant::now),
             started: Instant::now(),
+            name: None,
         }
+    }
+
+    /// The progress of a job that runs beside another (an experiment's two runs of a
+    /// seed): no bar, which the other job draws, and plain lines `progress (NAME): …`.
+    pub fn beside(mut self, name: &str) -> Self {
+        let hidden = ProgressBar::hidden();
+        hidden.set_length(self.bar.length().unwrap_or(0));
+        self.bar = hidden;
+        self.name = Some(name.to_string());
+        self
     }
 
     /// The plain line: tuples, rate, dataset, model, latest score and ETA.
@@ -73,8 +86,12 @@ impl Progress {
             .as_ref()
             .map(|s| format!(", v{} mean J {:.3}", s.version, s.mean_j))
             .unwrap_or_default();
+        let what = match &self.name {
+            Some(name) => format!("progress ({name})"),
+            None => "progress".into(),
+        };
         format!(
-            "progress: {}/{total} tuples ({:.0}%), {rate:.0} tuples/s, dataset {}, models {}{score}, elapsed {}, ETA {}",
+            "{what}: {}/{total} tuples ({:.0}%), {rate:.0} tuples/s, dataset {}, models {}{score}, elapsed {}, ETA {}",
             self.acked,
             100.0 * self.acked as f64 / total.max(1) as f64,
             self.dataset,
@@ -110,5 +127,21 @@ impl Progress {
             self.last_line = Some(Instant::now());
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_job_beside_another_names_its_lines_and_keeps_its_total() {
+        let line = Progress::new(200).beside("seed0-explore").line();
+        assert!(
+            line.starts_with("progress (seed0-explore): 0/200 tuples (0%)"),
+            "{line}"
+        );
+        let line = Progress::new(200).line();
+        assert!(line.starts_with("progress: 0/200 tuples (0%)"), "{line}");
     }
 }

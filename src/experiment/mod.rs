@@ -2,7 +2,7 @@
 //!
 //! Each seed is two jobs of the process system (samplers → learner → evaluator): one with
 //! the configuration's exploration, one with the other (uniform ↔ ε-greedy), at the same
-//! tuple budget. The thesis's tuples and final models are then scored in this process, every
+//! tuple budget, run side by side. The thesis's tuples and final models are then scored in this process, every
 //! method and ablation on the same held-out contexts, and appended to the experiment's raw
 //! CSVs before the next seed starts. The report is derived from those CSVs at the end (and
 //! by `metastep report --run DIR` at any time, from the seeds scored so far).
@@ -151,15 +151,16 @@ fn score_every_seed(
             cfg.run.explore
         );
         let meter = Meter::start();
-        let (main, main_steps) = complete_run(dir, &mut info, s, Arm::Main, &cfg)?;
         let mut alt = cfg.clone();
         alt.run.explore = other;
         eprintln!(
-            "metastep: seed {}/{seeds}: exploration ablation run with {other}",
+            "metastep: seed {}/{seeds}: beside it, the exploration ablation run with {other}",
             s + 1
         );
-        let (alt_run, alt_steps) = complete_run(dir, &mut info, s, Arm::Explore, &alt)?;
-        let generation = meter.stop(main_steps + alt_steps);
+        let main = seed_run(dir, &mut info, s, Arm::Main, &cfg)?;
+        let alt_run = seed_run(dir, &mut info, s, Arm::Explore, &alt)?;
+        let ([main, alt_run], steps) = complete_side_by_side([main, alt_run])?;
+        let generation = meter.stop(steps);
         eprintln!(
             "metastep: seed {}/{seeds}: fitting the ablations and scoring every method",
             s + 1
@@ -237,17 +238,39 @@ enum Arm {
     Explore,
 }
 
-/// Seed `s`'s run of `arm`, run to its end: the one `info` records (kept if it completed,
-/// resumed if not), else a new one, recorded in `experiment.json` before it starts so that
-/// a resume finds it. With the environment steps its processes made now (none for a run
-/// kept as it was).
-fn complete_run(
+/// A seed's run of one arm and what is left of it.
+struct SeedRun {
+    /// `seed{s}` or `seed{s}-explore`, what its run folder's name starts with.
+    name: String,
+    run: RunDir,
+    config: Config,
+    state: RunState,
+}
+
+/// How far a recorded run got.
+#[derive(Clone, Copy, PartialEq)]
+enum RunState {
+    /// Made now: to run from its start.
+    New,
+    /// Recorded and interrupted: to resume.
+    Interrupted,
+    /// Recorded and complete: kept as it is.
+    Complete,
+}
+
+/// Seed `s`'s run of `arm`: the one `info` records (complete, or interrupted), else a new
+/// one, recorded in `experiment.json` before it starts so that a resume finds it.
+fn seed_run(
     dir: &ExperimentDir,
     info: &mut ExperimentInfo,
     s: usize,
     arm: Arm,
     cfg: &Config,
-) -> anyhow::Result<(RunDir, u64)> {
+) -> anyhow::Result<SeedRun> {
+    let name = match arm {
+        Arm::Main => format!("seed{s}"),
+        Arm::Explore => format!("seed{s}-explore"),
+    };
     let entry = info.runs.iter().position(|r| r.seed == s);
     let recorded = entry.and_then(|i| match arm {
         Arm::Main => Some(info.runs[i].main.clone()),
@@ -257,20 +280,19 @@ fn complete_run(
         let run = RunDir::open(&dir.root().join(path))?;
         let done = read_json::<Summary>(&run.summary_path())
             .is_ok_and(|s| s.learner.finished && s.evaluator.finished);
-        if done {
+        let (config, state) = if done {
             eprintln!("metastep: {} is complete: kept", run.root().display());
-            return Ok((run, 0));
-        }
-        eprintln!("metastep: resuming {}", run.root().display());
-        let config = job::prepare_resume(&run)?;
-        let summary = job::run_job(&run, &config, true)?;
-        crate::summary::report_and_print(&run, &summary)?;
-        return Ok((run, job_env_steps(&summary)));
+            (cfg.clone(), RunState::Complete)
+        } else {
+            (job::prepare_resume(&run)?, RunState::Interrupted)
+        };
+        return Ok(SeedRun {
+            name,
+            run,
+            config,
+            state,
+        });
     }
-    let name = match arm {
-        Arm::Main => format!("seed{s}"),
-        Arm::Explore => format!("seed{s}-explore"),
-    };
     let run = RunDir::create(dir.root(), &name, cfg)?;
     let path = relative(dir.root(), &run);
     match (arm, entry) {
@@ -283,10 +305,48 @@ fn complete_run(
         (Arm::Explore, None) => unreachable!("a seed's main run is recorded first"),
     }
     dir.write_info(info)?;
-    let summary = job::run_job(&run, cfg, false)?;
-    crate::summary::report_and_print(&run, &summary)?;
-    let steps = job_env_steps(&summary);
-    Ok((run, steps))
+    Ok(SeedRun {
+        name,
+        run,
+        config: cfg.clone(),
+        state: RunState::New,
+    })
+}
+
+/// Runs a seed's two runs to their ends at once, each job in a thread of its own: the two
+/// are independent (their tuples are functions of their configurations), and side by side
+/// one job's processes use the core the other's leave idle while its samplers wait for a
+/// round's model or its learner finishes. With the environment steps their processes made
+/// now (none for a run kept as it was). A run that fails fails the seed, after both ended.
+fn complete_side_by_side(runs: [SeedRun; 2]) -> anyhow::Result<([RunDir; 2], u64)> {
+    let complete = |r: &SeedRun, extras: &job::Extras| -> anyhow::Result<u64> {
+        let summary = match r.state {
+            RunState::Complete => return Ok(0),
+            RunState::Interrupted => {
+                eprintln!("metastep: resuming {}", r.run.root().display());
+                job::run_job_with(&r.run, &r.config, true, extras)?
+            }
+            RunState::New => job::run_job_with(&r.run, &r.config, false, extras)?,
+        };
+        crate::summary::report_and_print(&r.run, &summary)?;
+        Ok(job_env_steps(&summary))
+    };
+    let [a, b] = &runs;
+    let beside = job::Extras {
+        beside: Some(b.name.clone()),
+        ..job::Extras::default()
+    };
+    let (steps_a, steps_b) = std::thread::scope(|scope| {
+        let other = scope.spawn(|| complete(b, &beside));
+        let mine = complete(a, &job::Extras::default());
+        let theirs = other
+            .join()
+            .unwrap_or_else(|_| Err(anyhow::anyhow!("the exploration run's thread panicked")));
+        (mine, theirs)
+    });
+    let steps = steps_a? + steps_b?;
+    let [a, b] = runs;
+    Ok(([a.run, b.run], steps))
 }
 
 /// The environment steps a job's processes reported: its samplers' and its evaluator's.
