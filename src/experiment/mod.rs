@@ -336,6 +336,8 @@ fn complete_side_by_side(runs: [SeedRun; 2]) -> anyhow::Result<([RunDir; 2], u64
         beside: Some(b.name.clone()),
         ..job::Extras::default()
     };
+    // A child's parent-death signal follows the thread that spawned it, not the process:
+    // each job's thread lives until `run_job` has reaped that job's children.
     let (steps_a, steps_b) = std::thread::scope(|scope| {
         let other = scope.spawn(|| complete(b, &beside));
         let mine = complete(a, &job::Extras::default());
