@@ -175,7 +175,6 @@ fn an_experiment_scores_every_method_on_every_seed_and_its_report_rebuilds() {
         std::fs::read_to_string(root.join("report.md")).unwrap(),
         report
     );
-    std::fs::remove_dir_all(&base).unwrap();
 }
 
 #[test]
@@ -266,5 +265,4 @@ fn an_interrupted_experiment_resumes_keeping_what_it_scored() {
     assert_eq!(rows_by_seed["0"], rows_by_seed["1"]);
     let report = std::fs::read_to_string(root.join("report.md")).unwrap();
     assert!(report.contains("2 of 2 seeds scored"), "{report}");
-    std::fs::remove_dir_all(&base).unwrap();
 }

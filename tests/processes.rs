@@ -673,5 +673,4 @@ fn every_file_and_folder_a_run_writes_is_private_to_its_user() {
         std::os::unix::fs::PermissionsExt::mode(&root_mode) & 0o777,
         0o700
     );
-    std::fs::remove_dir_all(&base).unwrap();
 }

@@ -100,7 +100,6 @@ fn a_learner_killed_during_the_final_refit_is_restarted_and_the_run_completes() 
         assert!(!run.root().join(f).exists(), "{f} left in a finished run");
     }
     assert_no_leftovers(&run);
-    std::fs::remove_dir_all(&base).unwrap();
 }
 
 #[test]
@@ -116,7 +115,6 @@ fn resuming_a_finished_run_changes_no_file() {
     assert!(err.contains("is complete: nothing to resume"), "{err}");
     assert_eq!(snapshot(run.root()), before, "a file changed");
     assert_no_leftovers(&run);
-    std::fs::remove_dir_all(&base).unwrap();
 }
 
 #[test]

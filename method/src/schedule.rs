@@ -454,7 +454,7 @@ pub fn baselines(config: &Config) -> Vec<Box<dyn StepSizeRule>> {
             h_max: top,
         }));
     }
-    let grid = hoof_grid(config);
+    let grid = hoof_grid(config, top);
     for kl_bound in config.eval.hoof_bounds() {
         rules.push(Box::new(Hoof {
             grid: grid.clone(),
@@ -465,10 +465,9 @@ pub fn baselines(config: &Config) -> Vec<Box<dyn StepSizeRule>> {
 }
 
 /// HOOF's candidate step sizes: the oracle's spacing over [h_min, h_max], continued up to
-/// `eval.baseline_h_max` (at least `eval.candidates` of them).
-fn hoof_grid(config: &Config) -> Vec<f64> {
+/// the baselines' longest step `top` (at least `eval.candidates` of them).
+fn hoof_grid(config: &Config, top: f64) -> Vec<f64> {
     let (h_min, h_max) = (config.meta.h_min, config.meta.h_max);
-    let top = config.eval.baseline_h_max(h_max);
     let spacing = (h_max - h_min) / (config.eval.candidates - 1) as f64;
     let n = ((top - h_min) / spacing).round() as usize + 1;
     grid(h_min, top, n.max(config.eval.candidates))
