@@ -381,12 +381,15 @@ fn build_tree(x: &Matrix, y: &[f64], min_split: usize, max_features: usize, rng:
         }
         let rows = &mut data[p.start * w..p.end * w];
         let count = p.end - p.start;
-        let (sum, sum_sq) = rows
-            .chunks_exact(w)
-            .fold((0.0, 0.0), |(s, q), r| (s + r[d], q + r[d] * r[d]));
+        let splittable = count >= min_split;
+        let (sum, sum_sq) = if splittable {
+            target_sums_and_ranges(rows, d, &mut scratch)
+        } else {
+            target_sums(rows, d)
+        };
         let mean = sum / count as f64;
         let variance = sum_sq / count as f64 - mean * mean;
-        let split = if count >= min_split && variance > f64::EPSILON {
+        let split = if splittable && variance > f64::EPSILON {
             find_split(rows, d, sum, max_features, &mut scratch, rng)
         } else {
             None
@@ -431,12 +434,37 @@ fn build_tree(x: &Matrix, y: &[f64], min_split: usize, max_features: usize, rng:
     Tree { nodes, importances }
 }
 
+/// Σ y and Σ y² over a node's rows (row-major, `d` features then the target), in row order.
+fn target_sums(rows: &[f64], d: usize) -> (f64, f64) {
+    rows.chunks_exact(d + 1)
+        .fold((0.0, 0.0), |(s, q), r| (s + r[d], q + r[d] * r[d]))
+}
+
+/// [`target_sums`], and every feature's range into `s.lo`, `s.hi`, in one pass: a node that
+/// may split needs both, and the rows are streamed from memory once instead of twice. The
+/// sums run in the same row order as [`target_sums`], so they are the same bits.
+fn target_sums_and_ranges(rows: &[f64], d: usize, s: &mut Scratch) -> (f64, f64) {
+    s.lo.fill(f64::INFINITY);
+    s.hi.fill(f64::NEG_INFINITY);
+    let (mut sum, mut sum_sq) = (0.0, 0.0);
+    for r in rows.chunks_exact(d + 1) {
+        for ((lo, hi), &v) in s.lo.iter_mut().zip(s.hi.iter_mut()).zip(&r[..d]) {
+            *lo = if v < *lo { v } else { *lo };
+            *hi = if v > *hi { v } else { *hi };
+        }
+        sum += r[d];
+        sum_sq += r[d] * r[d];
+    }
+    (sum, sum_sq)
+}
+
 /// Draws up to `max_features` non-constant features in random order, one uniform threshold
 /// each, and returns the best `(feature, threshold, Σ_l²/n_l + Σ_r²/n_r)`; ties go to the
-/// feature drawn first. `rows` is row-major, `d` features then the target per row.
+/// feature drawn first. `rows` is row-major, `d` features then the target per row; `s.lo`
+/// and `s.hi` hold the features' ranges over them ([`target_sums_and_ranges`]).
 ///
-/// Two passes over the rows serve every feature at once: their ranges, then (thresholds
-/// drawn) their left sums.
+/// One pass over the rows serves every feature at once: with the thresholds drawn, their
+/// left sums.
 fn find_split(
     rows: &[f64],
     d: usize,
@@ -446,14 +474,6 @@ fn find_split(
     rng: &mut Rng,
 ) -> Option<(usize, f64, f64)> {
     let w = d + 1;
-    s.lo.fill(f64::INFINITY);
-    s.hi.fill(f64::NEG_INFINITY);
-    for r in rows.chunks_exact(w) {
-        for ((lo, hi), &v) in s.lo.iter_mut().zip(s.hi.iter_mut()).zip(&r[..d]) {
-            *lo = if v < *lo { v } else { *lo };
-            *hi = if v > *hi { v } else { *hi };
-        }
-    }
     s.threshold.fill(f64::NEG_INFINITY);
     s.drawn.clear();
     // Partial Fisher–Yates over the feature indices: features[..k] are the ones drawn.
