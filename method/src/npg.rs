@@ -678,7 +678,23 @@ impl<'c> MetaEpisode<'c> {
             };
             x.extend(self.importance_features(h));
         }
+        if self.config.meta.progress_features {
+            x.extend(self.progress_features());
+        }
         x
+    }
+
+    /// `[Ĵ(θ), ∇Jᵀd, dᵀ(F + δI)d]` (`meta.progress_features`): how good θ is, and what the
+    /// batch's first- and second-order view says a step along d gains and changes. Slope and
+    /// curvature are zeros when the guard holds the step back, as no step is taken.
+    fn progress_features(&self) -> [f64; 3] {
+        let j = self.estimate.j;
+        let Direction::Step(d) = &self.direction else {
+            return [j, 0.0, 0.0];
+        };
+        let slope = self.estimate.grad.iter().zip(d).map(|(g, v)| g * v).sum();
+        let curvature = self.fisher_norm_sq().unwrap_or(0.0);
+        [j, slope, curvature]
     }
 
     /// `[Ĵ_IS(θ + h·d) − Ĵ(θ), KL]` on the current batch: zeros when the guard holds the

@@ -183,27 +183,52 @@ fn the_trust_region_step_has_the_kl_it_is_bounded_by() {
 fn the_meta_state_carries_the_batchs_importance_estimates_when_asked() {
     let mut c = config();
     c.meta.importance_steps = vec![0.5, 2.0];
-    c.validate().unwrap();
     let ep = episode(&c);
-    let x = ep.meta_state();
-    assert_eq!(x.len(), c.meta_state_dim());
-    // Computing them draws no random numbers: the thesis's part of x is the same.
-    let plain_config = config();
-    let plain = episode(&plain_config).meta_state().to_vec();
-    assert_eq!(&x[..plain.len()], &plain[..]);
+    let extra = extra_features(&c, &ep);
     for (i, &h) in [0.5, 2.0].iter().enumerate() {
         let e = ep.importance_estimate(h).unwrap();
-        assert_eq!(x[plain.len() + 2 * i], e.j - ep.estimate().j);
-        assert_eq!(x[plain.len() + 2 * i + 1], e.kl);
+        assert_eq!(extra[2 * i], e.j - ep.estimate().j);
+        assert_eq!(extra[2 * i + 1], e.kl);
     }
     let names = c.meta_state_features();
     assert_eq!(
-        names[plain.len()..],
+        names[names.len() - 4..],
         ["is_gain(0.5)", "is_kl(0.5)", "is_gain(2)", "is_kl(2)"]
     );
     c.meta.importance_steps = vec![-1.0];
     let e = c.validate().unwrap_err().to_string();
     assert!(e.contains("meta.importance_steps"), "{e}");
+}
+
+#[test]
+fn the_meta_state_carries_the_learnings_progress_when_asked() {
+    let mut c = config();
+    c.meta.progress_features = true;
+    let ep = episode(&c);
+    let [j, slope, curvature] = extra_features(&c, &ep)[..] else {
+        panic!("three progress features, got {:?}", extra_features(&c, &ep));
+    };
+    assert_eq!(j, ep.estimate().j);
+    // d is the natural gradient (F + δI)⁻¹∇J, normalized: an ascent direction, ∇Jᵀd > 0.
+    assert!(slope > 0.0, "{slope}");
+    // The trust-region step of δ is the h whose second-order KL h²·curvature/2 is δ.
+    let h = ep.trust_region_step(0.3).unwrap();
+    assert!((h * h * curvature / 2.0 - 0.3).abs() < 1e-12, "{h} {curvature}");
+    let names = c.meta_state_features();
+    assert_eq!(names[names.len() - 3..], ["j_hat", "slope", "curvature"]);
+}
+
+/// The features of `ep`'s meta state past the thesis's ⟨θ, ∇J, c⟩, after checking that the
+/// thesis's part is what the same episode without them has: computing them draws no random
+/// numbers, so nothing else moves.
+fn extra_features(c: &Config, ep: &MetaEpisode) -> Vec<f64> {
+    c.validate().unwrap();
+    let x = ep.meta_state();
+    assert_eq!(x.len(), c.meta_state_dim());
+    let plain_config = config();
+    let plain = episode(&plain_config).meta_state().to_vec();
+    assert_eq!(&x[..plain.len()], &plain[..]);
+    x[plain.len()..].to_vec()
 }
 
 #[test]

@@ -28,8 +28,9 @@ use std::sync::Arc;
 pub const FQI_THESIS: &str = "fqi-thesis";
 /// The same tuples fit with the residual target ([`FqiTarget::Residual`]), last iteration.
 pub const FQI_RESIDUAL: &str = "fqi-residual";
-/// FQI on the run's whole meta state when it carries the importance-sampling features
-/// (`meta.importance_steps`), last iteration.
+/// FQI on the run's whole meta state when it carries more than the thesis's: the
+/// importance-sampling features (`meta.importance_steps`) or the progress features
+/// (`meta.progress_features`), last iteration.
 pub const FQI_IS: &str = "fqi-is";
 /// The same tuples and features fit with the residual target.
 pub const FQI_IS_RESIDUAL: &str = "fqi-is-residual";
@@ -371,16 +372,13 @@ impl Ablations<'_> {
     }
 
     /// The columns of the thesis's meta state within the run's, when the run's carries
-    /// more (the importance-sampling features); `None` when they are the same.
+    /// more (the importance-sampling or progress features); `None` when they are the same.
     fn thesis_columns(&self) -> Option<Vec<usize>> {
-        if self.config.meta.importance_steps.is_empty() {
-            return None;
-        }
         let n = self
             .config
             .meta_state_names(self.config.meta.meta_state)
             .len();
-        Some((0..n).collect())
+        (n < self.config.meta_state_dim()).then(|| (0..n).collect())
     }
 
     fn range(&self) -> (f64, f64) {

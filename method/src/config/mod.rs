@@ -26,6 +26,10 @@ use file::merge_tables;
 use sections::defaults;
 use serde::{Deserialize, Serialize};
 
+/// The names of the features `meta.progress_features` adds to x, in their order: Ĵ(θ), the
+/// first-order gain of a unit step ∇Jᵀd, the curvature dᵀ(F + δI)d.
+pub const PROGRESS_FEATURES: [&str; 3] = ["j_hat", "slope", "curvature"];
+
 /// Everything a run of the method needs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -96,6 +100,7 @@ impl Config {
                 h_max: d.h_max,
                 importance_steps: Vec::new(),
                 kl_action: None,
+                progress_features: false,
             },
             data: DataConfig {
                 meta_episodes: 1000,
@@ -160,12 +165,16 @@ impl Config {
     }
 
     /// Names of every feature of the configured meta state x: those of its kind, then the
-    /// importance-sampling features of `meta.importance_steps`.
+    /// importance-sampling features of `meta.importance_steps`, then the progress features
+    /// when `meta.progress_features` is set.
     pub fn meta_state_features(&self) -> Vec<String> {
         let mut names = self.meta_state_names(self.meta.meta_state);
         for h in &self.meta.importance_steps {
             names.push(format!("is_gain({h})"));
             names.push(format!("is_kl({h})"));
+        }
+        if self.meta.progress_features {
+            names.extend(PROGRESS_FEATURES.map(String::from));
         }
         names
     }

@@ -157,6 +157,13 @@ pub struct MetaConfig {
     /// [`h_max`]: MetaConfig::h_max
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub kl_action: Option<KlAction>,
+    /// The meta state also carries how far the learning has come, from what the batch at θ
+    /// already gives: Ĵ(θ), the first-order gain of a unit step ∇Jᵀd and the curvature
+    /// dᵀ(F + δI)d along the unit natural direction d (a step h changes the policy by a KL
+    /// of about h²·dᵀ(F + δI)d/2). θ and c determine them too, but only through a function
+    /// the trees would have to learn from the tuples; false (the thesis): not carried.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub progress_features: bool,
 }
 
 /// The range of the learned rule's meta action in trust-region units (`meta.kl_action`).
