@@ -31,6 +31,8 @@ def learn_step_size(
     kl_targets=(0.01, 0.1),
     hoof_kl_bounds=(0.1,),
     baseline_h_max=None,
+    importance_steps=(),
+    progress_features=False,
     seed=0,
 ):
     """Learns a step-size rule on your task and scores it on held-out contexts.
@@ -57,6 +59,11 @@ def learn_step_size(
     empty sequence: none of that family) and HOOF for every bound of ``hoof_kl_bounds``
     (empty: the method's default bound). Those that set h themselves may step up to
     ``baseline_h_max`` (default ``h_max``). A bad setting is a ``ValueError`` naming it.
+
+    The meta state is the thesis's ⟨θ, ∇J, c⟩, and, as the presets add: for every step size
+    of ``importance_steps`` the importance-sampled gain and KL of that step on the current
+    batch, and with ``progress_features`` Ĵ(θ) and the natural direction's slope ∇Jᵀd and
+    curvature dᵀFd (no extra trajectories either).
     """
     settings = dict(
         h_max=float(h_max),
@@ -75,6 +82,8 @@ def learn_step_size(
         kl_targets=[float(k) for k in kl_targets],
         hoof_kl_bounds=[float(k) for k in hoof_kl_bounds],
         baseline_h_max=None if baseline_h_max is None else float(baseline_h_max),
+        importance_steps=[float(h) for h in importance_steps],
+        progress_features=bool(progress_features),
         seed=int(seed),
     )
     low = np.asarray(context_low, dtype=np.float64).reshape(-1)

@@ -40,6 +40,8 @@ pub struct Settings {
     pub kl_targets: Vec<f64>,
     pub hoof_kl_bounds: Vec<f64>,
     pub baseline_h_max: Option<f64>,
+    pub importance_steps: Vec<f64>,
+    pub progress_features: bool,
     pub seed: u64,
 }
 
@@ -90,6 +92,8 @@ fn config(name: &str, s: &Settings) -> PyResult<Config> {
     c.eval.kl_targets = s.kl_targets.clone();
     c.eval.hoof_kl_bounds = s.hoof_kl_bounds.clone();
     c.eval.baseline_h_max = s.baseline_h_max;
+    c.meta.importance_steps = s.importance_steps.clone();
+    c.meta.progress_features = s.progress_features;
     c.validate().map_err(value_error)?;
     Ok(c)
 }

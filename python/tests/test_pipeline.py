@@ -95,3 +95,13 @@ def test_a_baseline_setting_out_of_range_is_a_value_error_naming_it():
         learn(line_search_deltas=[-0.1])
     with pytest.raises(ValueError, match="eval.kl_targets"):
         learn(kl_targets=[float("nan")])
+
+
+def test_the_meta_state_carries_what_is_asked_and_refuses_a_bad_step():
+    plain = learn()["model"].meta_state_dim
+    out = learn(importance_steps=[0.5, 2.0], progress_features=True)
+    # Two features per importance step, three progress features.
+    assert out["model"].meta_state_dim == plain + 2 * 2 + 3
+    assert out["failed_episodes"] == 0
+    with pytest.raises(ValueError, match="meta.importance_steps"):
+        learn(importance_steps=[-1.0])
