@@ -213,7 +213,10 @@ fn the_meta_state_carries_the_learnings_progress_when_asked() {
     assert!(slope > 0.0, "{slope}");
     // The trust-region step of δ is the h whose second-order KL h²·curvature/2 is δ.
     let h = ep.trust_region_step(0.3).unwrap();
-    assert!((h * h * curvature / 2.0 - 0.3).abs() < 1e-12, "{h} {curvature}");
+    assert!(
+        (h * h * curvature / 2.0 - 0.3).abs() < 1e-12,
+        "{h} {curvature}"
+    );
     let names = c.meta_state_features();
     assert_eq!(names[names.len() - 3..], ["j_hat", "slope", "curvature"]);
 }

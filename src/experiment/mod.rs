@@ -4,8 +4,9 @@
 //! the configuration's exploration, one with the other (uniform ↔ ε-greedy), at the same
 //! tuple budget, run side by side. The thesis's tuples and final models are then scored in
 //! this process, every method and ablation on the same held-out contexts, and appended to
-//! the experiment's raw CSVs before the next seed starts. The report is derived from those CSVs at the end (and
-//! by `metastep report --run DIR` at any time, from the seeds scored so far).
+//! the experiment's raw CSVs before the next seed starts. The report is derived from those
+//! CSVs at the end (and by `metastep report --run DIR` at any time, from the seeds scored so
+//! far).
 //!
 //! `dir` is the experiment folder's layout, `score` the scoring of one seed.
 
