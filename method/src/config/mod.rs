@@ -292,9 +292,12 @@ mod tests {
 
     #[test]
     fn presets_carry_the_thesis_settings() {
+        // Minigolf's range is the one departure: the thesis sets h in [0, 1], the preset
+        // [0, 8], chosen on validation (its file says why); every other setting here is the
+        // thesis's.
         let expect = [
             ("thesis-nav2d", EnvKind::Nav2d, 8.0, 50, 0.01),
-            ("thesis-minigolf", EnvKind::Minigolf, 1.0, 50, 0.01),
+            ("thesis-minigolf", EnvKind::Minigolf, 8.0, 50, 0.01),
             ("thesis-cartpole", EnvKind::Cartpole, 10.0, 150, 0.025),
         ];
         assert_eq!(PRESETS.len(), expect.len());
