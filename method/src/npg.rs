@@ -670,11 +670,18 @@ impl<'c> MetaEpisode<'c> {
                 .meta
                 .meta_state
                 .build(&self.theta, &self.estimate.grad, &self.context);
-        // In the learned rule's units: a step length, or a KL bound (`meta.kl_action`).
+        // In the learned rule's units: a step length, a KL bound (`meta.kl_action`) or a
+        // multiple of the line search's step (`meta.line_search_scale`).
         for &a in &self.config.meta.importance_steps {
-            let h = match self.config.meta.kl_action {
-                Some(_) => self.kl_step_length(a),
-                None => a,
+            let h = match (
+                &self.config.meta.kl_action,
+                &self.config.meta.line_search_scale,
+            ) {
+                (Some(_), _) => self.kl_step_length(a),
+                // A feature reads what a step would do: where the search's estimates break,
+                // it reads as no step rather than stopping the meta-episode.
+                (None, Some(scale)) => self.scaled_line_search_step(a, scale.delta).unwrap_or(0.0),
+                (None, None) => a,
             };
             x.extend(self.importance_features(h));
         }
@@ -762,16 +769,30 @@ impl<'c> MetaEpisode<'c> {
     /// as [`crate::schedule::TrustRegion`] makes it, bit for bit
     /// ([`MetaEpisode::kl_step_length`]), or as TRPO's line search makes it when
     /// `meta.kl_action.line_search` is set ([`MetaEpisode::line_search_step`] with TRPO's
-    /// settings); the longest step is `eval.baseline_h_max`. An error where the line
-    /// search's estimates are not finite.
+    /// settings), or, under `meta.line_search_scale`, `action` times the step that line
+    /// search accepts ([`MetaEpisode::scaled_line_search_step`]); the longest step is
+    /// `eval.baseline_h_max`. An error where the line search's estimates are not finite.
     pub fn step_length(&self, action: f64) -> Result<f64> {
-        match &self.config.meta.kl_action {
-            None => Ok(action),
-            Some(kl) if kl.line_search => {
+        match (
+            &self.config.meta.kl_action,
+            &self.config.meta.line_search_scale,
+        ) {
+            (Some(kl), _) if kl.line_search => {
                 self.line_search_step(action, TRPO_SHRINK, TRPO_TRIES, self.step_cap())
             }
-            Some(_) => Ok(self.kl_step_length(action)),
+            (Some(_), _) => Ok(self.kl_step_length(action)),
+            (None, Some(scale)) => self.scaled_line_search_step(action, scale.delta),
+            (None, None) => Ok(action),
         }
+    }
+
+    /// `m` times the step TRPO's line search of the KL bound `delta` accepts on the current
+    /// batch (0 where it accepts none), at most `eval.baseline_h_max`: the step of the meta
+    /// action m under `meta.line_search_scale`. An error where the search's estimates are
+    /// not finite.
+    pub fn scaled_line_search_step(&self, m: f64, delta: f64) -> Result<f64> {
+        let unit = self.line_search_step(delta, TRPO_SHRINK, TRPO_TRIES, self.step_cap())?;
+        Ok((m * unit).min(self.step_cap()))
     }
 
     /// The longest step a KL bound may make: the baselines' (`eval.baseline_h_max`).

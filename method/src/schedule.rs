@@ -37,6 +37,7 @@ pub trait StepSizeRule: Send + Sync {
     }
     /// Whether the rule's h is the learned rule's meta action — true for the learned rule
     /// and the exploration that makes its data — which under `meta.kl_action` is a KL bound
+    /// and under `meta.line_search_scale` a multiple of the line search's step, each of which
     /// the meta-episode turns into a step ([`step_length`]); false (the default) for a rule
     /// that sets the step length itself, as every baseline does.
     fn chooses_meta_action(&self) -> bool {

@@ -13,8 +13,8 @@ pub use file::{preset, preset_config, ConfigFile, PRESETS};
 pub use run::{Durability, Explore, RunSettings};
 pub use sections::{
     lambda_in_range, DataConfig, EvalConfig, FqiConfig, FqiTarget, HindsightConfig, KlAction,
-    MetaConfig, MetaReward, MetaStateKind, NpgConfig, OptimumConfig, OptimumSearch, PolicyConfig,
-    ShiftConfig,
+    LineSearchScale, MetaConfig, MetaReward, MetaStateKind, NpgConfig, OptimumConfig,
+    OptimumSearch, PolicyConfig, ShiftConfig,
 };
 
 use crate::env::{EnvKind, EnvParams};
@@ -100,6 +100,7 @@ impl Config {
                 h_max: d.h_max,
                 importance_steps: Vec::new(),
                 kl_action: None,
+                line_search_scale: None,
                 progress_features: false,
             },
             data: DataConfig {

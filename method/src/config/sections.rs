@@ -157,6 +157,15 @@ pub struct MetaConfig {
     /// [`h_max`]: MetaConfig::h_max
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub kl_action: Option<KlAction>,
+    /// The learned rule's meta action as a multiple m of TRPO's line-search step: the
+    /// meta-episode steps m·h_ls, where h_ls is the step the line search of the KL bound
+    /// `delta` accepts on the current batch (0 where it accepts none), at most
+    /// `eval.baseline_h_max`. m = 1 is that line search, so the trees learn where to depart
+    /// from it (longer at the start, shorter on a poor batch) rather than a step length whose
+    /// good value moves with θ. `importance_steps` are then multiples too. None (the thesis):
+    /// the step length. Exclusive with `kl_action`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub line_search_scale: Option<LineSearchScale>,
     /// The meta state also carries how far the learning has come, from what the batch at θ
     /// already gives: Ĵ(θ), the first-order gain of a unit step ∇Jᵀd and the curvature
     /// dᵀ(F + δI)d along the unit natural direction d (a step h changes the policy by a KL
@@ -180,6 +189,19 @@ pub struct KlAction {
     /// δ at every meta-step. False: the trust-region step itself.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub line_search: bool,
+}
+
+/// The range of the learned rule's meta action as multiples of TRPO's line-search step
+/// (`meta.line_search_scale`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LineSearchScale {
+    /// The KL bound δ of the line search whose accepted step is the unit.
+    pub delta: f64,
+    /// Smallest multiple m.
+    pub low: f64,
+    /// Largest multiple m.
+    pub high: f64,
 }
 
 /// Phase 1 data generation (thesis Algorithm 10).
@@ -561,19 +583,35 @@ impl MetaConfig {
         if let Some(kl) = &self.kl_action {
             check::range_above_zero("meta.kl_action.low", kl.low, "meta.kl_action.high", kl.high)?;
         }
+        if let Some(scale) = &self.line_search_scale {
+            check::positive("meta.line_search_scale.delta", scale.delta)?;
+            check::range_above_zero(
+                "meta.line_search_scale.low",
+                scale.low,
+                "meta.line_search_scale.high",
+                scale.high,
+            )?;
+            if self.kl_action.is_some() {
+                return Err(Error::config(
+                    "meta.line_search_scale",
+                    "is exclusive with meta.kl_action: the meta action has one unit",
+                ));
+            }
+        }
         Ok(())
     }
 
     /// The range of the learned rule's meta action: what its exploration draws from and its
     /// greedy choice maximizes over. [`h_min`, `h_max`] in step lengths, or the KL bounds
-    /// of `kl_action`.
+    /// of `kl_action`, or the multiples of `line_search_scale`.
     ///
     /// [`h_min`]: MetaConfig::h_min
     /// [`h_max`]: MetaConfig::h_max
     pub fn action_range(&self) -> (f64, f64) {
-        match &self.kl_action {
-            Some(kl) => (kl.low, kl.high),
-            None => (self.h_min, self.h_max),
+        match (&self.kl_action, &self.line_search_scale) {
+            (Some(kl), _) => (kl.low, kl.high),
+            (None, Some(scale)) => (scale.low, scale.high),
+            (None, None) => (self.h_min, self.h_max),
         }
     }
 }
