@@ -16,7 +16,7 @@ fn an_experiment_scores_every_method_on_every_seed_and_its_report_rebuilds() {
         8,
         "validation_contexts = 3\ntrust_region_deltas = [0.01, 1.0]\nhoof_kl_bounds = [0.1, 1.0]\n\
          line_search_deltas = [0.01, 1.0]\nkl_targets = [0.01]\n\
-         shift = { low = [-2.0, -2.0], high = [2.0, 2.0], contexts = 2 }",
+         shift = { low = [-2.0, -2.0], high = [2.0, 2.0], contexts = 2 }\nfit_both_runs = true",
     );
     let mut launch = Launch::with_config(&base, &config, 24, &["--seeds", "2", "--seed", "3"]);
     let status = launch.wait();
@@ -101,6 +101,8 @@ fn an_experiment_scores_every_method_on_every_seed_and_its_report_rebuilds() {
         "fqi[reward=level]",
         "fqi[explore=epsilon-greedy:0.3]",
         "fqi-residual[explore=epsilon-greedy:0.3]",
+        // `eval.fit_both_runs`: the residual fit on both runs' tuples.
+        "fqi-residual[data=both]",
     ];
     assert_eq!(methods["test"], expected);
     // The validation contexts score every choice, and the oracle is none.

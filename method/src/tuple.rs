@@ -182,6 +182,34 @@ impl Dataset {
         Ok(())
     }
 
+    /// The rows of `self`, then those of `other`: two runs' tuples as one dataset. Their
+    /// meta states must have the same dimension. Episode keys are kept, so a meta-episode of
+    /// one run and the same-numbered one of the other fall in the same half of FQI's split
+    /// (the halves stay sets of whole meta-episodes, independent of each other).
+    pub fn concat(&self, other: &Dataset) -> Result<Dataset> {
+        if self.dim() != other.dim() {
+            return Err(Error::Shape(format!(
+                "datasets of dimension {} and {} do not concatenate",
+                self.dim(),
+                other.dim()
+            )));
+        }
+        let mut out = self.clone();
+        for r in 0..other.len() {
+            out.x.push_row(other.x.row(r));
+            out.x_next.push_row(other.x_next.row(r));
+        }
+        out.h.extend_from_slice(&other.h);
+        out.reward.extend_from_slice(&other.reward);
+        out.j_next = match (&self.j_next, &other.j_next) {
+            (Some(a), Some(b)) => Some([a.as_slice(), b].concat()),
+            _ => None,
+        };
+        out.episode.extend_from_slice(&other.episode);
+        out.seq.extend_from_slice(&other.seq);
+        Ok(out)
+    }
+
     /// The rows sorted by (sampler, sequence number): the same tuples give the same dataset
     /// whatever order they arrived in, so a refit does not depend on arrival timing.
     pub fn canonical(&self) -> Dataset {
@@ -406,6 +434,28 @@ mod tests {
             (0..b.len()).filter(|&i| b.episode[i] >> 40 == 1).count(),
             10
         );
+    }
+
+    #[test]
+    fn two_runs_concatenate_row_for_row_and_other_dimensions_are_refused() {
+        let a = Dataset::from_tuples(&sampler_tuples(0, 30, 10)).unwrap();
+        let b = Dataset::from_tuples(&sampler_tuples(1, 20, 10)[5..]).unwrap();
+        let both = a.concat(&b).unwrap();
+        assert_eq!(both.len(), 45);
+        assert_eq!(both.rows(&(0..30).collect::<Vec<_>>()), a);
+        assert_eq!(both.rows(&(30..45).collect::<Vec<_>>()), b);
+        // A CSV's dataset carries no Ĵ(θ′): the concatenation does not either.
+        let mut no_j = b.clone();
+        no_j.j_next = None;
+        assert_eq!(a.concat(&no_j).unwrap().j_next, None);
+        let mut wide = sampler_tuples(2, 10, 10);
+        wide.iter_mut().for_each(|t| {
+            t.x.push(0.0);
+            t.x_next.push(0.0);
+        });
+        let wide = Dataset::from_tuples(&wide).unwrap();
+        let e = a.concat(&wide).unwrap_err().to_string();
+        assert!(e.contains("dimension 1 and 2"), "{e}");
     }
 
     #[test]

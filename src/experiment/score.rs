@@ -328,7 +328,8 @@ impl Ablations<'_> {
     }
 
     /// The exploration ablation: the other run's own model, and its tuples refit with the
-    /// residual target (on the run's whole meta state, features included).
+    /// residual target (on the run's whole meta state, features included); with
+    /// `eval.fit_both_runs`, the same fit on both runs' tuples too.
     fn exploration(&self, run: ExploreRun) -> Result<Rules> {
         let other = Ablations {
             config: self.config,
@@ -340,7 +341,7 @@ impl Ablations<'_> {
             FQI_RESIDUAL
         };
         let refit = Arc::new(other.fit(FqiTarget::Residual, None)?);
-        Ok(vec![
+        let mut rules: Rules = vec![
             (
                 format!("fqi[explore={}]", run.name),
                 Box::new(Greedy::last(Arc::new(run.model))),
@@ -349,7 +350,17 @@ impl Ablations<'_> {
                 format!("{base}[explore={}]", run.name),
                 Box::new(Greedy::last(refit)),
             ),
-        ])
+        ];
+        if self.config.eval.fit_both_runs {
+            let both = self.data.concat(&run.data)?;
+            let union = Ablations {
+                config: self.config,
+                data: &both,
+            };
+            let model = Arc::new(union.fit(FqiTarget::Residual, None)?);
+            rules.push((format!("{base}[data=both]"), Box::new(Greedy::last(model))));
+        }
+        Ok(rules)
     }
 
     /// The same tuples (on `columns` of the meta state, or all) fit with `target`, every

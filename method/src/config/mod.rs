@@ -138,6 +138,7 @@ impl Config {
                 baseline_h_max: None,
                 shift: None,
                 hindsight: None,
+                fit_both_runs: false,
             },
             run: RunSettings::default(),
         }

@@ -352,6 +352,13 @@ pub struct EvalConfig {
     /// ceiling row, the `hindsight` module); none: no such row.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub hindsight: Option<HindsightConfig>,
+    /// An experiment also fits the learned rule (the residual target, on the run's whole
+    /// meta state) on the tuples of both of a seed's runs, its own and the exploration
+    /// ablation's: twice the data for the price of one more fit, as generation already made
+    /// them. A candidate of the learned family like the others (`…[data=both]`), which
+    /// validation may choose; false: not fit.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub fit_both_runs: bool,
 }
 
 /// The beam search for the best schedule in hindsight.
