@@ -568,6 +568,8 @@ pub struct MetaEpisode<'c> {
     /// meta-steps (a KL-adaptive step) lives here, with the meta-episode, so that one rule
     /// serves many meta-episodes at once.
     previous: Option<(f64, StepEffect)>,
+    /// Meta-steps made so far: the meta state's t (`meta.meta_step_feature`) is one more.
+    steps_made: usize,
     /// The meta state at the current θ, built the first time it is asked for: its
     /// importance-sampling features cost a pass over the batch per step size, and many
     /// callers (a rule, then the step's x, then the next step's) ask for the same one.
@@ -632,6 +634,7 @@ impl<'c> MetaEpisode<'c> {
             guarded_steps: 0,
             extra_trajectories: 0,
             previous: None,
+            steps_made: 0,
             meta_state: OnceCell::new(),
             tried: RefCell::default(),
         })
@@ -653,13 +656,15 @@ impl<'c> MetaEpisode<'c> {
             guarded_steps: self.guarded_steps,
             extra_trajectories: self.extra_trajectories,
             previous: self.previous,
+            steps_made: self.steps_made,
             meta_state: self.meta_state.clone(),
             tried: self.tried.clone(),
         }
     }
 
     /// The current meta state x: ⟨θ, ∇J, c⟩ (or the configured parts), then, for each step
-    /// size of `meta.importance_steps`, the importance-sampling gain and KL of that step.
+    /// size of `meta.importance_steps`, the importance-sampling gain and KL of that step,
+    /// then the progress features and the meta-step t where the configuration asks for them.
     pub fn meta_state(&self) -> &[f64] {
         self.meta_state.get_or_init(|| self.build_meta_state())
     }
@@ -687,6 +692,9 @@ impl<'c> MetaEpisode<'c> {
         }
         if self.config.meta.progress_features {
             x.extend(self.progress_features());
+        }
+        if self.config.meta.meta_step_feature {
+            x.push((self.steps_made + 1) as f64);
         }
         x
     }
@@ -962,6 +970,7 @@ impl<'c> MetaEpisode<'c> {
         self.tried = RefCell::default();
         self.guarded_steps += usize::from(guarded);
         self.previous = Some((h, effect));
+        self.steps_made += 1;
         Ok(MetaStep {
             x: Vec::new(),
             h,

@@ -221,6 +221,31 @@ fn the_meta_state_carries_the_learnings_progress_when_asked() {
     assert_eq!(names[names.len() - 3..], ["j_hat", "slope", "curvature"]);
 }
 
+#[test]
+fn the_meta_state_carries_the_meta_step_last_when_asked() {
+    let mut c = config();
+    c.meta.progress_features = true;
+    c.meta.meta_step_feature = true;
+    let mut ep = episode(&c);
+    let extra = extra_features(&c, &ep);
+    assert_eq!(extra.len(), 4, "{extra:?}");
+    assert_eq!(extra[3], 1.0, "t is 1 at θ₀");
+    let names = c.meta_state_features();
+    assert_eq!(names[names.len() - 2..], ["curvature", "t"]);
+    // Every meta-step counts, a guarded one (no step taken) too, and the tuple's x and x′
+    // carry the t before and after it.
+    let last = c.meta_state_dim() - 1;
+    let first = ep.step(0.5).unwrap();
+    assert_eq!((first.x[last], first.x_next[last]), (1.0, 2.0));
+    ep.advance(0.0).unwrap();
+    assert_eq!(ep.meta_state()[last], 3.0);
+    // t only adds a column: the features before it are those of the same episode without it.
+    let mut without_t = c.clone();
+    without_t.meta.meta_step_feature = false;
+    let plain = episode(&without_t).meta_state().to_vec();
+    assert_eq!(episode(&c).meta_state()[..last], plain[..]);
+}
+
 /// The features of `ep`'s meta state past the thesis's ⟨θ, ∇J, c⟩, after checking that the
 /// thesis's part is what the same episode without them has: computing them draws no random
 /// numbers, so nothing else moves.

@@ -30,6 +30,9 @@ use serde::{Deserialize, Serialize};
 /// first-order gain of a unit step ∇Jᵀd, the curvature dᵀ(F + δI)d.
 pub const PROGRESS_FEATURES: [&str; 3] = ["j_hat", "slope", "curvature"];
 
+/// The name of the feature `meta.meta_step_feature` adds to x: the meta-step t.
+pub const META_STEP_FEATURE: &str = "t";
+
 /// Everything a run of the method needs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -102,6 +105,7 @@ impl Config {
                 kl_action: None,
                 line_search_scale: None,
                 progress_features: false,
+                meta_step_feature: false,
             },
             data: DataConfig {
                 meta_episodes: 1000,
@@ -168,7 +172,7 @@ impl Config {
 
     /// Names of every feature of the configured meta state x: those of its kind, then the
     /// importance-sampling features of `meta.importance_steps`, then the progress features
-    /// when `meta.progress_features` is set.
+    /// when `meta.progress_features` is set, then t when `meta.meta_step_feature` is.
     pub fn meta_state_features(&self) -> Vec<String> {
         let mut names = self.meta_state_names(self.meta.meta_state);
         for h in &self.meta.importance_steps {
@@ -177,6 +181,9 @@ impl Config {
         }
         if self.meta.progress_features {
             names.extend(PROGRESS_FEATURES.map(String::from));
+        }
+        if self.meta.meta_step_feature {
+            names.push(META_STEP_FEATURE.into());
         }
         names
     }

@@ -173,6 +173,14 @@ pub struct MetaConfig {
     /// the trees would have to learn from the tuples; false (the thesis): not carried.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub progress_features: bool,
+    /// The meta state also carries t, the index of the meta-step about to be made (1 at θ₀),
+    /// last: the meta-MDP of a finite evaluation is not stationary, and the best step-size
+    /// schedule in hindsight falls with t where θ, ∇J and c tell t only through how far the
+    /// learning has come. Past the training meta-horizon the trees read t as its last value.
+    /// A rule that reads it keeps the meta-episode's clock: a training loop that asks it for
+    /// h says which update it is at. False (the thesis): not carried.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub meta_step_feature: bool,
 }
 
 /// The range of the learned rule's meta action in trust-region units (`meta.kl_action`).
