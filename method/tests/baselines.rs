@@ -232,8 +232,8 @@ fn the_meta_state_carries_the_meta_step_last_when_asked() {
     assert_eq!(extra[3], 1.0, "t is 1 at θ₀");
     let names = c.meta_state_features();
     assert_eq!(names[names.len() - 2..], ["curvature", "t"]);
-    // Every meta-step counts, a guarded one (no step taken) too, and the tuple's x and x′
-    // carry the t before and after it.
+    // The tuple's x and x′ carry the t before and after the step, and every meta-step
+    // counts: an evaluation's `advance` (no meta states) and a step of h = 0 too.
     let last = c.meta_state_dim() - 1;
     let first = ep.step(0.5).unwrap();
     assert_eq!((first.x[last], first.x_next[last]), (1.0, 2.0));
