@@ -7,10 +7,13 @@
 //! Trees fit in parallel, each from its own random stream, and predictions sum the trees in
 //! index order: a seed gives the same model and the same bits whatever the thread count.
 
+mod passes;
+
 use crate::block::{self, Columns, Mask, Step};
 use crate::matrix::Matrix;
 use crate::rng::{self, Rng};
 use crate::{Error, Result};
+use passes::NodeStats;
 use rand::Rng as _;
 use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
@@ -175,8 +178,6 @@ struct Scratch {
     features: Vec<usize>,
     /// The features drawn and evaluated at this node, in draw order.
     drawn: Vec<usize>,
-    lo: Vec<f64>,
-    hi: Vec<f64>,
     /// The drawn threshold per feature; −∞ (nothing goes left) for features not drawn.
     threshold: Vec<f64>,
     /// Σ y and the count of the rows going left, per feature.
@@ -335,9 +336,9 @@ impl ExtraTrees {
     }
 }
 
-/// A pending node of the depth-first build: rows `start..end` of the build buffer, and the parent whose
-/// `right` must point at it (`None` for the root and for left children, which follow their
-/// parent).
+/// A pending node of the depth-first build: rows `start..end` of the build buffer, and the
+/// parent whose `right` must point at it (`None` for the root and for left children, which
+/// follow their parent).
 struct Pending {
     start: usize,
     end: usize,
@@ -346,9 +347,9 @@ struct Pending {
 
 /// Builds one tree depth-first. The rows live in one row-major buffer, each row's features
 /// followed by its target, and a split moves whole rows so that every node's rows are one
-/// contiguous slice: the node's passes stream memory instead of gathering each feature from
-/// its column by row index. The rows are swapped exactly as an index partition would swap
-/// them, so sums run over the rows in the same order either way.
+/// contiguous slice: the node's passes ([`passes`]) stream memory instead of gathering each
+/// feature from its column by row index. The rows are swapped exactly as an index partition
+/// would swap them, so sums run over the rows in the same order either way.
 fn build_tree(x: &Matrix, y: &[f64], min_split: usize, max_features: usize, rng: &mut Rng) -> Tree {
     let n = y.len();
     let d = x.cols();
@@ -363,12 +364,11 @@ fn build_tree(x: &Matrix, y: &[f64], min_split: usize, max_features: usize, rng:
     let mut scratch = Scratch {
         features: (0..d).collect(),
         drawn: Vec::with_capacity(d),
-        lo: vec![0.0; d],
-        hi: vec![0.0; d],
         threshold: vec![0.0; d],
         sum_left: vec![0.0; d],
         n_left: vec![0.0; d],
     };
+    let mut stats = NodeStats::new(d);
     let mut stack = vec![Pending {
         start: 0,
         end: n,
@@ -382,15 +382,12 @@ fn build_tree(x: &Matrix, y: &[f64], min_split: usize, max_features: usize, rng:
         let rows = &mut data[p.start * w..p.end * w];
         let count = p.end - p.start;
         let splittable = count >= min_split;
-        let (sum, sum_sq) = if splittable {
-            target_sums_and_ranges(rows, d, &mut scratch)
-        } else {
-            target_sums(rows, d)
-        };
+        passes::measure(rows, d, &mut stats, splittable);
+        let (sum, sum_sq) = (stats.sum, stats.sum_sq);
         let mean = sum / count as f64;
         let variance = sum_sq / count as f64 - mean * mean;
         let split = if splittable && variance > f64::EPSILON {
-            find_split(rows, d, sum, max_features, &mut scratch, rng)
+            find_split(rows, d, sum, &stats, max_features, &mut scratch, rng)
         } else {
             None
         };
@@ -404,16 +401,7 @@ fn build_tree(x: &Matrix, y: &[f64], min_split: usize, max_features: usize, rng:
         };
         // n·Var(node) − n_l·Var(left) − n_r·Var(right) = Σ_l²/n_l + Σ_r²/n_r − Σ²/n.
         importances[feature] += (proxy - sum * sum / count as f64).max(0.0);
-        let mut left = 0;
-        for k in 0..count {
-            if rows[k * w + feature] <= threshold {
-                if left < k {
-                    let (head, tail) = rows.split_at_mut(k * w);
-                    head[left * w..(left + 1) * w].swap_with_slice(&mut tail[..w]);
-                }
-                left += 1;
-            }
-        }
+        let left = passes::partition(rows, w, feature, threshold);
         nodes.push(Node {
             feature: feature as u32,
             right: 0,
@@ -434,34 +422,10 @@ fn build_tree(x: &Matrix, y: &[f64], min_split: usize, max_features: usize, rng:
     Tree { nodes, importances }
 }
 
-/// Σ y and Σ y² over a node's rows (row-major, `d` features then the target), in row order.
-fn target_sums(rows: &[f64], d: usize) -> (f64, f64) {
-    rows.chunks_exact(d + 1)
-        .fold((0.0, 0.0), |(s, q), r| (s + r[d], q + r[d] * r[d]))
-}
-
-/// [`target_sums`], and every feature's range into `s.lo`, `s.hi`, in one pass: a node that
-/// may split needs both, and the rows are streamed from memory once instead of twice. The
-/// sums run in the same row order as [`target_sums`], so they are the same bits.
-fn target_sums_and_ranges(rows: &[f64], d: usize, s: &mut Scratch) -> (f64, f64) {
-    s.lo.fill(f64::INFINITY);
-    s.hi.fill(f64::NEG_INFINITY);
-    let (mut sum, mut sum_sq) = (0.0, 0.0);
-    for r in rows.chunks_exact(d + 1) {
-        for ((lo, hi), &v) in s.lo.iter_mut().zip(s.hi.iter_mut()).zip(&r[..d]) {
-            *lo = if v < *lo { v } else { *lo };
-            *hi = if v > *hi { v } else { *hi };
-        }
-        sum += r[d];
-        sum_sq += r[d] * r[d];
-    }
-    (sum, sum_sq)
-}
-
 /// Draws up to `max_features` non-constant features in random order, one uniform threshold
 /// each, and returns the best `(feature, threshold, Σ_l²/n_l + Σ_r²/n_r)`; ties go to the
-/// feature drawn first. `rows` is row-major, `d` features then the target per row; `s.lo`
-/// and `s.hi` hold the features' ranges over them ([`target_sums_and_ranges`]).
+/// feature drawn first. `rows` is row-major, `d` features then the target per row; `node`
+/// holds the features' ranges over them.
 ///
 /// One pass over the rows serves every feature at once: with the thresholds drawn, their
 /// left sums.
@@ -469,6 +433,7 @@ fn find_split(
     rows: &[f64],
     d: usize,
     sum: f64,
+    node: &NodeStats,
     max_features: usize,
     s: &mut Scratch,
     rng: &mut Rng,
@@ -484,7 +449,7 @@ fn find_split(
         let j = rng.random_range(k..d);
         s.features.swap(k, j);
         let f = s.features[k];
-        let (lo, hi) = (s.lo[f], s.hi[f]);
+        let (lo, hi) = (node.lo[f], node.hi[f]);
         if hi <= lo + FEATURE_THRESHOLD {
             continue; // constant in this node: does not count against max_features
         }
@@ -498,22 +463,7 @@ fn find_split(
     if s.drawn.is_empty() {
         return None;
     }
-    s.sum_left.fill(0.0);
-    s.n_left.fill(0.0);
-    for r in rows.chunks_exact(w) {
-        let yv = r[d];
-        for (((sl, nl), &t), &v) in s
-            .sum_left
-            .iter_mut()
-            .zip(s.n_left.iter_mut())
-            .zip(&s.threshold)
-            .zip(&r[..d])
-        {
-            let m = if v <= t { 1.0 } else { 0.0 };
-            *sl += m * yv;
-            *nl += m;
-        }
-    }
+    passes::left_sums(rows, d, &s.threshold, &mut s.sum_left, &mut s.n_left);
     let count = (rows.len() / w) as f64;
     let mut best: Option<(usize, f64, f64)> = None;
     for &f in &s.drawn {
