@@ -145,6 +145,15 @@ fn extratrees(c: &mut Criterion) {
     g.bench_function("fit_20k_rows_13_features_100_trees", |b| {
         b.iter(|| single_thread(|| ExtraTrees::fit(&x, &y, &params, 0).unwrap()))
     });
+    // Navigation2D's width: its meta state of 25 columns and h.
+    let (x26, y26) = friedman(20_000, 26, &mut rng);
+    let params20 = ExtraTreesParams {
+        n_trees: 20,
+        ..params.clone()
+    };
+    g.bench_function("fit_20k_rows_26_features_20_trees", |b| {
+        b.iter(|| single_thread(|| ExtraTrees::fit(&x26, &y26, &params20, 0).unwrap()))
+    });
     let model = ExtraTrees::fit(&x, &y, &params, 0).unwrap();
     g.bench_function("predict_20k_rows_100_trees", |b| {
         b.iter(|| single_thread(|| model.predict_many(&xt)))
