@@ -387,7 +387,7 @@ fn build_tree(x: &Matrix, y: &[f64], min_split: usize, max_features: usize, rng:
         let mean = sum / count as f64;
         let variance = sum_sq / count as f64 - mean * mean;
         let split = if splittable && variance > f64::EPSILON {
-            find_split(rows, d, sum, &stats, max_features, &mut scratch, rng)
+            find_split(rows, d, &stats, max_features, &mut scratch, rng)
         } else {
             None
         };
@@ -425,14 +425,13 @@ fn build_tree(x: &Matrix, y: &[f64], min_split: usize, max_features: usize, rng:
 /// Draws up to `max_features` non-constant features in random order, one uniform threshold
 /// each, and returns the best `(feature, threshold, Σ_l²/n_l + Σ_r²/n_r)`; ties go to the
 /// feature drawn first. `rows` is row-major, `d` features then the target per row; `node`
-/// holds the features' ranges over them.
+/// holds their target sum and the features' ranges over them.
 ///
 /// One pass over the rows serves every feature at once: with the thresholds drawn, their
 /// left sums.
 fn find_split(
     rows: &[f64],
     d: usize,
-    sum: f64,
     node: &NodeStats,
     max_features: usize,
     s: &mut Scratch,
@@ -472,7 +471,7 @@ fn find_split(
         if nl == 0.0 || nr == 0.0 {
             continue;
         }
-        let sr = sum - sl;
+        let sr = node.sum - sl;
         let proxy = sl * sl / nl + sr * sr / nr;
         if best.is_none_or(|(_, _, b)| proxy > b) {
             best = Some((f, s.threshold[f], proxy));

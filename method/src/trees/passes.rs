@@ -215,13 +215,13 @@ fn swap_rows(a: &mut [f64], b: &mut [f64]) {
 /// Defines a pass as a function that runs its body compiled for AVX2 where the processor has
 /// it and for the baseline elsewhere: the feature condition is written here once.
 macro_rules! dispatched {
-    ($(#[$doc:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),*) -> $ret:ty = $body:ident;) => {
+    ($(#[$doc:meta])* $vis:vis fn $name:ident($($arg:ident: $ty:ty),*) $(-> $ret:ty)? = $body:ident;) => {
         $(#[$doc])*
-        $vis fn $name($($arg: $ty),*) -> $ret {
+        $vis fn $name($($arg: $ty),*) $(-> $ret)? {
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx2")]
-                fn avx2($($arg: $ty),*) -> $ret {
+                fn avx2($($arg: $ty),*) $(-> $ret)? {
                     $body($($arg),*)
                 }
                 if std::arch::is_x86_feature_detected!("avx2") {
@@ -238,13 +238,13 @@ dispatched! {
     /// Sets `stats` to the rows' (row-major, `d` features then the target) in one pass: the
     /// sums in row order, and every feature's range if `ranges` (a node that may split
     /// needs both, one that may not only the sums).
-    pub(super) fn measure(rows: &[f64], d: usize, stats: &mut NodeStats, ranges: bool) -> () = measure_body;
+    pub(super) fn measure(rows: &[f64], d: usize, stats: &mut NodeStats, ranges: bool) = measure_body;
 }
 
 dispatched! {
     /// Per feature, Σ y and the count of the rows with `x[f] <= threshold[f]` (a feature not
     /// drawn has threshold −∞ and sends no row left), each summed in row order.
-    pub(super) fn left_sums(rows: &[f64], d: usize, threshold: &[f64], sum_left: &mut [f64], n_left: &mut [f64]) -> () = left_sums_body;
+    pub(super) fn left_sums(rows: &[f64], d: usize, threshold: &[f64], sum_left: &mut [f64], n_left: &mut [f64]) = left_sums_body;
 }
 
 dispatched! {
