@@ -16,7 +16,8 @@ fn an_experiment_scores_every_method_on_every_seed_and_its_report_rebuilds() {
         8,
         "validation_contexts = 3\ntrust_region_deltas = [0.01, 1.0]\nhoof_kl_bounds = [0.1, 1.0]\n\
          line_search_deltas = [0.01, 1.0]\nkl_targets = [0.01]\n\
-         shift = { low = [-2.0, -2.0], high = [2.0, 2.0], contexts = 2 }\nfit_both_runs = true",
+         shift = { low = [-2.0, -2.0], high = [2.0, 2.0], contexts = 2 }\nfit_both_runs = true\n\
+         [run]\nrounds = 2",
     );
     let mut launch = Launch::with_config(&base, &config, 24, &["--seeds", "2", "--seed", "3"]);
     let status = launch.wait();
@@ -33,17 +34,21 @@ fn an_experiment_scores_every_method_on_every_seed_and_its_report_rebuilds() {
     let mut generation_steps = 0;
     for (s, seed_runs) in info.runs.iter().enumerate() {
         let explore = seed_runs.explore.as_ref().expect("an exploration run");
-        for (path, explore_name) in [
-            (&seed_runs.main, "uniform"),
-            (explore, "epsilon-greedy:0.3"),
+        // The uniform run's tuples depend on no model: it collects without rounds and its
+        // learner fits once; the ε-greedy run keeps the configuration's two rounds.
+        for (path, explore_name, rounds, models) in [
+            (&seed_runs.main, "uniform", 0, 1),
+            (explore, "epsilon-greedy:0.3", 2, 2),
         ] {
             let run = RunDir::open(&root.join(path)).unwrap();
             let c = run.config().unwrap();
             assert_eq!(c.seed, 3 + s as u64);
             assert_eq!(c.run.explore.to_string(), explore_name);
+            assert_eq!(c.run.rounds, rounds, "{explore_name}");
             // Every seed is scored on the experiment's held-out contexts.
             assert_eq!(c.eval.context_seed, Some(3));
             let sm = summary(&run);
+            assert_eq!(sm.learner.model_versions, models, "{explore_name}");
             assert_eq!(sm.tuples_sent, 24 * 5);
             assert_eq!(sm.learner.tuples_accepted, sm.tuples_sent);
             // Every meta-step draws a batch of at least one step per trajectory.

@@ -2,7 +2,8 @@
 //!
 //! Each seed is two jobs of the process system (samplers → learner → evaluator): one with
 //! the configuration's exploration, one with the other (uniform ↔ ε-greedy), at the same
-//! tuple budget, run side by side. The thesis's tuples and final models are then scored in
+//! tuple budget, run side by side (a uniform main run without rounds, its learner fitting
+//! once: see [`main_job_config`]). The thesis's tuples and final models are then scored in
 //! this process, every method and ablation on the same held-out contexts, and appended to
 //! the experiment's raw CSVs before the next seed starts. The report is derived from those
 //! CSVs at the end (and by `metastep report --run DIR` at any time, from the seeds scored so
@@ -158,7 +159,7 @@ fn score_every_seed(
             "metastep: seed {}/{seeds}: beside it, the exploration ablation run with {other}",
             s + 1
         );
-        let main = seed_run(dir, &mut info, s, Arm::Main, &cfg)?;
+        let main = seed_run(dir, &mut info, s, Arm::Main, &main_job_config(&cfg))?;
         let alt_run = seed_run(dir, &mut info, s, Arm::Explore, &alt)?;
         let ([main, alt_run], steps) = complete_side_by_side([main, alt_run])?;
         let generation = meter.stop(steps);
@@ -228,6 +229,23 @@ fn find_optima(dir: &ExperimentDir, config: &Config, search: &OptimumConfig) -> 
         optima.iter().map(|o| o.j).sum::<f64>() / optima.len().max(1) as f64
     );
     Ok(())
+}
+
+/// The configuration of a seed's main job, `cfg` but for when its learner refits.
+///
+/// The experiment takes the main job's tuples and none of its models (its learned rules are
+/// fit on those tuples here, with seeds of their own). When that job explores uniformly, its
+/// tuples depend on no model either, so it collects without rounds and its learner fits
+/// once, when the whole budget is in: the same tuples, without the intermediate refits and
+/// without samplers that wait at each round for a model they do not act with. Under ε-greedy
+/// the rounds' models shape the tuples, and the job runs as configured.
+fn main_job_config(cfg: &Config) -> Config {
+    let mut main = cfg.clone();
+    if main.run.explore == Explore::Uniform {
+        main.run.rounds = 0;
+        main.run.refit_every = (main.data.meta_episodes * main.data.meta_horizon).max(1);
+    }
+    main
 }
 
 /// The two runs of a seed.
