@@ -3,7 +3,7 @@
 //! Each seed is two jobs of the process system (samplers → learner → evaluator): one with
 //! the configuration's exploration, one with the other (uniform ↔ ε-greedy), at the same
 //! tuple budget, run side by side (a uniform main run without rounds, its learner fitting
-//! once: see [`main_job_config`]). The thesis's tuples and final models are then scored in
+//! once: see `main_job_config`). The thesis's tuples and final models are then scored in
 //! this process, every method and ablation on the same held-out contexts, and appended to
 //! the experiment's raw CSVs before the next seed starts. The report is derived from those
 //! CSVs at the end (and by `metastep report --run DIR` at any time, from the seeds scored so
