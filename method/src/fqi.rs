@@ -204,6 +204,7 @@ impl FqiModel {
             m
         };
         let x_halves = [sub(&halves[0]), sub(&halves[1])];
+        let states = TargetStates::of(config.target, data);
         let mut model = FqiModel::empty(config, h_range, data.dim());
         let mut target = data.reward.clone();
         // V_{n−1} at every row's next state and (for the residual target) its state.
@@ -220,7 +221,7 @@ impl FqiModel {
                     v_next: &mut v_next,
                     v_here: &mut v_here,
                 };
-                let q = model.back_up(prev, config, (data, &inputs), values, reporting);
+                let q = model.back_up(prev, config, (&states, &inputs), values, reporting);
                 q_prev = q.unwrap_or(q_prev);
                 target = backup(config, &data.reward, &v_next, &v_here);
             }
@@ -259,13 +260,14 @@ impl FqiModel {
         &self,
         prev: &DoubleQ,
         config: &FqiConfig,
-        (data, inputs): (&Dataset, &Matrix),
+        (states, inputs): (&TargetStates, &Matrix),
         values_of: Values,
         q_too: bool,
     ) -> Option<Vec<f64>> {
         let mut q_prev = q_too.then(|| prev.q_many(config.lambda, inputs));
-        let compiled = self.compile(prev);
-        let max_next = values(&compiled, &data.x_next);
+        let max = values(&self.compile(prev), &states.distinct);
+        let at = |rows: &[u32]| -> Vec<f64> { rows.iter().map(|&r| max[r as usize]).collect() };
+        let max_next = at(&states.next);
         match config.target {
             FqiTarget::Thesis => *values_of.v_next = max_next,
             FqiTarget::Residual => {
@@ -275,7 +277,7 @@ impl FqiModel {
                     .flatten()
                     .zip(values_of.v_here.iter())
                     .for_each(|(q, v)| *q += config.gamma * v);
-                let max_here = values(&compiled, &data.x);
+                let max_here = at(&states.here);
                 accumulate(values_of.v_next, config.gamma, &max_next);
                 accumulate(values_of.v_here, config.gamma, &max_here);
             }
@@ -419,6 +421,50 @@ fn accumulate(v: &mut [f64], gamma: f64, max: &[f64]) {
     }
 }
 
+/// The meta states whose max over h the targets need, each once: every next state x′, and
+/// for the residual target every state x too.
+///
+/// A meta-episode's x′ at step t is its x at step t + 1, so the residual target's two maxima
+/// per iteration share most of their states. The max is taken once per distinct row (equal
+/// bits), and the max at a state does not depend on which states are walked beside it, so
+/// every value is the one a max per row gives.
+struct TargetStates {
+    distinct: Matrix,
+    /// Per tuple, the row of `distinct` that is its x′.
+    next: Vec<u32>,
+    /// Per tuple, the row of `distinct` that is its x (the residual target only).
+    here: Vec<u32>,
+}
+
+impl TargetStates {
+    fn of(target: FqiTarget, data: &Dataset) -> Self {
+        let mut distinct = Matrix::with_cols(data.x_next.cols());
+        let mut seen: std::collections::HashMap<Vec<u64>, u32> = Default::default();
+        let mut rows_of = |m: &Matrix| -> Vec<u32> {
+            (0..m.rows())
+                .map(|i| {
+                    let row = m.row(i);
+                    let bits = row.iter().map(|v| v.to_bits()).collect();
+                    *seen.entry(bits).or_insert_with(|| {
+                        distinct.push_row(row);
+                        distinct.rows() as u32 - 1
+                    })
+                })
+                .collect()
+        };
+        let next = rows_of(&data.x_next);
+        let here = match target {
+            FqiTarget::Thesis => Vec::new(),
+            FqiTarget::Residual => rows_of(&data.x),
+        };
+        TargetStates {
+            distinct,
+            next,
+            here,
+        }
+    }
+}
+
 /// max_h Q(x, h) for every row of `x` (rows in parallel).
 fn values(q: &ExactMax, x: &Matrix) -> Vec<f64> {
     q.max_many(x).iter().map(|g| g.value).collect()
@@ -452,4 +498,54 @@ fn split_halves(data: &Dataset, seed: u64) -> Result<([Vec<usize>; 2], Matrix)> 
         inputs.push_row(&row);
     }
     Ok((halves, inputs))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tuple::{MetaTuple, Provenance};
+
+    /// Meta-episodes of `steps` steps whose x′ at step t is x at step t + 1, as the
+    /// samplers make them.
+    fn chained(episodes: u64, steps: u32) -> Dataset {
+        let state = |e: u64, t: u32| vec![e as f64, f64::from(t), 0.5 * f64::from(t)];
+        let tuples: Vec<MetaTuple> = (0..episodes)
+            .flat_map(|e| {
+                (0..steps).map(move |t| MetaTuple {
+                    x: state(e, t),
+                    h: 0.1,
+                    x_next: state(e, t + 1),
+                    reward: 1.0,
+                    j_next: 1.0,
+                    guarded: false,
+                    provenance: Provenance {
+                        sampler_id: 0,
+                        meta_episode: e,
+                        step: t,
+                        seq: e * 100 + u64::from(t),
+                        model_version: None,
+                    },
+                })
+            })
+            .collect();
+        Dataset::from_tuples(&tuples).unwrap()
+    }
+
+    #[test]
+    fn the_targets_take_each_distinct_state_once_and_every_row_finds_its_own() {
+        let data = chained(4, 5);
+        let thesis = TargetStates::of(FqiTarget::Thesis, &data);
+        assert_eq!(thesis.distinct.rows(), 20, "every x′ differs");
+        assert!(thesis.here.is_empty());
+        let residual = TargetStates::of(FqiTarget::Residual, &data);
+        // 5 steps share 4 states between x and x′: 6 distinct states a meta-episode.
+        assert_eq!(residual.distinct.rows(), 4 * 6);
+        for (m, rows) in [(&data.x_next, &residual.next), (&data.x, &residual.here)] {
+            assert_eq!(rows.len(), data.len());
+            for (i, &r) in rows.iter().enumerate() {
+                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(m.row(i)), bits(residual.distinct.row(r as usize)));
+            }
+        }
+    }
 }
