@@ -13,7 +13,9 @@ class StepSizeController:
     :func:`~metastep.load_model`); ``meta_state`` names the features the model was fit on
     (``theta-grad-context``, the presets' and the default; ``theta-grad``, ``theta-context``,
     …). A model fit with importance-sampling features needs the batch, which a controller
-    does not see: its meta-state dimension does not match, and the first call says so.
+    does not see: its meta-state dimension does not match, and the first call says so. A
+    model fit with ``meta_step_feature`` also reads t, the index of the update about to be
+    made (1 at the first): pass it as ``t``.
     """
 
     def __init__(self, model, meta_state="theta-grad-context", iteration=None):
@@ -21,11 +23,16 @@ class StepSizeController:
         self.meta_state = meta_state
         self.iteration = iteration
 
-    def state(self, theta, grad, context):
-        """The meta state x the model sees."""
+    def state(self, theta, grad, context, t=None):
+        """The meta state x the model sees; with ``t``, the meta-step t last."""
         f = lambda v: np.asarray(v, dtype=np.float64).reshape(-1)  # noqa: E731
-        return _native.meta_state(self.meta_state, f(theta), f(grad), f(context))
+        x = _native.meta_state(self.meta_state, f(theta), f(grad), f(context))
+        if t is None:
+            return x
+        if isinstance(t, bool) or not isinstance(t, (int, np.integer)) or t < 1:
+            raise ValueError(f"t is the index of the update about to be made (1, 2, …), got {t!r}")
+        return np.append(x, float(t))
 
-    def __call__(self, theta, grad, context):
-        x = self.state(theta, grad, context)
+    def __call__(self, theta, grad, context, t=None):
+        x = self.state(theta, grad, context, t)
         return float(self.model.greedy_h(x[None, :], self.iteration)[0])

@@ -33,6 +33,7 @@ def learn_step_size(
     baseline_h_max=None,
     importance_steps=(),
     progress_features=False,
+    meta_step_feature=False,
     seed=0,
 ):
     """Learns a step-size rule on your task and scores it on held-out contexts.
@@ -63,7 +64,9 @@ def learn_step_size(
     The meta state is the thesis's ⟨θ, ∇J, c⟩, and, as the presets add: for every step size
     of ``importance_steps`` the importance-sampled gain and KL of that step on the current
     batch, and with ``progress_features`` Ĵ(θ) and the natural direction's slope ∇Jᵀd and
-    curvature dᵀFd (no extra trajectories either).
+    curvature dᵀFd (no extra trajectories either); with ``meta_step_feature``, last, t, the
+    index of the update about to be made (1 at the first), so that the rule can act on how
+    far the meta-episode has come (a :class:`~metastep.StepSizeController` then takes ``t``).
     """
     settings = dict(
         h_max=float(h_max),
@@ -84,6 +87,7 @@ def learn_step_size(
         baseline_h_max=None if baseline_h_max is None else float(baseline_h_max),
         importance_steps=[float(h) for h in importance_steps],
         progress_features=bool(progress_features),
+        meta_step_feature=bool(meta_step_feature),
         seed=int(seed),
     )
     low = np.asarray(context_low, dtype=np.float64).reshape(-1)

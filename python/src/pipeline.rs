@@ -42,6 +42,7 @@ pub struct Settings {
     pub baseline_h_max: Option<f64>,
     pub importance_steps: Vec<f64>,
     pub progress_features: bool,
+    pub meta_step_feature: bool,
     pub seed: u64,
 }
 
@@ -94,6 +95,7 @@ fn config(name: &str, s: &Settings) -> PyResult<Config> {
     c.eval.baseline_h_max = s.baseline_h_max;
     c.meta.importance_steps = s.importance_steps.clone();
     c.meta.progress_features = s.progress_features;
+    c.meta.meta_step_feature = s.meta_step_feature;
     c.validate().map_err(value_error)?;
     Ok(c)
 }

@@ -105,3 +105,22 @@ def test_the_meta_state_carries_what_is_asked_and_refuses_a_bad_step():
     assert out["failed_episodes"] == 0
     with pytest.raises(ValueError, match="meta.importance_steps"):
         learn(importance_steps=[-1.0])
+
+
+def test_a_model_that_reads_the_meta_step_steers_a_loop_that_says_its_update():
+    plain = learn()["model"].meta_state_dim
+    model = learn(meta_step_feature=True)["model"]
+    assert model.meta_state_dim == plain + 1
+    controller = metastep.StepSizeController(model)
+    theta, grad, context = [0.1, -0.2], [0.5, 0.3], [1.0]
+    x = controller.state(theta, grad, context, t=3)
+    assert x.size == model.meta_state_dim and x[-1] == 3.0
+    h = controller(theta, grad, context, t=3)
+    assert h == float(model.greedy_h(x[None, :])[0])
+    assert 0.0 <= h <= 2.0
+    for bad in (0, 1.5, True):
+        with pytest.raises(ValueError, match="t is the index"):
+            controller(theta, grad, context, t=bad)
+    # Without t the model's meta state is one feature short, and the call says so.
+    with pytest.raises(ValueError, match="columns"):
+        controller(theta, grad, context)
