@@ -694,7 +694,7 @@ impl<'c> MetaEpisode<'c> {
             x.extend(self.progress_features());
         }
         if self.config.meta.meta_step_feature {
-            x.push((self.steps_made + 1) as f64);
+            x.push(crate::config::meta_step_value(self.steps_made + 1));
         }
         x
     }

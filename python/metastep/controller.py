@@ -26,12 +26,12 @@ class StepSizeController:
     def state(self, theta, grad, context, t=None):
         """The meta state x the model sees; with ``t``, the meta-step t last."""
         f = lambda v: np.asarray(v, dtype=np.float64).reshape(-1)  # noqa: E731
-        x = _native.meta_state(self.meta_state, f(theta), f(grad), f(context))
-        if t is None:
-            return x
-        if isinstance(t, bool) or not isinstance(t, (int, np.integer)) or t < 1:
+        if t is not None and (
+            isinstance(t, bool) or not isinstance(t, (int, np.integer)) or t < 1
+        ):
             raise ValueError(f"t is the index of the update about to be made (1, 2, …), got {t!r}")
-        return np.append(x, float(t))
+        t = None if t is None else int(t)
+        return _native.meta_state(self.meta_state, f(theta), f(grad), f(context), t)
 
     def __call__(self, theta, grad, context, t=None):
         x = self.state(theta, grad, context, t)

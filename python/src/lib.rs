@@ -6,7 +6,7 @@
 
 use metastep_common::run::RunDir;
 use metastep_common::wire::{self, ModelBlob};
-use metastep_method::config::{FqiConfig, FqiTarget, MetaReward, MetaStateKind};
+use metastep_method::config::{meta_step_value, FqiConfig, FqiTarget, MetaReward, MetaStateKind};
 use metastep_method::env::ActionSpace;
 use metastep_method::fqi::FqiModel as Model;
 use metastep_method::matrix::Matrix;
@@ -305,14 +305,18 @@ fn rollout<'py>(
     Ok((obs.into_pyarray(py), rewards.into_pyarray(py), dones))
 }
 
-/// The meta state x of `kind` (`theta-grad-context`, …) from θ, ∇J and the context.
+/// The meta state x of `kind` (`theta-grad-context`, …) from θ, ∇J and the context, and
+/// with `t` the meta-step feature last, as a meta-episode under `meta.meta_step_feature`
+/// builds it.
 #[pyfunction]
+#[pyo3(signature = (kind, theta, grad, context, t=None))]
 fn meta_state<'py>(
     py: Python<'py>,
     kind: &str,
     theta: PyReadonlyArray1<f64>,
     grad: PyReadonlyArray1<f64>,
     context: PyReadonlyArray1<f64>,
+    t: Option<usize>,
 ) -> PyResult<Bound<'py, PyArray1<f64>>> {
     let kind: MetaStateKind = kind.parse().map_err(value_error)?;
     let (theta, grad) = (finite_vec("theta", &theta)?, finite_vec("grad", &grad)?);
@@ -324,7 +328,9 @@ fn meta_state<'py>(
             grad.len()
         )));
     }
-    Ok(kind.build(&theta, &grad, &context).into_pyarray(py))
+    let mut x = kind.build(&theta, &grad, &context);
+    x.extend(t.map(meta_step_value));
+    Ok(x.into_pyarray(py))
 }
 
 /// A double-clipped FQI model on ExtraTrees (the method's), fitted from numpy arrays or

@@ -33,6 +33,13 @@ pub const PROGRESS_FEATURES: [&str; 3] = ["j_hat", "slope", "curvature"];
 /// The name of the feature `meta.meta_step_feature` adds to x: the meta-step t.
 pub const META_STEP_FEATURE: &str = "t";
 
+/// The value of the feature `meta.meta_step_feature` appends to x before update `t` (1 at
+/// the first): written once, so that a meta-episode and a controller outside it (the Python
+/// package's) give a model the same x.
+pub fn meta_step_value(t: usize) -> f64 {
+    t as f64
+}
+
 /// Everything a run of the method needs.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
