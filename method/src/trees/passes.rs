@@ -104,7 +104,10 @@ impl GroupPass for LeftSums<'_> {
     fn group<const G: usize>(&mut self, block: &[f64], w: usize, f0: usize) {
         let t: [f64; G] = load(self.threshold, f0);
         let mut sl: [f64; G] = load(self.sum_left, f0);
-        let mut nl: [f64; G] = load(self.n_left, f0);
+        // The counts as integers within the block: a count below 2^53 is exact in f64, so
+        // adding the block's count gives the bits of adding 1.0 a row, and integer additions
+        // leave the floating-point ports to the sums, whose order is fixed.
+        let mut nl = [0u64; G];
         for r in block.chunks_exact(w) {
             let y = r[self.d];
             let x: [f64; G] = load(r, f0);
@@ -113,11 +116,13 @@ impl GroupPass for LeftSums<'_> {
                 // sum that starts at +0 never becomes −0.
                 let left = x[j] <= t[j];
                 sl[j] += if left { y } else { 0.0 };
-                nl[j] += if left { 1.0 } else { 0.0 };
+                nl[j] += u64::from(left);
             }
         }
         self.sum_left[f0..f0 + G].copy_from_slice(&sl);
-        self.n_left[f0..f0 + G].copy_from_slice(&nl);
+        for (total, count) in self.n_left[f0..f0 + G].iter_mut().zip(nl) {
+            *total += count as f64;
+        }
     }
 }
 
