@@ -214,16 +214,18 @@ impl RunStatus {
         self.render_evaluator(&mut out, newest);
         let acked: u64 = self.samplers.iter().map(|s| s.tuples_acked).sum();
         let left = self.expected_tuples.saturating_sub(acked);
-        let eta = if left == 0 {
-            "the final refit and score".to_string()
+        let eta = if self.state == "completed" {
+            "done".to_string()
+        } else if left == 0 {
+            "ETA the final refit and score".to_string()
         } else if rate > 0.0 {
-            clock(left as f64 / rate)
+            format!("ETA {}", clock(left as f64 / rate))
         } else {
-            "unknown".into()
+            "ETA unknown".into()
         };
         let _ = writeln!(
             out,
-            "  progress: {acked}/{} tuples ({:.0}%), ETA {eta}",
+            "  progress: {acked}/{} tuples ({:.0}%), {eta}",
             self.expected_tuples,
             100.0 * acked as f64 / self.expected_tuples.max(1) as f64
         );

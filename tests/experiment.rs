@@ -35,9 +35,10 @@ fn an_experiment_scores_every_method_on_every_seed_and_its_report_rebuilds() {
     for (s, seed_runs) in info.runs.iter().enumerate() {
         let explore = seed_runs.explore.as_ref().expect("an exploration run");
         // The uniform run's tuples depend on no model: it collects without rounds and its
-        // learner fits once; the ε-greedy run keeps the configuration's two rounds.
+        // learner fits none (the experiment fits its rules itself); the ε-greedy run keeps
+        // the configuration's two rounds and fits each round's model.
         for (path, explore_name, rounds, models) in [
-            (&seed_runs.main, "uniform", 0, 1),
+            (&seed_runs.main, "uniform", 0, 0),
             (explore, "epsilon-greedy:0.3", 2, 2),
         ] {
             let run = RunDir::open(&root.join(path)).unwrap();

@@ -231,6 +231,46 @@ fn a_finished_run_has_every_processs_series_in_metrics_csv_and_tensorboard() {
 }
 
 #[test]
+fn a_run_that_fits_no_models_collects_every_tuple_and_writes_no_model() {
+    // An experiment's uniform run: its tuples are what it is for, its learned rules are fit
+    // elsewhere.
+    let base = scratch("collect-only");
+    let config = write_config(&base, 10, "[run]\nrefit_every = 50\nfit_models = false");
+    let mut launch = Launch::with_config(&base, &config, 40, &["--seed", "3"]);
+    let run = launch.run_dir();
+    let status = launch.wait();
+    assert!(status.success(), "launcher failed: {}", launch.log());
+
+    let s = summary(&run);
+    assert_eq!(s.tuples_sent, 200);
+    assert_eq!(s.tuples_acked, s.tuples_sent);
+    assert_eq!(s.learner.tuples_accepted, s.tuples_acked);
+    assert!(s.learner.finished && s.evaluator.finished);
+    assert_eq!(s.learner.model_versions, 0, "refit_every would have fit 4");
+    assert_eq!(run.latest_model_version(), None);
+    assert_eq!(s.evaluator.versions_scored, 0);
+    assert!(s.problems.is_empty(), "{:?}", s.problems);
+    // The tuples are those a run that fits models collects: uniform exploration reads none.
+    let config: Config = run.config().unwrap();
+    let logged = read_tuple_log(&run.tuple_log()).unwrap();
+    for id in 0..2 {
+        let mut from_log: Vec<_> = logged
+            .tuples
+            .iter()
+            .filter(|t| t.provenance.sampler_id == id)
+            .cloned()
+            .collect();
+        from_log.sort_by_key(|t| t.provenance.seq);
+        assert_eq!(from_log, pipeline::generate(&config, id, 0..20).tuples);
+    }
+    // Its reports say there is no model rather than fail.
+    for cmd in ["status", "report"] {
+        metastep_ok(&[cmd, "--run", run.root().to_str().unwrap()]);
+    }
+    assert_no_leftovers(&run);
+}
+
+#[test]
 fn an_attached_sampler_contributes_and_the_totals_still_add_up() {
     let base = scratch("attach");
     // Heavy batches keep the launcher's samplers busy for seconds: the job is still running

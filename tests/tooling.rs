@@ -66,7 +66,14 @@ fn status_of_a_completed_run_shows_every_tuple() {
     assert!(done.contains("state: completed"), "{done}");
     let acked = summary(&run).tuples_acked;
     assert_eq!(acked, 40);
-    assert!(done.contains("progress: 40/40 tuples (100%)"), "{done}");
+    assert!(
+        done.contains("progress: 40/40 tuples (100%), done"),
+        "{done}"
+    );
+    assert!(
+        !done.contains("ETA"),
+        "a completed run waits for nothing: {done}"
+    );
     assert_eq!(done.matches(" finished\n").count(), 2, "{done}");
 }
 

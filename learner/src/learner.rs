@@ -189,7 +189,7 @@ impl Learner<'_> {
                 self.start_fit();
             }
             if self.finishing && self.fit.is_none() {
-                if self.dataset.len() > self.last_fit_size {
+                if self.config.run.fit_models && self.dataset.len() > self.last_fit_size {
                     self.start_fit();
                     let fit = self.fit.take().expect("just started");
                     self.finish_fit(fit)?;
@@ -212,9 +212,12 @@ impl Learner<'_> {
 
     /// Without rounds, when the dataset has grown by `refit_every`; under rounds, when every
     /// sampler of the job has finished the next round and the learner holds all its tuples
-    /// (the last round's model is the final refit).
+    /// (the last round's model is the final refit). Never in a run that fits no models.
     fn refit_due(&self) -> bool {
         let run = &self.config.run;
+        if !run.fit_models {
+            return false;
+        }
         if run.rounds == 0 {
             return self.dataset.len() - self.last_fit_size >= run.refit_every;
         }

@@ -3,7 +3,7 @@
 //! Each seed is two jobs of the process system (samplers → learner → evaluator): one with
 //! the configuration's exploration, one with the other (uniform ↔ ε-greedy), at the same
 //! tuple budget, run side by side (a uniform main run without rounds, its learner fitting
-//! once: see `main_job_config`). The thesis's tuples and final models are then scored in
+//! no model: see `main_job_config`). The thesis's tuples and final models are then scored in
 //! this process, every method and ablation on the same held-out contexts, and appended to
 //! the experiment's raw CSVs before the next seed starts. The report is derived from those
 //! CSVs at the end (and by `metastep report --run DIR` at any time, from the seeds scored so
@@ -170,6 +170,12 @@ fn score_every_seed(
         let main = load_run(&main).with_context(|| format!("loading {}", main.root().display()))?;
         let alt =
             load_run(&alt_run).with_context(|| format!("loading {}", alt_run.root().display()))?;
+        let (alt_model, _) = alt.model.with_context(|| {
+            format!(
+                "{}: the exploration run fit no model",
+                alt_run.root().display()
+            )
+        })?;
         let scored = score_seed(SeedInputs {
             seed: s,
             config: cfg,
@@ -177,7 +183,7 @@ fn score_every_seed(
             explore: Some(ExploreRun {
                 name: other.to_string(),
                 data: alt.data,
-                model: alt.model,
+                model: alt_model,
             }),
         })?;
         dir.append(&scored)?;
@@ -235,15 +241,15 @@ fn find_optima(dir: &ExperimentDir, config: &Config, search: &OptimumConfig) -> 
 ///
 /// The experiment takes the main job's tuples and none of its models (its learned rules are
 /// fit on those tuples here, with seeds of their own). When that job explores uniformly, its
-/// tuples depend on no model either, so it collects without rounds and its learner fits
-/// once, when the whole budget is in: the same tuples, without the intermediate refits and
-/// without samplers that wait at each round for a model they do not act with. Under ε-greedy
-/// the rounds' models shape the tuples, and the job runs as configured.
+/// tuples depend on no model either, so it collects without rounds and its learner fits no
+/// model (`run.fit_models`): the same tuples, without fits nothing reads and without
+/// samplers that wait at each round for a model they do not act with. Under ε-greedy the
+/// rounds' models shape the tuples, and the job runs as configured.
 fn main_job_config(cfg: &Config) -> Config {
     let mut main = cfg.clone();
     if main.run.explore == Explore::Uniform {
         main.run.rounds = 0;
-        main.run.refit_every = (main.data.meta_episodes * main.data.meta_horizon).max(1);
+        main.run.fit_models = false;
     }
     main
 }

@@ -110,19 +110,20 @@ pub struct ExploreRun {
 pub struct LoadedRun {
     /// The tuples, in canonical order.
     pub data: Dataset,
-    /// The final model.
-    pub model: FqiModel,
-    /// Its version.
-    pub version: u64,
+    /// The final model and its version; `None` for a run that fit none (`run.fit_models`).
+    pub model: Option<(FqiModel, u64)>,
 }
 
-/// The tuples (in canonical order) and the final model of a finished run.
+/// The tuples (in canonical order) and the final model, if any, of a finished run.
 pub fn load_run(run: &RunDir) -> Result<LoadedRun> {
     let summary: Summary = read_json(&run.summary_path())?;
-    let version = summary.learner.model_versions;
-    let blob = run.load_model(version)?;
     let log = read_tuple_log(&run.tuple_log())?;
     let data = Dataset::from_tuples(&log.tuples)?.canonical();
+    let version = summary.learner.model_versions;
+    if version == 0 {
+        return Ok(LoadedRun { data, model: None });
+    }
+    let blob = run.load_model(version)?;
     if blob.dataset_size != data.len() as u64 {
         return Err(metastep_method::Error::Shape(format!(
             "{}: the final model was fit on {} tuples, the log holds {}",
@@ -134,8 +135,7 @@ pub fn load_run(run: &RunDir) -> Result<LoadedRun> {
     }
     Ok(LoadedRun {
         data,
-        model: blob.model,
-        version,
+        model: Some((blob.model, version)),
     })
 }
 

@@ -412,6 +412,19 @@ mod tests {
     }
 
     #[test]
+    fn a_run_fits_no_models_only_where_its_samplers_act_without_them() {
+        let mut c = Config::for_env(EnvKind::Minigolf);
+        c.run.fit_models = false;
+        c.validate().unwrap();
+        for (explore, rounds) in [(Explore::EpsilonGreedy(0.25), 0), (Explore::Uniform, 2)] {
+            c.run.explore = explore;
+            c.run.rounds = rounds;
+            let e = c.validate().unwrap_err().to_string();
+            assert!(e.contains("run.fit_models") && e.contains("rounds"), "{e}");
+        }
+    }
+
+    #[test]
     fn rounds_cut_each_share_and_name_the_model_each_meta_episode_acts_with() {
         let mut run = RunSettings {
             samplers: 2,

@@ -88,6 +88,12 @@ pub struct RunSettings {
     /// The learner refits whenever the dataset has grown by this many tuples, and once at
     /// the end.
     pub refit_every: usize,
+    /// Whether the learner fits models at all. `false` makes a run that only collects: the
+    /// learner logs and acknowledges every tuple and fits nothing, for tuples whose rules
+    /// are fit elsewhere (an experiment's uniform run: its learned rules are fit on its
+    /// tuples in the experiment, with seeds of their own). Only uniform exploration without
+    /// rounds acts without models, so it asks for both.
+    pub fit_models: bool,
     /// How samplers pick h.
     pub explore: Explore,
     /// Collect in this many rounds (0: no rounds). Each sampler's share of meta-episodes is
@@ -118,6 +124,7 @@ impl Default for RunSettings {
         RunSettings {
             samplers: 2,
             refit_every: 2500,
+            fit_models: true,
             explore: Explore::Uniform,
             rounds: 0,
             ack_timeout_s: 60.0,
@@ -176,6 +183,16 @@ impl RunSettings {
             ));
         }
         check::positive("run.ack_timeout_s", self.ack_timeout_s)?;
+        if !self.fit_models && (self.explore != Explore::Uniform || self.rounds > 0) {
+            return Err(Error::config(
+                "run.fit_models",
+                format!(
+                    "false needs explore = \"uniform\" and rounds = 0, as samplers act with \
+                     the learner's models otherwise; got explore = \"{}\", rounds = {}",
+                    self.explore, self.rounds
+                ),
+            ));
+        }
         if let Explore::EpsilonGreedy(e) = self.explore {
             check::within(
                 "run.explore",
