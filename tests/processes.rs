@@ -23,6 +23,22 @@ fn models_published(run: &RunDir) -> u64 {
     summary(run).learner.model_versions
 }
 
+/// Each sampler's logged tuples (in sequence order) are exactly those the in-process
+/// Phase 1 makes for its first `per_sampler` meta-episodes.
+fn assert_tuples_are_phase_one(logged: &wire::DecodedLog, config: &Config, per_sampler: u64) {
+    for id in 0..config.run.samplers as u32 {
+        let mut from_log: Vec<_> = logged
+            .tuples
+            .iter()
+            .filter(|t| t.provenance.sampler_id == id)
+            .cloned()
+            .collect();
+        from_log.sort_by_key(|t| t.provenance.seq);
+        let expected = pipeline::generate(config, id, 0..per_sampler);
+        assert_eq!(from_log, expected.tuples, "sampler {id}");
+    }
+}
+
 #[test]
 fn end_to_end_accounting_adds_up_and_the_processes_carry_the_method() {
     let base = scratch("e2e");
@@ -76,17 +92,7 @@ fn end_to_end_accounting_adds_up_and_the_processes_carry_the_method() {
     let logged = read_tuple_log(&run.tuple_log()).unwrap();
     assert_eq!(logged.torn_tail_at, None);
     assert_eq!(logged.tuples.len(), 300);
-    for id in 0..2 {
-        let mut from_log: Vec<_> = logged
-            .tuples
-            .iter()
-            .filter(|t| t.provenance.sampler_id == id)
-            .cloned()
-            .collect();
-        from_log.sort_by_key(|t| t.provenance.seq);
-        let expected = pipeline::generate(&config, id, 0..30);
-        assert_eq!(from_log, expected.tuples, "sampler {id}");
-    }
+    assert_tuples_are_phase_one(&logged, &config, 30);
 
     // The final model is the in-process fit on the logged tuples, bit for bit.
     let last = s.learner.model_versions;
@@ -251,18 +257,8 @@ fn a_run_that_fits_no_models_collects_every_tuple_and_writes_no_model() {
     assert_eq!(s.evaluator.versions_scored, 0);
     assert!(s.problems.is_empty(), "{:?}", s.problems);
     // The tuples are those a run that fits models collects: uniform exploration reads none.
-    let config: Config = run.config().unwrap();
     let logged = read_tuple_log(&run.tuple_log()).unwrap();
-    for id in 0..2 {
-        let mut from_log: Vec<_> = logged
-            .tuples
-            .iter()
-            .filter(|t| t.provenance.sampler_id == id)
-            .cloned()
-            .collect();
-        from_log.sort_by_key(|t| t.provenance.seq);
-        assert_eq!(from_log, pipeline::generate(&config, id, 0..20).tuples);
-    }
+    assert_tuples_are_phase_one(&logged, &run.config().unwrap(), 20);
     // Its reports say there is no model rather than fail.
     for cmd in ["status", "report"] {
         metastep_ok(&[cmd, "--run", run.root().to_str().unwrap()]);
