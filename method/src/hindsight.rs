@@ -73,18 +73,18 @@ pub fn best_schedule<'c>(
         .collect();
     let mut beams: Vec<Branch<'c>> = constants.iter().map(|(_, b)| b.fork(config)).collect();
     for _ in 1..meta_horizon {
-        let mut next: Vec<Branch<'c>> = Vec::with_capacity((beams.len() + 1) * grid.len());
-        for b in &beams {
+        let mut children: Vec<Child> = Vec::with_capacity(beams.len() * grid.len());
+        for (parent, b) in beams.iter_mut().enumerate() {
             // Under the guard every h makes the same step: one branch is enough.
             let tried = if b.ep.guarded() { &grid[..1] } else { grid };
-            next.extend(tried.iter().filter_map(|&h| search.step(b, h)));
+            children.extend(tried.iter().filter_map(|&h| search.score(b, parent, h)));
         }
         constants = constants
             .iter()
             .filter_map(|(h, b)| search.step(b, *h).map(|b| (*h, b)))
             .collect();
-        next.extend(constants.iter().map(|(_, b)| b.fork(config)));
-        beams = best_unique(next, beam);
+        let forks = constants.iter().map(|(_, b)| b.fork(config)).collect();
+        beams = search.cut(&beams, children, forks, beam);
     }
     let best = beams
         .into_iter()
@@ -100,23 +100,43 @@ pub fn best_schedule<'c>(
     Ok(found)
 }
 
-/// The `beam` branches of highest sum, one per schedule; among equals the earlier (the
-/// stable sort keeps grid order).
-fn best_unique(mut branches: Vec<Branch<'_>>, beam: usize) -> Vec<Branch<'_>> {
-    branches.sort_by(|a, b| b.sum.total_cmp(&a.sum));
-    let mut unique: Vec<Branch<'_>> = Vec::with_capacity(beam);
-    for b in branches {
-        if unique.len() == beam {
-            break;
-        }
-        if !unique
-            .iter()
-            .any(|u| u.found.step_sizes == b.found.step_sizes)
-        {
-            unique.push(b);
+/// A child of a beam branch, scored but not stepped. Ranking needs only its score; its
+/// training batch at θ′, and the direction solved from it, only a child that survives the
+/// cut needs. Under common random numbers that batch comes from the child's own stream (its
+/// parent's, forked), so drawing it after the cut gives the bits drawing it before would.
+struct Child {
+    /// Its branch in the beam it was scored from.
+    parent: usize,
+    h: f64,
+    /// J(θ′) from the search's scoring batch, and the scoring stream after it.
+    j: f64,
+    score_rng: Rng,
+    sum: f64,
+}
+
+/// A candidate of the cut: a child of the beam, or a constant schedule's branch.
+enum Candidate<'c> {
+    Child(Child),
+    Constant(Branch<'c>),
+}
+
+impl Candidate<'_> {
+    fn sum(&self) -> f64 {
+        match self {
+            Candidate::Child(c) => c.sum,
+            Candidate::Constant(b) => b.sum,
         }
     }
-    unique
+
+    /// Whether its schedule is `schedule`.
+    fn follows(&self, beams: &[Branch<'_>], schedule: &[f64]) -> bool {
+        match self {
+            Candidate::Child(c) => schedule.split_last().is_some_and(|(&h, prefix)| {
+                h == c.h && prefix == beams[c.parent].found.step_sizes.as_slice()
+            }),
+            Candidate::Constant(b) => b.found.step_sizes == schedule,
+        }
+    }
 }
 
 /// What a search has spent, and its last failure.
@@ -135,6 +155,70 @@ impl<'c> Search<'c> {
         branch(self.config, b, h)
             .map_err(|e| self.last_error = Some(e))
             .ok()
+    }
+
+    /// Beam branch `parent`, `b`, scored at step `h` without stepping; `None` (the error
+    /// kept) when the score broke.
+    fn score(&mut self, b: &mut Branch<'c>, parent: usize, h: f64) -> Option<Child> {
+        let m = self.config.eval.score_batch;
+        self.drawn += m as u64;
+        let mut score_rng = b.score_rng.clone();
+        match b.ep.score_step(h, m, &mut score_rng) {
+            Ok(j) => Some(Child {
+                parent,
+                h,
+                j,
+                score_rng,
+                sum: b.sum + j,
+            }),
+            Err(e) => {
+                self.last_error = Some(e);
+                None
+            }
+        }
+    }
+
+    /// The `beam` candidates of highest sum, one per schedule, stepped: among equals the
+    /// earlier (children in beam and grid order, then the constants: the stable sort keeps
+    /// it). A child that breaks when stepped leaves its place to the next, as it would have
+    /// had no place had it been stepped before the cut.
+    fn cut(
+        &mut self,
+        beams: &[Branch<'c>],
+        children: Vec<Child>,
+        constants: Vec<Branch<'c>>,
+        beam: usize,
+    ) -> Vec<Branch<'c>> {
+        let mut candidates: Vec<Candidate<'c>> = children
+            .into_iter()
+            .map(Candidate::Child)
+            .chain(constants.into_iter().map(Candidate::Constant))
+            .collect();
+        candidates.sort_by(|a, b| b.sum().total_cmp(&a.sum()));
+        let mut kept: Vec<Branch<'c>> = Vec::with_capacity(beam);
+        for c in candidates {
+            if kept.len() == beam {
+                break;
+            }
+            if kept.iter().any(|k| c.follows(beams, &k.found.step_sizes)) {
+                continue;
+            }
+            let stepped = match c {
+                Candidate::Constant(b) => b,
+                Candidate::Child(child) => {
+                    self.drawn += self.config.npg.batch_size as u64;
+                    match stepped(self.config, &beams[child.parent], child) {
+                        Ok(b) => b,
+                        Err(e) => {
+                            self.last_error = Some(e);
+                            continue;
+                        }
+                    }
+                }
+            };
+            kept.push(stepped);
+        }
+        kept
     }
 }
 
@@ -222,6 +306,22 @@ impl StepSizeRule for Replay {
     }
 }
 
+/// `child` of `parent` stepped: its training batch drawn and its next direction solved.
+fn stepped<'c>(config: &'c Config, parent: &Branch<'c>, child: Child) -> Result<Branch<'c>> {
+    let mut ep = parent.ep.fork(config.task());
+    let step = ep.advance(child.h)?;
+    let mut found = parent.found.clone();
+    found.scores.push(child.j);
+    found.step_sizes.push(child.h);
+    found.effects.push(step.effect);
+    Ok(Branch {
+        ep,
+        score_rng: child.score_rng,
+        sum: child.sum,
+        found,
+    })
+}
+
 /// `b` stepped by `h` and scored.
 fn branch<'c>(config: &'c Config, b: &Branch<'c>, h: f64) -> Result<Branch<'c>> {
     let mut ep = b.ep.fork(config.task());
@@ -279,6 +379,105 @@ mod tests {
         }
         // Deterministic.
         assert_eq!(best_schedule(&c, streams(), &grid, 3, 5).unwrap(), found);
+    }
+}
+
+#[cfg(test)]
+mod lazy {
+    use super::*;
+    use crate::config::Config;
+    use crate::env::EnvKind;
+
+    /// The search as it was, every child stepped before the cut: the slow form the search
+    /// is held to.
+    fn eager<'c>(
+        config: &'c Config,
+        streams: EpisodeStreams,
+        grid: &[f64],
+        beam: usize,
+        meta_horizon: usize,
+    ) -> Hindsight {
+        let mut search = Search {
+            config,
+            per_branch: (config.npg.batch_size + config.eval.score_batch) as u64,
+            drawn: 0,
+            last_error: None,
+        };
+        let root = Branch::root(config, streams).unwrap();
+        let mut constants: Vec<(f64, Branch<'c>)> = grid
+            .iter()
+            .filter_map(|&h| search.step(&root, h).map(|b| (h, b)))
+            .collect();
+        let mut beams: Vec<Branch<'c>> = constants.iter().map(|(_, b)| b.fork(config)).collect();
+        for _ in 1..meta_horizon {
+            let mut next = Vec::new();
+            for b in &beams {
+                let tried = if b.ep.guarded() { &grid[..1] } else { grid };
+                next.extend(tried.iter().filter_map(|&h| search.step(b, h)));
+            }
+            constants = constants
+                .iter()
+                .filter_map(|(h, b)| search.step(b, *h).map(|b| (*h, b)))
+                .collect();
+            next.extend(constants.iter().map(|(_, b)| b.fork(config)));
+            next.sort_by(|a, b| b.sum.total_cmp(&a.sum));
+            beams = Vec::new();
+            for b in next {
+                if beams.len() < beam
+                    && !beams
+                        .iter()
+                        .any(|u: &Branch<'_>| u.found.step_sizes == b.found.step_sizes)
+                {
+                    beams.push(b);
+                }
+            }
+        }
+        let best = beams
+            .into_iter()
+            .chain(constants.into_iter().map(|(_, b)| b))
+            .max_by(|a, b| a.sum.total_cmp(&b.sum).then(std::cmp::Ordering::Greater))
+            .unwrap();
+        let mut found = best.found;
+        found.trajectories += search.drawn;
+        found
+    }
+
+    #[test]
+    fn the_search_finds_what_stepping_every_child_found_drawing_fewer_batches() {
+        for (kind, grid) in [
+            (EnvKind::Nav2d, vec![0.0, 0.5, 1.0, 2.0, 4.0, 8.0]),
+            (EnvKind::Minigolf, vec![0.0, 1.0, 2.0, 4.0, 8.0, 16.0]),
+            (EnvKind::Cartpole, vec![0.0, 2.0, 5.0, 10.0, 20.0]),
+        ] {
+            let mut c = Config::for_env(kind);
+            c.npg.batch_size = 8;
+            c.eval.score_batch = 6;
+            c.eval.contexts = 2;
+            for k in 0..2 {
+                let streams = || {
+                    let mut s = EpisodeStreams::held_out_in(&c, Split::Test, k);
+                    s.score_rng = Some(crate::rng::derive(99, &[k as u64]));
+                    s
+                };
+                let want = eager(&c, streams(), &grid, 2, 5);
+                let got = best_schedule(&c, streams(), &grid, 2, 5).unwrap();
+                let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(got.step_sizes, want.step_sizes, "{kind:?} context {k}");
+                assert_eq!(
+                    bits(&got.scores),
+                    bits(&want.scores),
+                    "{kind:?} context {k}"
+                );
+                assert_eq!(got.effects, want.effects, "{kind:?} context {k}");
+                // The children cut away drew their scoring batch and no training batch.
+                assert!(
+                    got.trajectories < want.trajectories,
+                    "{kind:?}: {} against {}",
+                    got.trajectories,
+                    want.trajectories
+                );
+            }
+        }
     }
 }
 

@@ -917,6 +917,16 @@ impl<'c> MetaEpisode<'c> {
         sample_mean_return(&mut self.task, &self.context, &self.theta, n, rng)
     }
 
+    /// Ĵ(θ + h·ĝ) from an independent batch of `n` trajectories drawn from `rng`, without
+    /// moving: bit for bit what [`MetaEpisode::advance`] by `h` then [`MetaEpisode::score`]
+    /// give, as the score depends on θ′ alone (every trajectory resets the environment). A
+    /// search that ranks steps before it takes them pays for the training batch at θ′ only
+    /// for the steps it keeps.
+    pub fn score_step(&mut self, h: f64, n: usize, rng: &mut Rng) -> Result<f64> {
+        let theta = self.stepped(h)?;
+        sample_mean_return(&mut self.task, &self.context, &theta, n, rng)
+    }
+
     /// Applies step size `h`: θ′ = θ + h·ĝ (θ′ = θ when guarded), samples the batch at θ′ and
     /// returns the meta transition. On error (a non-finite estimate) the episode is left at θ
     /// and should be abandoned by the caller, which counts it.
