@@ -114,10 +114,11 @@ struct Child {
     sum: f64,
 }
 
-/// A candidate of the cut: a child of the beam, or a constant schedule's branch.
+/// A candidate of the cut: a child of the beam, or a constant schedule's branch (boxed, so
+/// that the sort moves pointers: a child holds a random stream, a branch a meta-episode).
 enum Candidate<'c> {
-    Child(Child),
-    Constant(Branch<'c>),
+    Child(Box<Child>),
+    Constant(Box<Branch<'c>>),
 }
 
 impl Candidate<'_> {
@@ -191,8 +192,12 @@ impl<'c> Search<'c> {
     ) -> Vec<Branch<'c>> {
         let mut candidates: Vec<Candidate<'c>> = children
             .into_iter()
-            .map(Candidate::Child)
-            .chain(constants.into_iter().map(Candidate::Constant))
+            .map(|c| Candidate::Child(Box::new(c)))
+            .chain(
+                constants
+                    .into_iter()
+                    .map(|b| Candidate::Constant(Box::new(b))),
+            )
             .collect();
         candidates.sort_by(|a, b| b.sum().total_cmp(&a.sum()));
         let mut kept: Vec<Branch<'c>> = Vec::with_capacity(beam);
@@ -204,10 +209,10 @@ impl<'c> Search<'c> {
                 continue;
             }
             let stepped = match c {
-                Candidate::Constant(b) => b,
+                Candidate::Constant(b) => *b,
                 Candidate::Child(child) => {
                     self.drawn += self.config.npg.batch_size as u64;
-                    match stepped(self.config, &beams[child.parent], child) {
+                    match stepped(self.config, &beams[child.parent], *child) {
                         Ok(b) => b,
                         Err(e) => {
                             self.last_error = Some(e);
