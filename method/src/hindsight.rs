@@ -59,18 +59,9 @@ pub fn best_schedule<'c>(
     meta_horizon: usize,
 ) -> Result<Hindsight> {
     let _span = tracing::info_span!("hindsight", beam, candidates = grid.len()).entered();
-    let mut search = Search {
-        config,
-        per_branch: (config.npg.batch_size + config.eval.score_batch) as u64,
-        drawn: 0,
-        last_error: None,
-    };
+    let mut search = Search::new(config);
     let root = Branch::root(config, streams)?;
-    // The constant schedules, one per candidate (dropped if theirs breaks), and the beam.
-    let mut constants: Vec<(f64, Branch<'c>)> = grid
-        .iter()
-        .filter_map(|&h| search.step(&root, h).map(|b| (h, b)))
-        .collect();
+    let mut constants = search.constants(&root, grid);
     let mut beams: Vec<Branch<'c>> = constants.iter().map(|(_, b)| b.fork(config)).collect();
     for _ in 1..meta_horizon {
         let mut children: Vec<Child> = Vec::with_capacity(beams.len() * grid.len());
@@ -79,25 +70,11 @@ pub fn best_schedule<'c>(
             let tried = if b.ep.guarded() { &grid[..1] } else { grid };
             children.extend(tried.iter().filter_map(|&h| search.score(b, parent, h)));
         }
-        constants = constants
-            .iter()
-            .filter_map(|(h, b)| search.step(b, *h).map(|b| (*h, b)))
-            .collect();
+        constants = search.step_constants(&constants);
         let forks = constants.iter().map(|(_, b)| b.fork(config)).collect();
         beams = search.cut(&beams, children, forks, beam);
     }
-    let best = beams
-        .into_iter()
-        .chain(constants.into_iter().map(|(_, b)| b))
-        .max_by(|a, b| a.sum.total_cmp(&b.sum).then(std::cmp::Ordering::Greater));
-    let Some(best) = best else {
-        return Err(search
-            .last_error
-            .expect("every branch broke, so one was tried"));
-    };
-    let mut found = best.found;
-    found.trajectories += search.drawn;
-    Ok(found)
+    search.best(beams, constants)
 }
 
 /// A child of a beam branch, scored but not stepped. Ranking needs only its score; its
@@ -150,6 +127,48 @@ struct Search<'c> {
 }
 
 impl<'c> Search<'c> {
+    fn new(config: &'c Config) -> Self {
+        Search {
+            config,
+            per_branch: (config.npg.batch_size + config.eval.score_batch) as u64,
+            drawn: 0,
+            last_error: None,
+        }
+    }
+
+    /// The constant schedules' first steps from `root`, one per candidate of `grid` (dropped
+    /// if theirs breaks).
+    fn constants(&mut self, root: &Branch<'c>, grid: &[f64]) -> Vec<(f64, Branch<'c>)> {
+        grid.iter()
+            .filter_map(|&h| self.step(root, h).map(|b| (h, b)))
+            .collect()
+    }
+
+    /// Each constant schedule's next step (dropped if it breaks).
+    fn step_constants(&mut self, constants: &[(f64, Branch<'c>)]) -> Vec<(f64, Branch<'c>)> {
+        constants
+            .iter()
+            .filter_map(|(h, b)| self.step(b, *h).map(|b| (*h, b)))
+            .collect()
+    }
+
+    /// The schedule of highest sum among the beam's and the constants' (the later among
+    /// equals), with every trajectory the search drew; the last error if every branch broke.
+    fn best(self, beams: Vec<Branch<'c>>, constants: Vec<(f64, Branch<'c>)>) -> Result<Hindsight> {
+        let best = beams
+            .into_iter()
+            .chain(constants.into_iter().map(|(_, b)| b))
+            .max_by(|a, b| a.sum.total_cmp(&b.sum).then(std::cmp::Ordering::Greater));
+        let Some(best) = best else {
+            return Err(self
+                .last_error
+                .expect("every branch broke, so one was tried"));
+        };
+        let mut found = best.found;
+        found.trajectories += self.drawn;
+        Ok(found)
+    }
+
     /// `b` stepped by `h` and scored; `None` (the error kept) when an estimate broke.
     fn step(&mut self, b: &Branch<'c>, h: f64) -> Option<Branch<'c>> {
         self.drawn += self.per_branch;
@@ -402,17 +421,9 @@ mod lazy {
         beam: usize,
         meta_horizon: usize,
     ) -> Hindsight {
-        let mut search = Search {
-            config,
-            per_branch: (config.npg.batch_size + config.eval.score_batch) as u64,
-            drawn: 0,
-            last_error: None,
-        };
+        let mut search = Search::new(config);
         let root = Branch::root(config, streams).unwrap();
-        let mut constants: Vec<(f64, Branch<'c>)> = grid
-            .iter()
-            .filter_map(|&h| search.step(&root, h).map(|b| (h, b)))
-            .collect();
+        let mut constants = search.constants(&root, grid);
         let mut beams: Vec<Branch<'c>> = constants.iter().map(|(_, b)| b.fork(config)).collect();
         for _ in 1..meta_horizon {
             let mut next = Vec::new();
@@ -420,10 +431,7 @@ mod lazy {
                 let tried = if b.ep.guarded() { &grid[..1] } else { grid };
                 next.extend(tried.iter().filter_map(|&h| search.step(b, h)));
             }
-            constants = constants
-                .iter()
-                .filter_map(|(h, b)| search.step(b, *h).map(|b| (*h, b)))
-                .collect();
+            constants = search.step_constants(&constants);
             next.extend(constants.iter().map(|(_, b)| b.fork(config)));
             next.sort_by(|a, b| b.sum.total_cmp(&a.sum));
             beams = Vec::new();
@@ -437,14 +445,7 @@ mod lazy {
                 }
             }
         }
-        let best = beams
-            .into_iter()
-            .chain(constants.into_iter().map(|(_, b)| b))
-            .max_by(|a, b| a.sum.total_cmp(&b.sum).then(std::cmp::Ordering::Greater))
-            .unwrap();
-        let mut found = best.found;
-        found.trajectories += search.drawn;
-        found
+        search.best(beams, constants).unwrap()
     }
 
     #[test]
