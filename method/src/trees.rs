@@ -185,6 +185,18 @@ struct Scratch {
     n_left: Vec<f64>,
 }
 
+impl Scratch {
+    fn new(d: usize) -> Self {
+        Scratch {
+            features: (0..d).collect(),
+            drawn: Vec::with_capacity(d),
+            threshold: vec![0.0; d],
+            sum_left: vec![0.0; d],
+            n_left: vec![0.0; d],
+        }
+    }
+}
+
 impl ExtraTrees {
     /// Fits `params.n_trees` trees on rows `x` and targets `y`, seeded by `seed`.
     pub fn fit(x: &Matrix, y: &[f64], params: &ExtraTreesParams, seed: u64) -> Result<Self> {
@@ -361,13 +373,7 @@ fn build_tree(x: &Matrix, y: &[f64], min_split: usize, max_features: usize, rng:
     }
     let mut nodes: Vec<Node> = Vec::with_capacity(2 * n / min_split.max(1) + 1);
     let mut importances = vec![0.0; d];
-    let mut scratch = Scratch {
-        features: (0..d).collect(),
-        drawn: Vec::with_capacity(d),
-        threshold: vec![0.0; d],
-        sum_left: vec![0.0; d],
-        n_left: vec![0.0; d],
-    };
+    let mut scratch = Scratch::new(d);
     let mut stats = NodeStats::new(d);
     let mut stack = vec![Pending {
         start: 0,
@@ -437,10 +443,27 @@ fn find_split(
     s: &mut Scratch,
     rng: &mut Rng,
 ) -> Option<(usize, f64, f64)> {
-    let w = d + 1;
+    if !draw_thresholds(&node.lo, &node.hi, max_features, s, rng) {
+        return None;
+    }
+    passes::left_sums(rows, d, &s.threshold, &mut s.sum_left, &mut s.n_left);
+    best_split(s, (rows.len() / (d + 1)) as f64, node.sum)
+}
+
+/// Sets `s.threshold` and `s.drawn` for a node whose features range over `lo..hi`: a partial
+/// Fisher–Yates over `s.features` (which carries its order from node to node), skipping
+/// the features constant in the node, and a uniform threshold in `[lo, hi)` for each drawn.
+/// False if every feature is constant.
+fn draw_thresholds(
+    lo: &[f64],
+    hi: &[f64],
+    max_features: usize,
+    s: &mut Scratch,
+    rng: &mut Rng,
+) -> bool {
+    let d = lo.len();
     s.threshold.fill(f64::NEG_INFINITY);
     s.drawn.clear();
-    // Partial Fisher–Yates over the feature indices: features[..k] are the ones drawn.
     for k in 0..d {
         if s.drawn.len() == max_features {
             break;
@@ -448,7 +471,7 @@ fn find_split(
         let j = rng.random_range(k..d);
         s.features.swap(k, j);
         let f = s.features[k];
-        let (lo, hi) = (node.lo[f], node.hi[f]);
+        let (lo, hi) = (lo[f], hi[f]);
         if hi <= lo + FEATURE_THRESHOLD {
             continue; // constant in this node: does not count against max_features
         }
@@ -459,11 +482,12 @@ fn find_split(
         s.threshold[f] = t;
         s.drawn.push(f);
     }
-    if s.drawn.is_empty() {
-        return None;
-    }
-    passes::left_sums(rows, d, &s.threshold, &mut s.sum_left, &mut s.n_left);
-    let count = (rows.len() / w) as f64;
+    !s.drawn.is_empty()
+}
+
+/// The drawn feature whose threshold splits the node's `count` rows (target sum `sum`) best,
+/// by `s.sum_left` and `s.n_left`: `(feature, threshold, Σ_l²/n_l + Σ_r²/n_r)`.
+fn best_split(s: &Scratch, count: f64, sum: f64) -> Option<(usize, f64, f64)> {
     let mut best: Option<(usize, f64, f64)> = None;
     for &f in &s.drawn {
         let (sl, nl) = (s.sum_left[f], s.n_left[f]);
@@ -471,7 +495,7 @@ fn find_split(
         if nl == 0.0 || nr == 0.0 {
             continue;
         }
-        let sr = node.sum - sl;
+        let sr = sum - sl;
         let proxy = sl * sl / nl + sr * sr / nr;
         if best.is_none_or(|(_, _, b)| proxy > b) {
             best = Some((f, s.threshold[f], proxy));
@@ -519,6 +543,132 @@ pub(crate) mod tests {
         let ss_res: f64 = pred.iter().zip(y).map(|(p, t)| (p - t).powi(2)).sum();
         let ss_tot: f64 = y.iter().map(|t| (t - mean).powi(2)).sum();
         1.0 - ss_res / ss_tot
+    }
+
+    /// The builder in its plain form, as the definition reads: a node is a list of row
+    /// indices, its sums and ranges one loop over them in order, each drawn feature's left
+    /// sums a loop of their own, an index partition, the left child grown before the right.
+    fn reference_tree(x: &Matrix, y: &[f64], min_split: usize, rng: &mut Rng) -> Tree {
+        #[allow(clippy::too_many_arguments)]
+        fn grow(
+            x: &Matrix,
+            y: &[f64],
+            node: &mut [usize],
+            min_split: usize,
+            s: &mut Scratch,
+            nodes: &mut Vec<Node>,
+            importances: &mut [f64],
+            rng: &mut Rng,
+        ) {
+            let (n, d) = (node.len(), x.cols());
+            let (mut sum, mut sum_sq) = (0.0, 0.0);
+            let (mut lo, mut hi) = (vec![f64::INFINITY; d], vec![f64::NEG_INFINITY; d]);
+            for &i in node.iter() {
+                sum += y[i];
+                sum_sq += y[i] * y[i];
+                for f in 0..d {
+                    let v = x.row(i)[f];
+                    lo[f] = if v < lo[f] { v } else { lo[f] };
+                    hi[f] = if v > hi[f] { v } else { hi[f] };
+                }
+            }
+            let mean = sum / n as f64;
+            let variance = sum_sq / n as f64 - mean * mean;
+            let mut split = None;
+            if n >= min_split && variance > f64::EPSILON && draw_thresholds(&lo, &hi, d, s, rng) {
+                for &f in &s.drawn {
+                    let (mut sl, mut nl) = (0.0, 0.0);
+                    for &i in node.iter() {
+                        if x.row(i)[f] <= s.threshold[f] {
+                            sl += y[i];
+                            nl += 1.0;
+                        }
+                    }
+                    (s.sum_left[f], s.n_left[f]) = (sl, nl);
+                }
+                split = best_split(s, n as f64, sum);
+            }
+            let Some((feature, threshold, proxy)) = split else {
+                nodes.push(Node {
+                    feature: LEAF,
+                    right: 0,
+                    value: mean,
+                });
+                return;
+            };
+            importances[feature] += (proxy - sum * sum / n as f64).max(0.0);
+            let mut left = 0;
+            for k in 0..n {
+                if x.row(node[k])[feature] <= threshold {
+                    node.swap(left, k);
+                    left += 1;
+                }
+            }
+            let index = nodes.len();
+            nodes.push(Node {
+                feature: feature as u32,
+                right: 0,
+                value: threshold,
+            });
+            let (l, r) = node.split_at_mut(left);
+            grow(x, y, l, min_split, s, nodes, importances, rng);
+            nodes[index].right = nodes.len() as u32;
+            grow(x, y, r, min_split, s, nodes, importances, rng);
+        }
+        let (mut nodes, mut importances) = (Vec::new(), vec![0.0; x.cols()]);
+        let mut node: Vec<usize> = (0..y.len()).collect();
+        let mut s = Scratch::new(x.cols());
+        grow(
+            x,
+            y,
+            &mut node,
+            min_split,
+            &mut s,
+            &mut nodes,
+            &mut importances,
+            rng,
+        );
+        Tree { nodes, importances }
+    }
+
+    #[test]
+    fn the_builder_grows_the_plain_forms_trees_bit_for_bit() {
+        // Widths through every group size of the passes, repeated values (ties on the
+        // thresholds), a constant feature, and leaves both by size and by zero variance.
+        for (n, d, split) in [(300, 1, 2), (500, 5, 2), (700, 26, 7), (400, 13, 40)] {
+            let mut rng = derive(d as u64, &[]);
+            let (mut x, mut y) = friedman(n, d, 0.5, &mut rng);
+            let mut rounded = Matrix::with_cols(d);
+            for (i, row) in x.iter_rows().enumerate() {
+                let mut r = row.to_vec();
+                r[0] = (r[0] * 8.0).floor() / 8.0;
+                if d > 2 {
+                    r[d - 1] = 0.25;
+                }
+                rounded.push_row(&r);
+                if i % 50 == 0 {
+                    y[i] = 3.0;
+                }
+            }
+            x = rounded;
+            let p = params(3, MinSamplesSplit::Count(split));
+            let fast = ExtraTrees::fit(&x, &y, &p, 9).unwrap();
+            for (t, tree) in fast.trees().iter().enumerate() {
+                let mut rng = rng::derive(9, &[rng::purpose::TREES, t as u64]);
+                let plain = reference_tree(&x, &y, split, &mut rng);
+                assert!(plain.len() > 10, "a tree with splits");
+                let bits = |t: &Tree| -> Vec<(u32, u32, u64)> {
+                    t.nodes
+                        .iter()
+                        .map(|n| (n.feature, n.right, n.value.to_bits()))
+                        .collect()
+                };
+                assert_eq!(bits(tree), bits(&plain), "n {n}, d {d}, tree {t}");
+                let imp =
+                    |t: &Tree| -> Vec<u64> { t.importances.iter().map(|v| v.to_bits()).collect() };
+                assert_eq!(imp(tree), imp(&plain), "n {n}, d {d}, tree {t}");
+            }
+        }
     }
 
     #[test]
