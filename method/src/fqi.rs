@@ -160,7 +160,31 @@ impl FqiModel {
     /// Runs `config.iterations` iterations of double-clipped FQI on `data`, keeping each
     /// iteration's model. Needs at least two meta-episodes (one per ensemble).
     pub fn fit(data: &Dataset, config: &FqiConfig, h_range: (f64, f64), seed: u64) -> Result<Self> {
-        Self::fit_with(data, config, h_range, seed, false).map(|(model, _)| model)
+        Self::fit_with(data, config, h_range, seed, false, None).map(|(model, _)| model)
+    }
+
+    /// [`FqiModel::fit`] of the same tuples, settings and seed once for each of `targets`,
+    /// each model what `fit` gives for its target bit for bit. What does not depend on the
+    /// target is done once: the first iteration fits L, with the same halves and trees'
+    /// seeds, whatever the target (the experiment's thesis and residual ablations are such
+    /// a pair: one of their ten iterations' fits is saved).
+    pub fn fit_targets(
+        data: &Dataset,
+        config: &FqiConfig,
+        targets: &[FqiTarget],
+        h_range: (f64, f64),
+        seed: u64,
+    ) -> Result<Vec<Self>> {
+        let mut models: Vec<Self> = Vec::with_capacity(targets.len());
+        for &target in targets {
+            let config = FqiConfig {
+                target,
+                ..config.clone()
+            };
+            let first = models.first().and_then(|m| m.iterations.first());
+            models.push(Self::fit_with(data, &config, h_range, seed, false, first)?.0);
+        }
+        Ok(models)
     }
 
     /// [`FqiModel::fit`], with what each iteration saw: its Bellman residual and the
@@ -171,18 +195,21 @@ impl FqiModel {
         h_range: (f64, f64),
         seed: u64,
     ) -> Result<(Self, Vec<IterationStats>)> {
-        Self::fit_with(data, config, h_range, seed, true)
+        Self::fit_with(data, config, h_range, seed, true, None)
     }
 
     /// The fit; with `reporting`, each iteration's statistics too (their Bellman residual
     /// needs Q_{n−1} at every tuple, a prediction the fit itself does not: without, the
-    /// statistics are left out and the model is the same).
+    /// statistics are left out and the model is the same). `first`, when given, is the first
+    /// iteration of a fit of the same tuples, settings and seed, taken in place of fitting
+    /// it again.
     fn fit_with(
         data: &Dataset,
         config: &FqiConfig,
         h_range: (f64, f64),
         seed: u64,
         reporting: bool,
+        first: Option<&DoubleQ>,
     ) -> Result<(Self, Vec<IterationStats>)> {
         let _span = tracing::info_span!("fqi", tuples = data.len(), iterations = config.iterations)
             .entered();
@@ -232,8 +259,13 @@ impl FqiModel {
                 ExtraTrees::fit(&x_halves[j], &y, &config.trees, s)
             };
             let started = std::time::Instant::now();
-            let (q1, q2) = rayon::join(|| fit_half(0), || fit_half(1));
-            model.iterations.push(DoubleQ { q1: q1?, q2: q2? });
+            match first.filter(|_| it == 0) {
+                Some(first) => model.iterations.push(first.clone()),
+                None => {
+                    let (q1, q2) = rayon::join(|| fit_half(0), || fit_half(1));
+                    model.iterations.push(DoubleQ { q1: q1?, q2: q2? });
+                }
+            }
             if !reporting {
                 continue;
             }

@@ -299,3 +299,29 @@ fn the_bellman_residual_starts_at_the_rewards_and_shrinks_as_the_iterations_conv
             .collect::<Vec<_>>()
     );
 }
+
+#[test]
+fn fitting_several_targets_at_once_gives_each_targets_own_fit() {
+    let data = stationary_meta_mdp(60, 6);
+    for reward in [MetaReward::Gain, MetaReward::Level] {
+        let base = FqiConfig {
+            reward,
+            ..config(3, 0.75, 0.9)
+        };
+        let targets = [FqiTarget::Thesis, FqiTarget::Residual];
+        let together = FqiModel::fit_targets(&data, &base, &targets, (0.0, 1.0), 7).unwrap();
+        assert_eq!(together.len(), 2);
+        for (model, target) in together.iter().zip(targets) {
+            let alone = FqiConfig {
+                target,
+                ..base.clone()
+            };
+            let own = FqiModel::fit(&data, &alone, (0.0, 1.0), 7).unwrap();
+            assert_eq!(model, &own, "{target:?}, {reward:?}");
+            assert_eq!(model.target(), target);
+        }
+        // The targets differ from the second iteration on, so the models do too.
+        assert_eq!(together[0].iterations()[0], together[1].iterations()[0]);
+        assert_ne!(together[0].iterations()[1], together[1].iterations()[1]);
+    }
+}

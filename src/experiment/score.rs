@@ -305,21 +305,20 @@ impl Ablations<'_> {
         let thesis_columns = self.thesis_columns();
         let mut names = self.config.meta_state_names(self.config.meta.meta_state);
         names.push("h".into());
-        for (name, target) in [
-            (FQI_THESIS, FqiTarget::Thesis),
-            (FQI_RESIDUAL, FqiTarget::Residual),
-        ] {
-            let model = Arc::new(self.fit(target, thesis_columns.as_deref())?);
+        let models = self.fit_targets(
+            &[FqiTarget::Thesis, FqiTarget::Residual],
+            thesis_columns.as_deref(),
+        )?;
+        for (name, model) in [FQI_THESIS, FQI_RESIDUAL].into_iter().zip(models) {
+            let model = Arc::new(model);
             importances.push((name.to_string(), self::importances(&model, &names)));
             rules.extend(iteration_rules(name, &model, thesis_columns.clone()));
         }
         if thesis_columns.is_some() {
             let names = self.config.feature_names();
-            for (name, target) in [
-                (FQI_IS, FqiTarget::Thesis),
-                (FQI_IS_RESIDUAL, FqiTarget::Residual),
-            ] {
-                let model = Arc::new(self.fit(target, None)?);
+            let models = self.fit_targets(&[FqiTarget::Thesis, FqiTarget::Residual], None)?;
+            for (name, model) in [FQI_IS, FQI_IS_RESIDUAL].into_iter().zip(models) {
+                let model = Arc::new(model);
                 importances.push((name.to_string(), self::importances(&model, &names)));
                 rules.extend(iteration_rules(name, &model, None));
             }
@@ -340,7 +339,7 @@ impl Ablations<'_> {
         } else {
             FQI_RESIDUAL
         };
-        let refit = Arc::new(other.fit(FqiTarget::Residual, None)?);
+        let refit = Arc::new(other.fit(FqiTarget::Residual)?);
         let mut rules: Rules = vec![
             (
                 format!("fqi[explore={}]", run.name),
@@ -357,20 +356,30 @@ impl Ablations<'_> {
                 config: self.config,
                 data: &both,
             };
-            let model = Arc::new(union.fit(FqiTarget::Residual, None)?);
+            let model = Arc::new(union.fit(FqiTarget::Residual)?);
             rules.push((format!("{base}[data=both]"), Box::new(Greedy::last(model))));
         }
         Ok(rules)
     }
 
-    /// The same tuples (on `columns` of the meta state, or all) fit with `target`, every
-    /// variant with one seed: the same trees at iteration 1 where the columns are the same,
-    /// so that variants differ only by what they change. The seed is not the run's final
-    /// model's, which (without rounds) depends on how many refits the run's timing allowed:
-    /// the scores of a seed depend on its tuples alone.
-    fn fit(&self, target: FqiTarget, columns: Option<&[usize]>) -> Result<FqiModel> {
-        let mut fqi = self.config.fqi.clone();
-        fqi.target = target;
+    /// The same tuples fit with `target`, with the seed every variant shares (see
+    /// [`Ablations::fit_targets`]).
+    fn fit(&self, target: FqiTarget) -> Result<FqiModel> {
+        let mut models = self.fit_targets(&[target], None)?;
+        Ok(models.remove(0))
+    }
+
+    /// The same tuples (on `columns` of the meta state, or all) fit with each of `targets`,
+    /// every variant with one seed: the same trees at iteration 1 where the columns are the
+    /// same, so that variants differ only by what they change (and that iteration is fit
+    /// once for them all). The seed is not the run's final model's, which (without rounds)
+    /// depends on how many refits the run's timing allowed: the scores of a seed depend on
+    /// its tuples alone.
+    fn fit_targets(
+        &self,
+        targets: &[FqiTarget],
+        columns: Option<&[usize]>,
+    ) -> Result<Vec<FqiModel>> {
         let projected;
         let data = match columns {
             Some(c) => {
@@ -379,7 +388,8 @@ impl Ablations<'_> {
             }
             None => self.data,
         };
-        Ok(FqiModel::fit(data, &fqi, self.range(), self.fit_seed(12))?)
+        let (fqi, range, seed) = (&self.config.fqi, self.range(), self.fit_seed(12));
+        Ok(FqiModel::fit_targets(data, fqi, targets, range, seed)?)
     }
 
     /// The columns of the thesis's meta state within the run's, when the run's carries
