@@ -216,11 +216,12 @@ impl ExtraTrees {
         }
         let min_split = params.min_samples_split.resolve(x.rows());
         let max_features = params.max_features.unwrap_or(x.cols()).min(x.cols());
+        let training = TrainingRows::of(x, y, min_split);
         let trees = (0..params.n_trees)
             .into_par_iter()
             .map(|t| {
                 let mut rng = rng::derive(seed, &[rng::purpose::TREES, t as u64]);
-                build_tree(x, y, min_split, max_features, &mut rng)
+                build_tree(&training, min_split, max_features, &mut rng)
             })
             .collect();
         Ok(ExtraTrees {
@@ -348,6 +349,30 @@ impl ExtraTrees {
     }
 }
 
+/// The training rows as every tree of a fit starts from them: one row-major buffer, each
+/// row's features followed by its target, and the root's statistics, which are the same
+/// for every tree (the same rows in the same order), so they are measured once a fit.
+struct TrainingRows {
+    values: Vec<f64>,
+    n: usize,
+    d: usize,
+    root: NodeStats,
+}
+
+impl TrainingRows {
+    fn of(x: &Matrix, y: &[f64], min_split: usize) -> Self {
+        let (n, d) = (y.len(), x.cols());
+        let mut values: Vec<f64> = Vec::with_capacity(n * (d + 1));
+        for (row, &target) in x.iter_rows().zip(y) {
+            values.extend_from_slice(row);
+            values.push(target);
+        }
+        let mut root = NodeStats::new(d);
+        passes::measure(&values, d, &mut root, n >= min_split);
+        TrainingRows { values, n, d, root }
+    }
+}
+
 /// A pending node of the depth-first build: rows `start..end` of the build buffer, and the
 /// parent whose `right` must point at it (`None` for the root and for left children, which
 /// follow their parent).
@@ -358,19 +383,19 @@ struct Pending {
 }
 
 /// Builds one tree depth-first. The rows live in one row-major buffer, each row's features
-/// followed by its target, and a split moves whole rows so that every node's rows are one
+/// followed by its target (a tree's own copy of the fit's), and a split moves whole rows so that every node's rows are one
 /// contiguous slice: the node's passes ([`passes`]) stream memory instead of gathering each
 /// feature from its column by row index. The rows are swapped exactly as an index partition
 /// would swap them, so sums run over the rows in the same order either way.
-fn build_tree(x: &Matrix, y: &[f64], min_split: usize, max_features: usize, rng: &mut Rng) -> Tree {
-    let n = y.len();
-    let d = x.cols();
+fn build_tree(
+    training: &TrainingRows,
+    min_split: usize,
+    max_features: usize,
+    rng: &mut Rng,
+) -> Tree {
+    let (n, d) = (training.n, training.d);
     let w = d + 1;
-    let mut data: Vec<f64> = Vec::with_capacity(n * w);
-    for (row, &target) in x.iter_rows().zip(y) {
-        data.extend_from_slice(row);
-        data.push(target);
-    }
+    let mut data = training.values.clone();
     let mut nodes: Vec<Node> = Vec::with_capacity(2 * n / min_split.max(1) + 1);
     let mut importances = vec![0.0; d];
     let mut scratch = Scratch::new(d);
@@ -388,7 +413,11 @@ fn build_tree(x: &Matrix, y: &[f64], min_split: usize, max_features: usize, rng:
         let rows = &mut data[p.start * w..p.end * w];
         let count = p.end - p.start;
         let splittable = count >= min_split;
-        passes::measure(rows, d, &mut stats, splittable);
+        if index == 0 {
+            stats.clone_from(&training.root);
+        } else {
+            passes::measure(rows, d, &mut stats, splittable);
+        }
         let (sum, sum_sq) = (stats.sum, stats.sum_sq);
         let mean = sum / count as f64;
         let variance = sum_sq / count as f64 - mean * mean;

@@ -27,7 +27,7 @@ trait GroupPass {
 }
 
 /// Runs `pass` over `rows` (row-major, `d` features then the target) block by block, the
-/// features of each block in groups of [`GROUP`], then 8, 4, 2 and 1 for the rest.
+/// features of each block in groups of [`GROUP`], then one group of the rest.
 #[inline(always)]
 fn by_blocks_and_groups<P: GroupPass>(
     pass: &mut P,
@@ -43,22 +43,25 @@ fn by_blocks_and_groups<P: GroupPass>(
             pass.group::<GROUP>(block, w, f0);
             f0 += GROUP;
         }
-        if f0 + 8 <= d {
-            pass.group::<8>(block, w, f0);
-            f0 += 8;
-        }
-        if f0 + 4 <= d {
-            pass.group::<4>(block, w, f0);
-            f0 += 4;
-        }
-        if f0 + 2 <= d {
-            pass.group::<2>(block, w, f0);
-            f0 += 2;
-        }
-        if f0 < d {
-            pass.group::<1>(block, w, f0);
-        }
+        rest(pass, block, w, f0, d - f0);
     }
+}
+
+/// The features `f0..f0 + r` left after the full groups, `r < GROUP`, as one group of their
+/// own width: each group's loop over the block waits on its additions' latency, so the rest
+/// in one loop takes one wait where the halving widths (8, 4, 2, 1) took up to four.
+#[inline(always)]
+fn rest<P: GroupPass>(pass: &mut P, block: &[f64], w: usize, f0: usize, r: usize) {
+    macro_rules! widths {
+        ($($g:literal)*) => {
+            match r {
+                0 => {}
+                $($g => pass.group::<$g>(block, w, f0),)*
+                _ => unreachable!("fewer than GROUP features are left"),
+            }
+        };
+    }
+    widths!(1 2 3 4 5 6 7 8 9 10 11 12 13 14 15);
 }
 
 #[inline(always)]
@@ -128,6 +131,7 @@ impl GroupPass for LeftSums<'_> {
 
 /// What a node's own pass over its rows would give: Σ y and Σ y² in row order and, for a
 /// node that may split, every feature's range.
+#[derive(Clone)]
 pub(super) struct NodeStats {
     pub(super) sum: f64,
     pub(super) sum_sq: f64,
