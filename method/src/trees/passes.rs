@@ -29,15 +29,9 @@ trait GroupPass {
 /// Runs `pass` over `rows` (row-major, `d` features then the target) block by block, the
 /// features of each block in groups of [`GROUP`], then one group of the rest.
 #[inline(always)]
-fn by_blocks_and_groups<P: GroupPass>(
-    pass: &mut P,
-    rows: &[f64],
-    d: usize,
-    mut each_block: impl FnMut(&[f64]),
-) {
+fn by_blocks_and_groups<P: GroupPass>(pass: &mut P, rows: &[f64], d: usize) {
     let w = d + 1;
     for block in rows.chunks(BLOCK_ROWS * w) {
-        each_block(block);
         let mut f0 = 0;
         while f0 + GROUP <= d {
             pass.group::<GROUP>(block, w, f0);
@@ -63,6 +57,7 @@ fn rest<P: GroupPass>(pass: &mut P, block: &[f64], w: usize, f0: usize, r: usize
     }
     widths!(1 2 3 4 5 6 7 8 9 10 11 12 13 14 15);
 }
+const _: () = assert!(GROUP == 16, "`rest` lists the widths below GROUP");
 
 #[inline(always)]
 fn load<const G: usize>(v: &[f64], f0: usize) -> [f64; G] {
@@ -71,26 +66,51 @@ fn load<const G: usize>(v: &[f64], f0: usize) -> [f64; G] {
         .expect("a group lies within the features")
 }
 
-/// Every feature's range over the rows.
+/// Every feature's range over the rows, and Σ y and Σ y² in row order.
 struct Ranges<'a> {
+    d: usize,
     lo: &'a mut [f64],
     hi: &'a mut [f64],
+    sum: f64,
+    sum_sq: f64,
 }
 
-impl GroupPass for Ranges<'_> {
+impl Ranges<'_> {
+    /// The ranges of the group `f0..f0 + G`; with `SUMS`, the target's sums in the same
+    /// loop, whose two chained additions a row then wait beside the group's minima and
+    /// maxima instead of in a loop of their own.
     #[inline(always)]
-    fn group<const G: usize>(&mut self, block: &[f64], w: usize, f0: usize) {
+    fn ranges<const G: usize, const SUMS: bool>(&mut self, block: &[f64], w: usize, f0: usize) {
         let mut lo: [f64; G] = load(self.lo, f0);
         let mut hi: [f64; G] = load(self.hi, f0);
+        let (mut sum, mut sum_sq) = (self.sum, self.sum_sq);
         for r in block.chunks_exact(w) {
             let x: [f64; G] = load(r, f0);
             for j in 0..G {
                 lo[j] = if x[j] < lo[j] { x[j] } else { lo[j] };
                 hi[j] = if x[j] > hi[j] { x[j] } else { hi[j] };
             }
+            if SUMS {
+                let y = r[self.d];
+                sum += y;
+                sum_sq += y * y;
+            }
         }
         self.lo[f0..f0 + G].copy_from_slice(&lo);
         self.hi[f0..f0 + G].copy_from_slice(&hi);
+        (self.sum, self.sum_sq) = (sum, sum_sq);
+    }
+}
+
+impl GroupPass for Ranges<'_> {
+    /// The sums go with a block's first group (every block has one: `d >= 1`).
+    #[inline(always)]
+    fn group<const G: usize>(&mut self, block: &[f64], w: usize, f0: usize) {
+        if f0 == 0 {
+            self.ranges::<G, true>(block, w, f0);
+        } else {
+            self.ranges::<G, false>(block, w, f0);
+        }
     }
 }
 
@@ -160,23 +180,24 @@ impl NodeStats {
 #[inline(always)]
 fn measure_body(rows: &[f64], d: usize, stats: &mut NodeStats, ranges: bool) {
     stats.reset();
-    let (mut sum, mut sum_sq) = (0.0, 0.0);
-    let sums = |block: &[f64]| {
-        for r in block.chunks_exact(d + 1) {
+    if ranges {
+        let mut pass = Ranges {
+            d,
+            lo: &mut stats.lo,
+            hi: &mut stats.hi,
+            sum: 0.0,
+            sum_sq: 0.0,
+        };
+        by_blocks_and_groups(&mut pass, rows, d);
+        (stats.sum, stats.sum_sq) = (pass.sum, pass.sum_sq);
+    } else {
+        let (mut sum, mut sum_sq) = (0.0, 0.0);
+        for r in rows.chunks_exact(d + 1) {
             sum += r[d];
             sum_sq += r[d] * r[d];
         }
-    };
-    if ranges {
-        let mut pass = Ranges {
-            lo: &mut stats.lo,
-            hi: &mut stats.hi,
-        };
-        by_blocks_and_groups(&mut pass, rows, d, sums);
-    } else {
-        rows.chunks(BLOCK_ROWS * (d + 1)).for_each(sums);
+        (stats.sum, stats.sum_sq) = (sum, sum_sq);
     }
-    (stats.sum, stats.sum_sq) = (sum, sum_sq);
 }
 
 #[inline(always)]
@@ -195,7 +216,7 @@ fn left_sums_body(
         sum_left,
         n_left,
     };
-    by_blocks_and_groups(&mut pass, rows, d, |_| {});
+    by_blocks_and_groups(&mut pass, rows, d);
 }
 
 #[inline(always)]
