@@ -102,6 +102,26 @@ pub struct Node {
     pub(crate) value: f64,
 }
 
+impl Node {
+    /// A leaf holding `value`.
+    fn leaf(value: f64) -> Self {
+        Node {
+            feature: LEAF,
+            right: 0,
+            value,
+        }
+    }
+
+    /// A split on `feature` at `threshold`, its right child not yet known.
+    fn split(feature: usize, threshold: f64) -> Self {
+        Node {
+            feature: feature as u32,
+            right: 0,
+            value: threshold,
+        }
+    }
+}
+
 /// One regression tree.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Tree {
@@ -427,21 +447,13 @@ fn build_tree(
             None
         };
         let Some((feature, threshold, proxy)) = split else {
-            nodes.push(Node {
-                feature: LEAF,
-                right: 0,
-                value: mean,
-            });
+            nodes.push(Node::leaf(mean));
             continue;
         };
         // n·Var(node) − n_l·Var(left) − n_r·Var(right) = Σ_l²/n_l + Σ_r²/n_r − Σ²/n.
         importances[feature] += (proxy - sum * sum / count as f64).max(0.0);
         let left = passes::partition(rows, w, feature, threshold);
-        nodes.push(Node {
-            feature: feature as u32,
-            right: 0,
-            value: threshold,
-        });
+        nodes.push(Node::split(feature, threshold));
         let mid = p.start + left;
         stack.push(Pending {
             start: mid,
@@ -618,11 +630,7 @@ pub(crate) mod tests {
                 split = best_split(s, n as f64, sum);
             }
             let Some((feature, threshold, proxy)) = split else {
-                nodes.push(Node {
-                    feature: LEAF,
-                    right: 0,
-                    value: mean,
-                });
+                nodes.push(Node::leaf(mean));
                 return;
             };
             importances[feature] += (proxy - sum * sum / n as f64).max(0.0);
@@ -634,11 +642,7 @@ pub(crate) mod tests {
                 }
             }
             let index = nodes.len();
-            nodes.push(Node {
-                feature: feature as u32,
-                right: 0,
-                value: threshold,
-            });
+            nodes.push(Node::split(feature, threshold));
             let (l, r) = node.split_at_mut(left);
             grow(x, y, l, min_split, s, nodes, importances, rng);
             nodes[index].right = nodes.len() as u32;
@@ -816,15 +820,10 @@ pub(crate) mod tests {
         let fitted = ExtraTrees::fit(&x, &y, &params(4, MinSamplesSplit::Count(2)), 0).unwrap();
         assert_eq!(fitted.check(), Ok(()));
         let split = |right| Node {
-            feature: 0,
             right,
-            value: 0.5,
+            ..Node::split(0, 0.5)
         };
-        let leaf = Node {
-            feature: LEAF,
-            right: 0,
-            value: 1.0,
-        };
+        let leaf = Node::leaf(1.0);
         let one = |nodes: Vec<Node>| ExtraTrees {
             trees: vec![Tree {
                 nodes,
