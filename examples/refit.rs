@@ -103,7 +103,10 @@ fn main() -> anyhow::Result<()> {
         let models = FqiModel::fit_targets(&data, &config.fqi, &targets, range, args.seed)?;
         seconds.push(started.elapsed().as_secs_f64());
         println!("refit {}: {:.3} s", rep + 1, seconds[rep]);
-        hashes = models.into_iter().map(|m| fingerprint(m, data.len())).collect();
+        hashes = models
+            .into_iter()
+            .map(|m| fingerprint(m, data.len()))
+            .collect();
     }
     seconds.sort_by(f64::total_cmp);
     println!(

@@ -87,6 +87,60 @@ pub(crate) fn par_blocks<S: Send, T: Send>(
     blocks.into_iter().flatten().collect()
 }
 
+/// The rows of `x` in an order whose blocks of [`BLOCK`] hold near states: the rows split at
+/// the median of the feature of widest spread (relative to its range over all rows), and
+/// each half again, down to a block.
+///
+/// Why: a block's states share a walk through a tree only while their masks hold more than
+/// one state. States that lie together take the same sides of most splits, so a block of
+/// them walks fewer nodes, and fewer of them alone, than a block of states in the order
+/// they came (a whole Navigation2D seed's: about a third less time in the exact max's walk).
+/// A state's result does not depend on the states beside it, so only the time changes.
+pub(crate) fn nearby_order(x: &Matrix) -> Vec<usize> {
+    let d = x.cols();
+    let range = spans(x, &(0..x.rows()).collect::<Vec<_>>());
+    let scale: Vec<f64> = range
+        .iter()
+        .map(|&s| {
+            if s > 0.0 && s.is_finite() {
+                1.0 / s
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let mut order: Vec<usize> = (0..x.rows()).collect();
+    let mut todo = vec![(0, order.len())];
+    while let Some((a, b)) = todo.pop() {
+        if b - a <= BLOCK {
+            continue;
+        }
+        let part = &mut order[a..b];
+        let spread = spans(x, part);
+        let f = (0..d)
+            .max_by(|&i, &j| (spread[i] * scale[i]).total_cmp(&(spread[j] * scale[j])))
+            .unwrap_or(0);
+        let mid = part.len() / 2;
+        part.select_nth_unstable_by(mid, |&i, &j| x.row(i)[f].total_cmp(&x.row(j)[f]));
+        todo.push((a, a + mid));
+        todo.push((a + mid, b));
+    }
+    order
+}
+
+/// Per feature, max − min over the rows `rows` of `x`.
+fn spans(x: &Matrix, rows: &[usize]) -> Vec<f64> {
+    let d = x.cols();
+    let (mut lo, mut hi) = (vec![f64::INFINITY; d], vec![f64::NEG_INFINITY; d]);
+    for &i in rows {
+        for (f, &v) in x.row(i).iter().enumerate() {
+            lo[f] = lo[f].min(v);
+            hi[f] = hi[f].max(v);
+        }
+    }
+    hi.iter().zip(&lo).map(|(h, l)| h - l).collect()
+}
+
 /// What a walk meets at a node of a tree in pre-order (a split's left child is the next
 /// node).
 #[derive(Debug, Clone, Copy)]
@@ -238,5 +292,31 @@ mod tests {
         assert_eq!(single(1 << 37), Some(37));
         assert_eq!(single(0b11), None);
         assert_eq!(single(0), None);
+    }
+
+    #[test]
+    fn the_nearby_order_is_a_permutation_whose_blocks_are_small_boxes() {
+        use rand::seq::SliceRandom as _;
+        // A 32 × 32 grid in a shuffled order, the second feature on another scale and a
+        // third constant: each block of the order should be an 8 × 8 square.
+        let mut cells: Vec<(usize, usize)> =
+            (0..32).flat_map(|i| (0..32).map(move |j| (i, j))).collect();
+        cells.shuffle(&mut crate::rng::derive(5, &[]));
+        let mut x = Matrix::with_cols(3);
+        for &(i, j) in &cells {
+            x.push_row(&[i as f64, 100.0 * j as f64, 1.0]);
+        }
+        let order = nearby_order(&x);
+        let mut sorted = order.clone();
+        sorted.sort_unstable();
+        assert_eq!(sorted, (0..x.rows()).collect::<Vec<_>>(), "a permutation");
+        for block in order.chunks(BLOCK) {
+            let s = spans(&x, block);
+            assert_eq!(s, [7.0, 700.0, 0.0], "block {block:?}");
+        }
+        // Fewer rows than a block: as they came.
+        let mut few = Matrix::with_cols(1);
+        (0..10).for_each(|i| few.push_row(&[-(i as f64)]));
+        assert_eq!(nearby_order(&few), (0..10).collect::<Vec<_>>());
     }
 }

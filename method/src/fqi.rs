@@ -484,13 +484,26 @@ impl TargetStates {
                 })
                 .collect()
         };
-        let next = rows_of(&data.x_next);
-        let here = match target {
+        let mut next = rows_of(&data.x_next);
+        let mut here = match target {
             FqiTarget::Thesis => Vec::new(),
             FqiTarget::Residual => rows_of(&data.x),
         };
+        // Near states in one block: the max is walked by blocks of states, and states that
+        // take the same paths through a tree share its walk (each state's max is the same
+        // bits whatever its block).
+        let order = crate::block::nearby_order(&distinct);
+        let mut rank = vec![0u32; order.len()];
+        let mut sorted = Matrix::with_cols(distinct.cols());
+        for (k, &i) in order.iter().enumerate() {
+            rank[i] = k as u32;
+            sorted.push_row(distinct.row(i));
+        }
+        next.iter_mut()
+            .chain(here.iter_mut())
+            .for_each(|r| *r = rank[*r as usize]);
         TargetStates {
-            distinct,
+            distinct: sorted,
             next,
             here,
         }
@@ -565,13 +578,14 @@ mod tests {
 
     #[test]
     fn the_targets_take_each_distinct_state_once_and_every_row_finds_its_own() {
-        let data = chained(4, 5);
+        // More distinct states than a block, so that they are reordered.
+        let data = chained(40, 5);
         let thesis = TargetStates::of(FqiTarget::Thesis, &data);
-        assert_eq!(thesis.distinct.rows(), 20, "every x′ differs");
+        assert_eq!(thesis.distinct.rows(), 200, "every x′ differs");
         assert!(thesis.here.is_empty());
         let residual = TargetStates::of(FqiTarget::Residual, &data);
         // 5 steps share 4 states between x and x′: 6 distinct states a meta-episode.
-        assert_eq!(residual.distinct.rows(), 4 * 6);
+        assert_eq!(residual.distinct.rows(), 40 * 6);
         for (m, rows) in [(&data.x_next, &residual.next), (&data.x, &residual.here)] {
             assert_eq!(rows.len(), data.len());
             for (i, &r) in rows.iter().enumerate() {
