@@ -94,7 +94,8 @@ pub(crate) fn par_blocks<S: Send, T: Send>(
 /// Why: a block's states share a walk through a tree only while their masks hold more than
 /// one state. States that lie together take the same sides of most splits, so a block of
 /// them walks fewer nodes, and fewer of them alone, than a block of states in the order
-/// they came (a whole Navigation2D seed's: about a third less time in the exact max's walk).
+/// they came (a refit on one Navigation2D seed's tuples: a third less time in the exact max's
+/// walk).
 /// A state's result does not depend on the states beside it, so only the time changes.
 pub(crate) fn nearby_order(x: &Matrix) -> Vec<usize> {
     let d = x.cols();
