@@ -99,7 +99,8 @@ pub(crate) fn par_blocks<S: Send, T: Send>(
 /// A state's result does not depend on the states beside it, so only the time changes.
 pub(crate) fn nearby_order(x: &Matrix) -> Vec<usize> {
     let d = x.cols();
-    let range = spans(x, &(0..x.rows()).collect::<Vec<_>>());
+    let mut order: Vec<usize> = (0..x.rows()).collect();
+    let range = spans(x, &order);
     let scale: Vec<f64> = range
         .iter()
         .map(|&s| {
@@ -110,14 +111,15 @@ pub(crate) fn nearby_order(x: &Matrix) -> Vec<usize> {
             }
         })
         .collect();
-    let mut order: Vec<usize> = (0..x.rows()).collect();
+    // The root's spread is the range: measured once.
+    let mut root = Some(range);
     let mut todo = vec![(0, order.len())];
     while let Some((a, b)) = todo.pop() {
         if b - a <= BLOCK {
             continue;
         }
         let part = &mut order[a..b];
-        let spread = spans(x, part);
+        let spread = root.take().unwrap_or_else(|| spans(x, part));
         let f = (0..d)
             .max_by(|&i, &j| (spread[i] * scale[i]).total_cmp(&(spread[j] * scale[j])))
             .unwrap_or(0);

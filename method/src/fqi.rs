@@ -224,13 +224,10 @@ impl FqiModel {
             }
         };
         let (halves, inputs) = split_halves(data, seed)?;
-        let sub = |rows: &[usize]| {
-            let d = inputs.cols();
-            let mut m = Matrix::with_cols(d);
-            rows.iter().for_each(|&r| m.push_row(inputs.row(r)));
-            m
-        };
-        let x_halves = [sub(&halves[0]), sub(&halves[1])];
+        let x_halves = [
+            inputs.select_rows(&halves[0]),
+            inputs.select_rows(&halves[1]),
+        ];
         let states = TargetStates::of(config.target, data);
         let mut model = FqiModel::empty(config, h_range, data.dim());
         let mut target = data.reward.clone();
@@ -494,16 +491,14 @@ impl TargetStates {
         // bits whatever its block).
         let order = crate::block::nearby_order(&distinct);
         let mut rank = vec![0u32; order.len()];
-        let mut sorted = Matrix::with_cols(distinct.cols());
         for (k, &i) in order.iter().enumerate() {
             rank[i] = k as u32;
-            sorted.push_row(distinct.row(i));
         }
         next.iter_mut()
             .chain(here.iter_mut())
             .for_each(|r| *r = rank[*r as usize]);
         TargetStates {
-            distinct: sorted,
+            distinct: distinct.select_rows(&order),
             next,
             here,
         }

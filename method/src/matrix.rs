@@ -127,6 +127,13 @@ impl Matrix {
         m
     }
 
+    /// Rows `rows` (in that order), as a new matrix.
+    pub fn select_rows(&self, rows: &[usize]) -> Matrix {
+        let mut m = Matrix::with_cols(self.cols);
+        rows.iter().for_each(|&r| m.push_row(self.row(r)));
+        m
+    }
+
     /// Column `j` as a vector.
     pub fn col(&self, j: usize) -> Vec<f64> {
         self.iter_rows().map(|r| r[j]).collect()

@@ -405,8 +405,9 @@ struct Pending {
 /// Builds one tree depth-first. The rows live in one row-major buffer, each row's features
 /// followed by its target (the tree's own copy of the fit's), and a split moves whole rows
 /// so that every node's rows are one contiguous slice: the node's passes ([`passes`])
-/// stream memory instead of gathering each feature from its column by row index. The rows are swapped exactly as an index partition
-/// would swap them, so sums run over the rows in the same order either way.
+/// stream memory instead of gathering each feature from its column by row index. The rows
+/// are swapped exactly as an index partition would swap them, so sums run over the rows in
+/// the same order either way.
 fn build_tree(
     training: &TrainingRows,
     min_split: usize,
