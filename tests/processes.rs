@@ -267,6 +267,43 @@ fn a_run_that_fits_no_models_collects_every_tuple_and_writes_no_model() {
 }
 
 #[test]
+fn a_run_that_scores_nothing_fits_its_models_and_its_evaluator_skips_them() {
+    // An experiment's job: the experiment scores every rule itself, on its own splits.
+    let base = scratch("score-nothing");
+    let config = write_config(&base, 10, "[run]\nrefit_every = 50\nevaluate = false");
+    let mut launch = Launch::with_config(&base, &config, 40, &["--seed", "3"]);
+    let run = launch.run_dir();
+    let status = launch.wait();
+    assert!(status.success(), "launcher failed: {}", launch.log());
+
+    let s = summary(&run);
+    assert_eq!(s.tuples_acked, 200);
+    assert!(s.learner.finished && s.evaluator.finished);
+    assert!(s.learner.model_versions >= 1, "the final fit at least");
+    assert!(run.latest_model_version().is_some());
+    // No baseline and no version scored, not one environment step: every version the
+    // evaluator was sent, the final one among them, counted as skipped.
+    assert_eq!(s.evaluator.versions_scored, 0);
+    assert!(s.evaluator.versions_skipped >= 1, "{:?}", s.evaluator);
+    assert!(s.evaluator.latest.is_none());
+    assert_eq!(s.evaluator.env_steps, 0);
+    assert!(read_scores(&run.scores_csv()).unwrap().is_empty());
+    assert!(s.problems.is_empty(), "{:?}", s.problems);
+    // The tuples are those of a run that scores: no sampler reads a score.
+    let logged = read_tuple_log(&run.tuple_log()).unwrap();
+    assert_tuples_are_phase_one(&logged, &run.config().unwrap(), 20);
+    let report = std::fs::read_to_string(run.report_path()).unwrap();
+    assert!(
+        report.contains("scored nothing (`run.evaluate = false`)"),
+        "{report}"
+    );
+    for cmd in ["status", "report"] {
+        metastep_ok(&[cmd, "--run", run.root().to_str().unwrap()]);
+    }
+    assert_no_leftovers(&run);
+}
+
+#[test]
 fn an_attached_sampler_contributes_and_the_totals_still_add_up() {
     let base = scratch("attach");
     // Heavy batches keep the launcher's samplers busy for seconds: the job is still running

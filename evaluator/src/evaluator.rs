@@ -66,7 +66,11 @@ pub fn run(run: &RunDir) -> Result<EvaluatorStats> {
     // header and one row per baseline come first: a CSV shorter than that is redone.
     let path = run.scores_csv();
     let restarted = ScoresCsv::started(&path);
-    let baseline_rows = config.eval.fixed_alphas.len() + 1;
+    let baseline_rows = if config.run.evaluate {
+        config.eval.fixed_alphas.len() + 1
+    } else {
+        0
+    };
     let (csv, fresh) = ScoresCsv::open(&path, config.eval.meta_horizon, baseline_rows)?;
     let mut stats: EvaluatorStats = read_json(&run.stats_path(Who::Evaluator)).unwrap_or_default();
     if restarted {
@@ -88,7 +92,8 @@ pub fn run(run: &RunDir) -> Result<EvaluatorStats> {
         started: Instant::now(),
         metrics: Metrics::open(run, "evaluator"),
     };
-    let outcome = if fresh { e.baselines() } else { Ok(()) }.and_then(|()| e.serve());
+    let baselines = fresh && config.run.evaluate;
+    let outcome = if baselines { e.baselines() } else { Ok(()) }.and_then(|()| e.serve());
     if let Err(err) = &outcome {
         tracing::error!(%err, "evaluator stopped");
     }
@@ -142,7 +147,7 @@ impl Evaluator<'_> {
                 .models
                 .newest_model(self.last_version, &mut self.stats.rejected)?;
             self.stats.versions_skipped += newest.skipped;
-            if let Some(version) = newest.version {
+            if let Some(version) = newest.version.filter(|&v| !self.skip(v)) {
                 match self.run.greedy_rule(version) {
                     Ok(model) => self.score(model)?,
                     // A forged notice, or a file damaged since: counted, not scored.
@@ -155,7 +160,8 @@ impl Evaluator<'_> {
                 }
             }
             if let Finish::After(final_version) = finish {
-                if let Some(version) = final_version.filter(|&v| Some(v) > self.last_version) {
+                let unscored = final_version.filter(|&v| Some(v) > self.last_version);
+                if let Some(version) = unscored.filter(|&v| !self.skip(v)) {
                     // The launcher names the final version: scored even if its notice was
                     // lost (the learner has exited).
                     tracing::info!(version, "final model named by the launcher");
@@ -164,6 +170,17 @@ impl Evaluator<'_> {
                 return Ok(());
             }
         }
+    }
+
+    /// In a job that scores nothing (`run.evaluate = false`), counts `version` as skipped
+    /// and returns true; otherwise false, for the caller to score it.
+    fn skip(&mut self, version: u64) -> bool {
+        if self.config.run.evaluate {
+            return false;
+        }
+        self.stats.versions_skipped += 1;
+        self.last_version = Some(version);
+        true
     }
 
     fn score(&mut self, model: GreedyModel) -> Result<()> {

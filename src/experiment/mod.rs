@@ -2,8 +2,8 @@
 //!
 //! Each seed is two jobs of the process system (samplers → learner → evaluator): one with
 //! the configuration's exploration, one with the other (uniform ↔ ε-greedy), at the same
-//! tuple budget, run side by side (a uniform main run without rounds, its learner fitting
-//! no model: see `main_job_config`). The thesis's tuples and final models are then scored in
+//! tuple budget, run side by side (their evaluators score nothing, and a uniform main run
+//! goes without rounds, its learner fitting no model: see `job_config`). The thesis's tuples and final models are then scored in
 //! this process, every method and ablation on the same held-out contexts, and appended to
 //! the experiment's raw CSVs before the next seed starts. The report is derived from those
 //! CSVs at the end (and by `metastep report --run DIR` at any time, from the seeds scored so
@@ -159,8 +159,14 @@ fn score_every_seed(
             "metastep: seed {}/{seeds}: beside it, the exploration ablation run with {other}",
             s + 1
         );
-        let main = seed_run(dir, &mut info, s, Arm::Main, &main_job_config(&cfg))?;
-        let alt_run = seed_run(dir, &mut info, s, Arm::Explore, &alt)?;
+        let main = seed_run(dir, &mut info, s, Arm::Main, &job_config(&cfg, Arm::Main))?;
+        let alt_run = seed_run(
+            dir,
+            &mut info,
+            s,
+            Arm::Explore,
+            &job_config(&alt, Arm::Explore),
+        )?;
         let ([main, alt_run], steps) = complete_side_by_side([main, alt_run])?;
         let generation = meter.stop(steps);
         eprintln!(
@@ -237,21 +243,27 @@ fn find_optima(dir: &ExperimentDir, config: &Config, search: &OptimumConfig) -> 
     Ok(())
 }
 
-/// The configuration of a seed's main job, `cfg` but for when its learner refits.
+/// The configuration of a seed's job of `arm`, `cfg` but for what the experiment does not
+/// read.
 ///
-/// The experiment takes the main job's tuples and none of its models (its learned rules are
-/// fit on those tuples here, with seeds of their own). When that job explores uniformly, its
-/// tuples depend on no model either, so it collects without rounds and its learner fits no
-/// model (`run.fit_models`): the same tuples, without fits nothing reads and without
-/// samplers that wait at each round for a model they do not act with. Under ε-greedy the
-/// rounds' models shape the tuples, and the job runs as configured.
-fn main_job_config(cfg: &Config) -> Config {
-    let mut main = cfg.clone();
-    if main.run.explore == Explore::Uniform {
-        main.run.rounds = 0;
-        main.run.fit_models = false;
+/// The experiment scores every rule itself, on its own splits, so no job's evaluator scores
+/// (`run.evaluate`): the same tuples and models, without the baselines and model versions
+/// scored on contexts no table reads. It takes the main job's tuples and none of its models
+/// (its learned rules are fit on those tuples here, with seeds of their own). When that job
+/// explores uniformly, its tuples depend on no model either, so it collects without rounds
+/// and its learner fits no model (`run.fit_models`): the same tuples, without fits nothing
+/// reads and without samplers that wait at each round for a model they do not act with.
+/// Under ε-greedy the rounds' models shape the tuples, and the job runs with them. The
+/// exploration arm's final model is one of the ablation's rules: its learner fits as
+/// configured.
+fn job_config(cfg: &Config, arm: Arm) -> Config {
+    let mut job = cfg.clone();
+    job.run.evaluate = false;
+    if matches!(arm, Arm::Main) && job.run.explore == Explore::Uniform {
+        job.run.rounds = 0;
+        job.run.fit_models = false;
     }
-    main
+    job
 }
 
 /// The two runs of a seed.

@@ -4,8 +4,10 @@
 use super::plot::{self, Series};
 use super::Result;
 use metastep_common::run::{
-    private_dir, read_json, read_metrics, read_scores, write_atomic, MetricRow, RunDir, Summary,
+    private_dir, read_json, read_metrics, read_scores, write_atomic, MetricRow, RunDir, ScoreRow,
+    Summary,
 };
+use metastep_method::config::Config;
 use std::fmt::Write as _;
 
 /// The meta-steps a report's tables show: 1, 5, 10, 20 (those up to `t_max`) and `t_max`.
@@ -39,13 +41,6 @@ pub fn write_run_report(run: &RunDir) -> Result<()> {
     let rows = read_scores(&run.scores_csv())?;
     let summary: Summary = read_json(&run.summary_path())?;
     let config = run.config()?;
-    let t_max = rows.iter().map(|r| r.curve.len()).max().unwrap_or(1) - 1;
-    let steps = checkpoints(t_max);
-    let best_fixed = rows
-        .iter()
-        .filter(|r| r.method.starts_with("fixed("))
-        .max_by(|a, b| a.mean_j.total_cmp(&b.mean_j))
-        .map(|r| r.method.clone());
     let mut md = String::new();
     let _ = writeln!(
         md,
@@ -67,6 +62,33 @@ pub fn write_run_report(run: &RunDir) -> Result<()> {
         summary.wall_seconds
     );
     md += &provenance(run);
+    if config.run.evaluate {
+        write_scores_table(&mut md, &config, &rows);
+    } else {
+        md += "This job scored nothing (`run.evaluate = false`): its rules are scored by what \
+               ran it, as an experiment scores its seeds' rules on its own splits.\n";
+    }
+    if !summary.problems.is_empty() {
+        let _ = writeln!(md, "\nProblems:\n");
+        for p in &summary.problems {
+            let _ = writeln!(md, "- {p}");
+        }
+    }
+    if write_metrics_plot(run)? {
+        md += "\n![refit latency, policy lag and throughput over the run](plots/metrics.png)\n";
+    }
+    Ok(write_atomic(&run.report_path(), md.as_bytes())?)
+}
+
+/// The job's scores: every row of `scores.csv`, at the checkpoints and over meta-steps 1..T.
+fn write_scores_table(md: &mut String, config: &Config, rows: &[ScoreRow]) {
+    let t_max = rows.iter().map(|r| r.curve.len()).max().unwrap_or(1) - 1;
+    let steps = checkpoints(t_max);
+    let best_fixed = rows
+        .iter()
+        .filter(|r| r.method.starts_with("fixed("))
+        .max_by(|a, b| a.mean_j.total_cmp(&b.mean_j))
+        .map(|r| r.method.clone());
     let _ = writeln!(
         md,
         "Mean Ĵ over {} held-out contexts (the same contexts and seeds for every method), at \
@@ -81,7 +103,7 @@ pub fn write_run_report(run: &RunDir) -> Result<()> {
         rule += " ---: |";
     }
     let _ = writeln!(md, "{header} mean J@1..{t_max} |\n{rule} ---: |");
-    for r in &rows {
+    for r in rows {
         let name = match (r.version, &best_fixed) {
             (Some(v), _) => format!("FQI greedy, model v{v}"),
             (None, Some(b)) if *b == r.method => format!("{} (best fixed)", r.method),
@@ -100,16 +122,6 @@ pub fn write_run_report(run: &RunDir) -> Result<()> {
         }
         let _ = writeln!(md, "{line} {:.3} |", r.mean_j);
     }
-    if !summary.problems.is_empty() {
-        let _ = writeln!(md, "\nProblems:\n");
-        for p in &summary.problems {
-            let _ = writeln!(md, "- {p}");
-        }
-    }
-    if write_metrics_plot(run)? {
-        md += "\n![refit latency, policy lag and throughput over the run](plots/metrics.png)\n";
-    }
-    Ok(write_atomic(&run.report_path(), md.as_bytes())?)
 }
 
 /// `plots/metrics.png` from `metrics.csv`, over the run's wall time: each refit's latency

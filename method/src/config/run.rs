@@ -94,6 +94,13 @@ pub struct RunSettings {
     /// tuples in the experiment, with seeds of their own). Only uniform exploration without
     /// rounds acts without models, so it asks for both.
     pub fit_models: bool,
+    /// Whether the evaluator scores: the fixed-α and α/t baselines once, and each model
+    /// version it is sent, on the held-out contexts (`scores.csv`). `false` makes a job whose
+    /// rules are scored elsewhere (an experiment scores every seed's rules itself, on its
+    /// own splits): the evaluator still joins the job and finishes when asked, and counts
+    /// each version it is sent as skipped. Nothing the samplers or the learner do reads a
+    /// score, so the job's tuples and models are the same either way.
+    pub evaluate: bool,
     /// How samplers pick h.
     pub explore: Explore,
     /// Collect in this many rounds (0: no rounds). Each sampler's share of meta-episodes is
@@ -125,6 +132,7 @@ impl Default for RunSettings {
             samplers: 2,
             refit_every: 2500,
             fit_models: true,
+            evaluate: true,
             explore: Explore::Uniform,
             rounds: 0,
             ack_timeout_s: 60.0,
