@@ -267,10 +267,12 @@ fn a_run_that_fits_no_models_collects_every_tuple_and_writes_no_model() {
 }
 
 #[test]
-fn a_run_that_scores_nothing_fits_its_models_and_its_evaluator_skips_them() {
-    // An experiment's job: the experiment scores every rule itself, on its own splits.
+fn a_run_that_scores_nothing_and_reports_no_fit_fits_the_same_models() {
+    // An experiment's job: the experiment scores every rule itself, on its own splits, and
+    // reads none of the job's metrics.
     let base = scratch("score-nothing");
-    let config = write_config(&base, 10, "[run]\nrefit_every = 50\nevaluate = false");
+    let extra = "[run]\nrefit_every = 50\nevaluate = false\nfit_stats = false";
+    let config = write_config(&base, 10, extra);
     let mut launch = Launch::with_config(&base, &config, 40, &["--seed", "3"]);
     let run = launch.run_dir();
     let status = launch.wait();
@@ -291,7 +293,30 @@ fn a_run_that_scores_nothing_fits_its_models_and_its_evaluator_skips_them() {
     assert!(s.problems.is_empty(), "{:?}", s.problems);
     // The tuples are those of a run that scores: no sampler reads a score.
     let logged = read_tuple_log(&run.tuple_log()).unwrap();
-    assert_tuples_are_phase_one(&logged, &run.config().unwrap(), 20);
+    let config = run.config().unwrap();
+    assert_tuples_are_phase_one(&logged, &config, 20);
+    // The final model is the in-process fit of the logged tuples, bit for bit, though no
+    // refit reported its iterations: the metrics have each refit's time and no residual.
+    let last = s.learner.model_versions;
+    let blob = wire::decode_model(&std::fs::read(run.model_path(last)).unwrap()).unwrap();
+    let data = Dataset::from_tuples(&logged.tuples).unwrap().canonical();
+    let seed = rng::derive_seed(config.seed, &[purpose::MODEL, last]);
+    let refit = FqiModel::fit(&data, &config.fqi, config.meta.action_range(), seed).unwrap();
+    assert!(
+        refit == blob.model,
+        "the final model differs from an in-process fit"
+    );
+    let (metrics, _) = read_metrics(&run.metrics_path()).unwrap();
+    let learner: BTreeSet<&str> = metrics
+        .iter()
+        .filter(|r| r.process == "learner")
+        .map(|r| r.name.as_str())
+        .collect();
+    assert!(learner.contains("refit_seconds"), "{learner:?}");
+    assert!(
+        !learner.iter().any(|n| n.starts_with("fqi/")),
+        "{learner:?}"
+    );
     let report = std::fs::read_to_string(run.report_path()).unwrap();
     assert!(
         report.contains("scored nothing (`run.evaluate = false`)"),

@@ -314,8 +314,13 @@ impl Learner<'_> {
             self.stats.model_versions + 1,
             data.len() as f64,
         );
+        let stats = self.config.run.fit_stats;
+        let fit = move || match stats {
+            true => FqiModel::fit_reporting(&data, &fqi, range, seed),
+            false => FqiModel::fit(&data, &fqi, range, seed).map(|model| (model, Vec::new())),
+        };
         self.fit = Some(Fit {
-            handle: std::thread::spawn(move || FqiModel::fit_reporting(&data, &fqi, range, seed)),
+            handle: std::thread::spawn(fit),
             dataset_size,
             started: Instant::now(),
         });
@@ -342,11 +347,15 @@ impl Learner<'_> {
     }
 
     /// The metrics of refit `version`: how long it took, and each FQI iteration's Bellman
-    /// residual and target statistics (TensorBoard shows one series per iteration).
+    /// residual and target statistics (TensorBoard shows one series per iteration), when it
+    /// reported them (`run.fit_stats`).
     fn record_fit(&mut self, version: u64, size: usize, seconds: f64, report: &[IterationStats]) {
         let m = &mut self.metrics;
         m.scalar("refit_seconds", version, seconds);
         m.scalar("refit_dataset_size", version, size as f64);
+        if report.is_empty() {
+            return;
+        }
         let (fit, max): (f64, f64) = report.iter().fold((0.0, 0.0), |(f, b), it| {
             (f + it.fit_seconds, b + it.backup_seconds)
         });

@@ -247,8 +247,10 @@ fn find_optima(dir: &ExperimentDir, config: &Config, search: &OptimumConfig) -> 
 /// read.
 ///
 /// The experiment scores every rule itself, on its own splits, so no job's evaluator scores
-/// (`run.evaluate`): the same tuples and models, without the baselines and model versions
-/// scored on contexts no table reads. It takes the main job's tuples and none of its models
+/// (`run.evaluate`), and reads none of a job's metrics, so no refit reports its iterations
+/// (`run.fit_stats`): the same tuples and models, without the baselines and model versions
+/// scored on contexts no table reads, and without a prediction at every tuple each
+/// iteration for a residual nobody plots. It takes the main job's tuples and none of its models
 /// (its learned rules are fit on those tuples here, with seeds of their own). When that job
 /// explores uniformly, its tuples depend on no model either, so it collects without rounds
 /// and its learner fits no model (`run.fit_models`): the same tuples, without fits nothing
@@ -259,6 +261,7 @@ fn find_optima(dir: &ExperimentDir, config: &Config, search: &OptimumConfig) -> 
 fn job_config(cfg: &Config, arm: Arm) -> Config {
     let mut job = cfg.clone();
     job.run.evaluate = false;
+    job.run.fit_stats = false;
     if matches!(arm, Arm::Main) && job.run.explore == Explore::Uniform {
         job.run.rounds = 0;
         job.run.fit_models = false;

@@ -101,6 +101,12 @@ pub struct RunSettings {
     /// each version it is sent as skipped. Nothing the samplers or the learner do reads a
     /// score, so the job's tuples and models are the same either way.
     pub evaluate: bool,
+    /// Whether each refit reports what its iterations saw to the learner's metrics: the
+    /// Bellman residual and the target's statistics, and the seconds of the max over h and
+    /// of the trees. The residual needs Q of the iteration before at every tuple, a
+    /// prediction the fit itself does not make. `false` leaves them out and fits the same
+    /// model (an experiment's jobs: the experiment reads none of their metrics).
+    pub fit_stats: bool,
     /// How samplers pick h.
     pub explore: Explore,
     /// Collect in this many rounds (0: no rounds). Each sampler's share of meta-episodes is
@@ -133,6 +139,7 @@ impl Default for RunSettings {
             refit_every: 2500,
             fit_models: true,
             evaluate: true,
+            fit_stats: true,
             explore: Explore::Uniform,
             rounds: 0,
             ack_timeout_s: 60.0,
