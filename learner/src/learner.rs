@@ -315,9 +315,12 @@ impl Learner<'_> {
             data.len() as f64,
         );
         let stats = self.config.run.fit_stats;
-        let fit = move || match stats {
-            true => FqiModel::fit_reporting(&data, &fqi, range, seed),
-            false => FqiModel::fit(&data, &fqi, range, seed).map(|model| (model, Vec::new())),
+        let fit = move || {
+            if stats {
+                FqiModel::fit_reporting(&data, &fqi, range, seed)
+            } else {
+                FqiModel::fit(&data, &fqi, range, seed).map(|model| (model, Vec::new()))
+            }
         };
         self.fit = Some(Fit {
             handle: std::thread::spawn(fit),

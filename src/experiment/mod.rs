@@ -3,9 +3,10 @@
 //! Each seed is two jobs of the process system (samplers → learner → evaluator): one with
 //! the configuration's exploration, one with the other (uniform ↔ ε-greedy), at the same
 //! tuple budget, run side by side (their evaluators score nothing, and a uniform main run
-//! goes without rounds, its learner fitting no model: see `job_config`). The thesis's tuples and final models are then scored in
-//! this process, every method and ablation on the same held-out contexts, and appended to
-//! the experiment's raw CSVs before the next seed starts. The report is derived from those
+//! goes without rounds, its learner fitting no model: see `job_config`). The thesis's
+//! tuples and final models are then scored in this process, every method and ablation on
+//! the same held-out contexts, and appended to the experiment's raw CSVs before the next
+//! seed starts. The report is derived from those
 //! CSVs at the end (and by `metastep report --run DIR` at any time, from the seeds scored so
 //! far).
 //!
@@ -250,14 +251,15 @@ fn find_optima(dir: &ExperimentDir, config: &Config, search: &OptimumConfig) -> 
 /// (`run.evaluate`), and reads none of a job's metrics, so no refit reports its iterations
 /// (`run.fit_stats`): the same tuples and models, without the baselines and model versions
 /// scored on contexts no table reads, and without a prediction at every tuple each
-/// iteration for a residual nobody plots. It takes the main job's tuples and none of its models
-/// (its learned rules are fit on those tuples here, with seeds of their own). When that job
-/// explores uniformly, its tuples depend on no model either, so it collects without rounds
-/// and its learner fits no model (`run.fit_models`): the same tuples, without fits nothing
-/// reads and without samplers that wait at each round for a model they do not act with.
-/// Under ε-greedy the rounds' models shape the tuples, and the job runs with them. The
-/// exploration arm's final model is one of the ablation's rules: its learner fits as
-/// configured.
+/// iteration for a residual nobody plots.
+///
+/// It takes the main job's tuples and none of its models (its learned rules are fit on
+/// those tuples here, with seeds of their own). When that job explores uniformly, its
+/// tuples depend on no model either, so it collects without rounds and its learner fits no
+/// model (`run.fit_models`): the same tuples, without fits nothing reads and without
+/// samplers that wait at each round for a model they do not act with. Under ε-greedy the
+/// rounds' models shape the tuples, and the job runs with them. The exploration arm's final
+/// model is one of the ablation's rules: its learner fits as configured.
 fn job_config(cfg: &Config, arm: Arm) -> Config {
     let mut job = cfg.clone();
     job.run.evaluate = false;
