@@ -39,6 +39,25 @@ fn assert_tuples_are_phase_one(logged: &wire::DecodedLog, config: &Config, per_s
     }
 }
 
+/// Model version `last` of `run` is, bit for bit, the in-process fit of the `logged` tuples
+/// with that version's seed; returns it.
+fn assert_final_model_is_an_in_process_fit(
+    run: &RunDir,
+    logged: &wire::DecodedLog,
+    config: &Config,
+    last: u64,
+) -> wire::ModelBlob {
+    let blob = wire::decode_model(&std::fs::read(run.model_path(last)).unwrap()).unwrap();
+    let data = Dataset::from_tuples(&logged.tuples).unwrap().canonical();
+    let seed = rng::derive_seed(config.seed, &[purpose::MODEL, last]);
+    let refit = FqiModel::fit(&data, &config.fqi, config.meta.action_range(), seed).unwrap();
+    assert!(
+        refit == blob.model,
+        "the learner's final model differs from an in-process fit"
+    );
+    blob
+}
+
 #[test]
 fn end_to_end_accounting_adds_up_and_the_processes_carry_the_method() {
     let base = scratch("e2e");
@@ -96,22 +115,9 @@ fn end_to_end_accounting_adds_up_and_the_processes_carry_the_method() {
 
     // The final model is the in-process fit on the logged tuples, bit for bit.
     let last = s.learner.model_versions;
-    let blob = wire::decode_model(&std::fs::read(run.model_path(last)).unwrap()).unwrap();
+    let blob = assert_final_model_is_an_in_process_fit(&run, &logged, &config, last);
     assert_eq!(blob.version, last);
     assert_eq!(blob.dataset_size, 300);
-    let data = Dataset::from_tuples(&logged.tuples).unwrap().canonical();
-    let seed = rng::derive_seed(config.seed, &[purpose::MODEL, last]);
-    let refit = FqiModel::fit(
-        &data,
-        &config.fqi,
-        (config.meta.h_min, config.meta.h_max),
-        seed,
-    )
-    .unwrap();
-    assert!(
-        refit == blob.model,
-        "the learner's final model differs from an in-process fit"
-    );
 
     // The evaluator scored the final version; the baselines are there once each.
     let scores = std::fs::read_to_string(run.scores_csv()).unwrap();
@@ -297,15 +303,7 @@ fn a_run_that_scores_nothing_and_reports_no_fit_fits_the_same_models() {
     assert_tuples_are_phase_one(&logged, &config, 20);
     // The final model is the in-process fit of the logged tuples, bit for bit, though no
     // refit reported its iterations: the metrics have each refit's time and no residual.
-    let last = s.learner.model_versions;
-    let blob = wire::decode_model(&std::fs::read(run.model_path(last)).unwrap()).unwrap();
-    let data = Dataset::from_tuples(&logged.tuples).unwrap().canonical();
-    let seed = rng::derive_seed(config.seed, &[purpose::MODEL, last]);
-    let refit = FqiModel::fit(&data, &config.fqi, config.meta.action_range(), seed).unwrap();
-    assert!(
-        refit == blob.model,
-        "the final model differs from an in-process fit"
-    );
+    assert_final_model_is_an_in_process_fit(&run, &logged, &config, s.learner.model_versions);
     let (metrics, _) = read_metrics(&run.metrics_path()).unwrap();
     let learner: BTreeSet<&str> = metrics
         .iter()
