@@ -43,13 +43,19 @@ pub fn compare(args: CompareArgs) -> anyhow::Result<()> {
         .iter()
         .filter(|d| ExperimentDir::is_experiment(d))
         .count();
-    let out = new_folder(&args.out)?;
-    if experiments == args.dirs.len() {
-        compare_experiments(&args.dirs, &out)?;
-    } else if experiments == 0 {
-        compare_runs(&args.dirs, &out)?;
-    } else {
+    if experiments != 0 && experiments != args.dirs.len() {
         bail!("compare either experiments or runs, not both: {experiments} of the {} folders are experiments", args.dirs.len());
+    }
+    let out = new_folder(&args.out)?;
+    let written = if experiments == 0 {
+        compare_runs(&args.dirs, &out)
+    } else {
+        compare_experiments(&args.dirs, &out)
+    };
+    if let Err(e) = written {
+        // The folder is this command's own and holds at most a part of a comparison.
+        let _ = std::fs::remove_dir_all(&out);
+        return Err(e);
     }
     println!("{}", out.join("compare.md").display());
     Ok(())
@@ -234,6 +240,14 @@ struct RunSide {
 fn read_run(dir: &Path) -> anyhow::Result<RunSide> {
     let run = RunDir::open(dir)?;
     let config = run.config()?;
+    if !config.run.evaluate {
+        // An experiment's jobs: the experiment scores their rules itself, on its own splits.
+        bail!(
+            "{} scored nothing (its config has `run.evaluate = false`, as an experiment's \
+             jobs do): compare the experiment folders that hold such runs instead",
+            dir.display()
+        );
+    }
     let rows = read_scores(&run.scores_csv())?;
     let best = |pred: &dyn Fn(&ScoreRow) -> bool| {
         rows.iter()

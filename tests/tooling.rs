@@ -290,6 +290,34 @@ fn compare_pairs_experiments_by_seed_and_says_when_it_cannot() {
         "{}",
         stderr(&mixed)
     );
+    // An experiment's own jobs score nothing: comparing them says so and points at the
+    // experiments, rather than writing a table of empty rows.
+    let jobs: Vec<std::path::PathBuf> = std::fs::read_dir(&a)
+        .unwrap()
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| p.join("run.json").exists())
+        .collect();
+    assert!(jobs.len() >= 2, "{jobs:?}");
+    let unscored = metastep()
+        .args([
+            "compare",
+            jobs[0].to_str().unwrap(),
+            jobs[1].to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(!unscored.status.success());
+    let err = stderr(&unscored);
+    assert!(
+        err.contains("run.evaluate = false") && err.contains(jobs[0].to_str().unwrap()),
+        "{err}"
+    );
+    // Neither refusal left a folder beside the comparisons that were written.
+    let folders = std::fs::read_dir(&out).unwrap().flatten().count();
+    assert_eq!(folders, 2, "one folder for each comparison made");
 }
 
 #[test]
