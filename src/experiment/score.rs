@@ -181,16 +181,7 @@ pub fn score_seed(inputs: SeedInputs) -> Result<SeedScores> {
         config: &config,
         data: &data,
     };
-    let (mut rules, mut importances) = ablations.learned_rules()?;
-    rules.extend(baseline_rules(&config));
-    if config.meta.meta_state == MetaStateKind::ThetaGradContext {
-        ablations.meta_states(&mut rules, &mut importances)?;
-    }
-    rules.push(ablations.gamma()?);
-    rules.push(ablations.reward()?);
-    if let Some(run) = explore {
-        rules.extend(ablations.exploration(run)?);
-    }
+    let (rules, importances) = ablations.rules(explore)?;
     let mut phases = vec![("refits", meter.stop(0))];
     let meter = Meter::start();
     let validation = evaluate(&config, Split::Validation, &rules, |name| name != ORACLE);
@@ -296,6 +287,46 @@ struct Ablations<'a> {
 }
 
 impl Ablations<'_> {
+    /// Every rule of the comparison, in report order: the learned rule's variants, the
+    /// baselines, then the ablations, with the models' importances.
+    ///
+    /// The fits run side by side: each has its own seed and only reads the tuples, so each
+    /// model is the same bits whichever runs first, and a fit alone leaves a core idle in
+    /// its serial parts (the target states, each iteration's set-up) and at the tail of its
+    /// trees, which another fit's trees then fill.
+    fn rules(&self, explore: Option<ExploreRun>) -> Result<(Rules, Importances)> {
+        let sub_states = self.config.meta.meta_state == MetaStateKind::ThetaGradContext;
+        let ((learned, sub), (gamma, (reward, other))) = rayon::join(
+            || {
+                rayon::join(
+                    || self.learned_rules(),
+                    || sub_states.then(|| self.meta_states()).transpose(),
+                )
+            },
+            || {
+                rayon::join(
+                    || self.gamma(),
+                    || {
+                        rayon::join(
+                            || self.reward(),
+                            || explore.map(|run| self.exploration(run)).transpose(),
+                        )
+                    },
+                )
+            },
+        );
+        let (mut rules, mut importances) = learned?;
+        rules.extend(baseline_rules(self.config));
+        if let Some((sub_rules, sub_importances)) = sub? {
+            rules.extend(sub_rules);
+            importances.extend(sub_importances);
+        }
+        rules.push(gamma?);
+        rules.push(reward?);
+        rules.extend(other?.into_iter().flatten());
+        Ok((rules, importances))
+    }
+
     /// The learned rule's variants, every iteration: the thesis's meta state and target
     /// (`fqi-thesis`, always the thesis's method: fit on exactly the thesis's meta state),
     /// the residual target; and, where the run's meta state also carries the
@@ -305,18 +336,22 @@ impl Ablations<'_> {
         let thesis_columns = self.thesis_columns();
         let mut names = self.config.meta_state_names(self.config.meta.meta_state);
         names.push("h".into());
-        let models = self.fit_targets(
-            &[FqiTarget::Thesis, FqiTarget::Residual],
-            thesis_columns.as_deref(),
-        )?;
-        for (name, model) in [FQI_THESIS, FQI_RESIDUAL].into_iter().zip(models) {
+        // Both pairs side by side, as the fits of [`Ablations::rules`].
+        let targets = [FqiTarget::Thesis, FqiTarget::Residual];
+        let (models, with_features) = rayon::join(
+            || self.fit_targets(&targets, thesis_columns.as_deref()),
+            || {
+                let all = thesis_columns.is_some();
+                all.then(|| self.fit_targets(&targets, None)).transpose()
+            },
+        );
+        for (name, model) in [FQI_THESIS, FQI_RESIDUAL].into_iter().zip(models?) {
             let model = Arc::new(model);
             importances.push((name.to_string(), self::importances(&model, &names)));
             rules.extend(iteration_rules(name, &model, thesis_columns.clone()));
         }
-        if thesis_columns.is_some() {
+        if let Some(models) = with_features? {
             let names = self.config.feature_names();
-            let models = self.fit_targets(&[FqiTarget::Thesis, FqiTarget::Residual], None)?;
             for (name, model) in [FQI_IS, FQI_IS_RESIDUAL].into_iter().zip(models) {
                 let model = Arc::new(model);
                 importances.push((name.to_string(), self::importances(&model, &names)));
@@ -412,7 +447,8 @@ impl Ablations<'_> {
     }
 
     /// The meta states ⟨θ, ∇J⟩ and ⟨θ, c⟩: the same tuples, features dropped.
-    fn meta_states(&self, rules: &mut Rules, importances: &mut Importances) -> Result<()> {
+    fn meta_states(&self) -> Result<(Rules, Importances)> {
+        let (mut rules, mut importances): (Rules, Importances) = (Vec::new(), Vec::new());
         let full_names = self.config.meta_state_features();
         for (tag, kind) in [MetaStateKind::ThetaGrad, MetaStateKind::ThetaContext]
             .into_iter()
@@ -445,7 +481,7 @@ impl Ablations<'_> {
                 }),
             ));
         }
-        Ok(())
+        Ok((rules, importances))
     }
 
     /// The other meta discount γ̃ of {0.5, 0.9}.
@@ -475,5 +511,73 @@ impl Ablations<'_> {
             format!("fqi[reward={}]", fqi.reward.name()),
             Box::new(Greedy::last(Arc::new(model))),
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use metastep_method::env::EnvKind;
+
+    /// A seed small enough to score in a test: Navigation2D, its uniform run's tuples and an
+    /// exploration run of other tuples with a model of its own.
+    fn small_seed() -> SeedInputs {
+        let mut config = Config::for_env(EnvKind::Nav2d);
+        config.data.meta_episodes = 12;
+        config.data.meta_horizon = 4;
+        config.npg.batch_size = 6;
+        config.fqi.iterations = 2;
+        config.fqi.trees.n_trees = 8;
+        config.eval.contexts = 3;
+        config.eval.validation_contexts = 2;
+        config.eval.meta_horizon = 3;
+        config.eval.fit_both_runs = true;
+        config.validate().unwrap();
+        let episodes = 0..config.data.meta_episodes as u64;
+        let tuples = |sampler| pipeline::generate(&config, sampler, episodes.clone()).tuples;
+        let data = Dataset::from_tuples(&tuples(0)).unwrap().canonical();
+        let other = Dataset::from_tuples(&tuples(1)).unwrap().canonical();
+        let model = FqiModel::fit(&other, &config.fqi, config.meta.action_range(), 7).unwrap();
+        SeedInputs {
+            seed: 0,
+            config,
+            data,
+            explore: Some(ExploreRun {
+                name: "other".into(),
+                data: other,
+                model,
+            }),
+        }
+    }
+
+    /// Every curve, choice and importance of a seed, with every number as its bits (the
+    /// shortest decimal that reads back as the same double).
+    fn fingerprint(scores: &SeedScores) -> String {
+        format!(
+            "{:?}\n{:?}\n{:?}\n{:?}",
+            scores.curves, scores.validation, scores.shift, scores.importances
+        )
+    }
+
+    #[test]
+    fn the_fits_side_by_side_score_as_the_fits_one_after_another() {
+        let on = |threads| {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .build()
+                .unwrap();
+            pool.install(|| score_seed(small_seed()).unwrap())
+        };
+        // One thread runs each join's two sides in turn: the fits one after another.
+        let (alone, side_by_side) = (on(1), on(3));
+        let methods: Vec<&str> = side_by_side
+            .curves
+            .iter()
+            .map(|c| c.method.as_str())
+            .collect();
+        assert!(methods.contains(&"fqi-residual[data=both]"), "{methods:?}");
+        assert!(methods.contains(&"fqi[gamma=0.5]"), "{methods:?}");
+        assert!(!side_by_side.validation.is_empty());
+        assert_eq!(fingerprint(&alone), fingerprint(&side_by_side));
     }
 }
