@@ -1,13 +1,22 @@
 """Many contexts at once: a gymnasium ``VectorEnv`` whose environments step in Rust, all of
 them in one call."""
 
+import gymnasium
 import numpy as np
 from gymnasium import spaces
-from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector import VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from . import _native
 from .envs import ContextualEnv
+
+try:
+    from gymnasium.vector import AutoresetMode
+except ImportError:  # gymnasium < 1.1: its vector API has no autoreset modes
+    AutoresetMode = None
+
+#: Whether this gymnasium has the vector API ContextualVectorEnv is written for (1.1 on).
+VECTOR_API = AutoresetMode is not None
 
 
 class ContextualVectorEnv(VectorEnv):
@@ -18,9 +27,15 @@ class ContextualVectorEnv(VectorEnv):
     (gymnasium's ``NEXT_STEP`` autoreset); its stream is then the next of the vector's.
     """
 
-    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP}
+    metadata = {"autoreset_mode": AutoresetMode.NEXT_STEP} if VECTOR_API else {}
 
     def __init__(self, name, num_envs):
+        if not VECTOR_API:
+            raise ImportError(
+                "metastep.ContextualVectorEnv needs gymnasium >= 1.1 (its vector API with "
+                f"autoreset modes); this is gymnasium {gymnasium.__version__}. The single "
+                "environments (gymnasium.make('metastep/...')) work on it."
+            )
         one = ContextualEnv(name)
         self.num_envs = num_envs
         self.single_observation_space = one.observation_space

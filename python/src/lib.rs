@@ -1,8 +1,10 @@
 //! `metastep._native`: the Python package's native module, a thin layer over the method
-//! crate. Every function converts numpy arrays to the crate's types, checks their shapes and
+//! crate. Every function reads its arrays as numpy would (`arrays`), checks their shapes and
 //! values (a wrong shape or a NaN is a `ValueError` naming the argument, never a crash), and
 //! calls the crate; long work (a fit, a batch of greedy steps) runs with the GIL released.
-//! The Python side (`metastep/`) adds gymnasium's interfaces on top.
+//! The Python side (`metastep/`) adds gymnasium's interfaces on top. (One file past 600
+//! lines: one class or function per Python name, each a few lines of conversion around a
+//! call into the crate.)
 
 use metastep_common::run::RunDir;
 use metastep_common::wire::{self, ModelBlob};
@@ -14,36 +16,18 @@ use metastep_method::registry;
 use metastep_method::rng::{derive, Rng};
 use metastep_method::trees::{ExtraTreesParams, MinSamplesSplit};
 use metastep_method::tuple::Dataset;
-use numpy::{IntoPyArray, PyArray1, PyReadonlyArray1, PyReadonlyArray2};
+use numpy::{IntoPyArray, PyArray1};
 use pyo3::exceptions::{PyIOError, PyValueError};
 use pyo3::prelude::*;
 use std::path::PathBuf;
 use std::sync::Arc;
 
+mod arrays;
 mod pipeline;
 mod user_env;
 
 fn value_error(e: impl std::fmt::Display) -> PyErr {
     PyValueError::new_err(e.to_string())
-}
-
-/// The values of a 1-D array, every one finite, or a `ValueError` naming `what`.
-fn finite_vec(what: &str, a: &PyReadonlyArray1<f64>) -> PyResult<Vec<f64>> {
-    let v = a
-        .as_slice()
-        .map_or_else(|_| a.as_array().to_vec(), <[f64]>::to_vec);
-    match v.iter().position(|x| !x.is_finite()) {
-        Some(i) => Err(value_error(format!("{what}[{i}] is {}, not finite", v[i]))),
-        None => Ok(v),
-    }
-}
-
-/// A 2-D array as a row-major matrix, or a `ValueError` naming `what` (NaNs are the
-/// dataset's to refuse, with the column they are in).
-fn matrix(a: &PyReadonlyArray2<f64>) -> Matrix {
-    let view = a.as_array();
-    let (rows, cols) = view.dim();
-    Matrix::from_row_major(rows, cols, view.iter().copied().collect())
 }
 
 /// A registered environment (`nav2d`, `minigolf`, `cartpole`) stepped from Python: the
@@ -112,10 +96,10 @@ impl Env {
     fn reset<'py>(
         &mut self,
         py: Python<'py>,
-        context: PyReadonlyArray1<f64>,
+        context: &Bound<'_, PyAny>,
         seed: u64,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let context = finite_vec("context", &context)?;
+        let context = arrays::finite("context", context)?;
         Ok(self.reset_slice(&context, seed)?.to_vec().into_pyarray(py))
     }
 
@@ -124,9 +108,9 @@ impl Env {
     fn step<'py>(
         &mut self,
         py: Python<'py>,
-        action: PyReadonlyArray1<f64>,
+        action: &Bound<'_, PyAny>,
     ) -> PyResult<(Bound<'py, PyArray1<f64>>, f64, bool)> {
-        let action = finite_vec("action", &action)?;
+        let action = arrays::finite("action", action)?;
         let (obs, reward, done) = self.step_slice(&action)?;
         Ok((obs.to_vec().into_pyarray(py), reward, done))
     }
@@ -218,10 +202,10 @@ impl VecEnv {
         &mut self,
         py: Python<'py>,
         indices: Vec<usize>,
-        contexts: PyReadonlyArray2<f64>,
+        contexts: &Bound<'_, PyAny>,
         seeds: Vec<u64>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let contexts = matrix(&contexts);
+        let contexts = arrays::matrix("contexts", contexts)?;
         if contexts.rows() != indices.len() || seeds.len() != indices.len() {
             return Err(value_error(format!(
                 "{} indices with {} contexts and {} seeds",
@@ -247,9 +231,9 @@ impl VecEnv {
     fn step<'py>(
         &mut self,
         py: Python<'py>,
-        actions: PyReadonlyArray2<f64>,
+        actions: &Bound<'_, PyAny>,
     ) -> PyResult<Rollout<'py>> {
-        let actions = matrix(&actions);
+        let actions = arrays::matrix("actions", actions)?;
         if actions.rows() != self.envs.len() {
             return Err(value_error(format!(
                 "actions has {} rows for {} environments",
@@ -282,23 +266,23 @@ type Rollout<'py> = (
 fn rollout<'py>(
     py: Python<'py>,
     name: &str,
-    context: PyReadonlyArray1<f64>,
+    context: &Bound<'_, PyAny>,
     seed: u64,
-    actions: PyReadonlyArray2<f64>,
+    actions: &Bound<'_, PyAny>,
 ) -> PyResult<Rollout<'py>> {
-    let spec = registry::lookup(name).map_err(value_error)?;
-    let mut env = spec.make(&Default::default());
-    let context = finite_vec("context", &context)?;
-    let actions = matrix(&actions);
-    let mut rng = derive(seed, &[]);
-    env.reset(&context, &mut rng);
+    // The same checked reset and step as the gymnasium environment's: a context or an
+    // action of the wrong length is a ValueError naming it.
+    let mut env = Env::new(name)?;
+    let context = arrays::finite("context", context)?;
+    let actions = arrays::matrix("actions", actions)?;
+    env.reset_slice(&context, seed)?;
     let (mut obs, mut rewards, mut dones) = (Vec::new(), Vec::new(), Vec::new());
     for a in actions.iter_rows() {
-        let t = env.step(a, &mut rng);
-        obs.extend_from_slice(env.observation());
-        rewards.push(t.reward);
-        dones.push(t.done);
-        if t.done {
+        let (o, reward, done) = env.step_slice(a)?;
+        obs.extend_from_slice(o);
+        rewards.push(reward);
+        dones.push(done);
+        if done {
             break;
         }
     }
@@ -313,14 +297,19 @@ fn rollout<'py>(
 fn meta_state<'py>(
     py: Python<'py>,
     kind: &str,
-    theta: PyReadonlyArray1<f64>,
-    grad: PyReadonlyArray1<f64>,
-    context: PyReadonlyArray1<f64>,
+    theta: &Bound<'_, PyAny>,
+    grad: &Bound<'_, PyAny>,
+    context: &Bound<'_, PyAny>,
     t: Option<usize>,
 ) -> PyResult<Bound<'py, PyArray1<f64>>> {
     let kind: MetaStateKind = kind.parse().map_err(value_error)?;
-    let (theta, grad) = (finite_vec("theta", &theta)?, finite_vec("grad", &grad)?);
-    let context = finite_vec("context", &context)?;
+    if kind == MetaStateKind::TaskFree {
+        return Err(value_error(
+            "kind: the task-free meta state is read off a batch of trajectories, not built from theta, grad and context",
+        ));
+    }
+    let (theta, grad) = (arrays::finite("theta", theta)?, arrays::finite("grad", grad)?);
+    let context = arrays::finite("context", context)?;
     if theta.len() != grad.len() {
         return Err(value_error(format!(
             "theta has {} components and grad {}: one gradient component per parameter",
@@ -353,11 +342,11 @@ impl FqiModel {
     #[allow(clippy::too_many_arguments)]
     fn fit(
         py: Python<'_>,
-        x: PyReadonlyArray2<f64>,
-        h: PyReadonlyArray1<f64>,
-        x_next: PyReadonlyArray2<f64>,
-        reward: PyReadonlyArray1<f64>,
-        episode: Option<PyReadonlyArray1<u64>>,
+        x: &Bound<'_, PyAny>,
+        h: &Bound<'_, PyAny>,
+        x_next: &Bound<'_, PyAny>,
+        reward: &Bound<'_, PyAny>,
+        episode: Option<&Bound<'_, PyAny>>,
         iterations: usize,
         lam: f64,
         gamma: f64,
@@ -399,16 +388,17 @@ impl FqiModel {
                 "need finite h_min < h_max, got {h_min} and {h_max}"
             )));
         }
-        let n = x.as_array().nrows() as u64;
+        let x = arrays::matrix("x", x)?;
+        let n = x.rows() as u64;
         let episode = match episode {
-            Some(e) => e.as_array().to_vec(),
+            Some(e) => arrays::whole_numbers("episode", e)?,
             None => (0..n).collect(),
         };
         let data = Dataset::from_columns(
-            matrix(&x),
-            h.as_array().to_vec(),
-            reward.as_array().to_vec(),
-            matrix(&x_next),
+            x,
+            arrays::floats("h", h)?,
+            arrays::floats("reward", reward)?,
+            arrays::matrix("x_next", x_next)?,
             episode,
         )
         .map_err(value_error)?;
@@ -448,12 +438,12 @@ impl FqiModel {
     fn q<'py>(
         &self,
         py: Python<'py>,
-        x: PyReadonlyArray2<f64>,
-        h: PyReadonlyArray1<f64>,
+        x: &Bound<'_, PyAny>,
+        h: &Bound<'_, PyAny>,
         iteration: Option<usize>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let x = self.states(&x)?;
-        let h = finite_vec("h", &h)?;
+        let x = self.states(x)?;
+        let h = arrays::finite("h", h)?;
         if h.len() != x.rows() {
             return Err(value_error(format!(
                 "h has {} values for {} rows of x",
@@ -474,10 +464,10 @@ impl FqiModel {
     fn greedy_h<'py>(
         &self,
         py: Python<'py>,
-        x: PyReadonlyArray2<f64>,
+        x: &Bound<'_, PyAny>,
         iteration: Option<usize>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let x = self.states(&x)?;
+        let x = self.states(x)?;
         let it = self.iteration(iteration)?;
         let model = &self.model;
         let h: Vec<f64> = py.detach(|| x.iter_rows().map(|row| model.greedy(it, row).h).collect());
@@ -489,9 +479,9 @@ impl FqiModel {
     fn values<'py>(
         &self,
         py: Python<'py>,
-        x: PyReadonlyArray2<f64>,
+        x: &Bound<'_, PyAny>,
     ) -> PyResult<Bound<'py, PyArray1<f64>>> {
-        let x = self.states(&x)?;
+        let x = self.states(x)?;
         let model = &self.model;
         Ok(py.detach(|| model.values(&x)).into_pyarray(py))
     }
@@ -550,8 +540,8 @@ impl FqiModel {
     }
 
     /// Meta states of the model's dimension, every value finite.
-    fn states(&self, x: &PyReadonlyArray2<f64>) -> PyResult<Matrix> {
-        let m = matrix(x);
+    fn states(&self, x: &Bound<'_, PyAny>) -> PyResult<Matrix> {
+        let m = arrays::matrix("x", x)?;
         let dim = self.model.meta_state_dim();
         if m.cols() != dim {
             return Err(value_error(format!(

@@ -6,14 +6,14 @@
 
 use crate::user_env::{Raised, Shape, UserEnv};
 use crate::{value_error, FqiModel};
-use metastep_method::config::Config;
+use metastep_method::config::{Config, ValidConfig};
 use metastep_method::env::ContextSpace;
 use metastep_method::fqi::FqiModel as Model;
 use metastep_method::pipeline;
 use metastep_method::registry::{self, EnvSpec, MethodDefaults};
 use metastep_method::schedule::{self, Greedy, StepSizeRule};
 use metastep_method::tuple::Dataset;
-use numpy::{IntoPyArray, PyReadonlyArray1};
+use numpy::IntoPyArray;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -70,7 +70,7 @@ fn register(
     Ok(name)
 }
 
-fn config(name: &str, s: &Settings) -> PyResult<Config> {
+fn config(name: &str, s: &Settings) -> PyResult<ValidConfig> {
     let mut c = Config::for_registered(name).map_err(value_error)?;
     c.seed = s.seed;
     c.policy.sigma = s.sigma;
@@ -96,8 +96,7 @@ fn config(name: &str, s: &Settings) -> PyResult<Config> {
     c.meta.importance_steps = s.importance_steps.clone();
     c.meta.progress_features = s.progress_features;
     c.meta.meta_step_feature = s.meta_step_feature;
-    c.validate().map_err(value_error)?;
-    Ok(c)
+    c.check().map_err(value_error)
 }
 
 /// The rules the learned one is compared with (the method's baselines for `c`), then the
@@ -116,8 +115,8 @@ pub fn learn_step_size<'py>(
     py: Python<'py>,
     make_env: Py<PyAny>,
     configure: Py<PyAny>,
-    context_low: PyReadonlyArray1<f64>,
-    context_high: PyReadonlyArray1<f64>,
+    context_low: &Bound<'py, PyAny>,
+    context_high: &Bound<'py, PyAny>,
     horizon: usize,
     discount: f64,
     settings: Settings,
@@ -125,8 +124,8 @@ pub fn learn_step_size<'py>(
     let probe = make_env.call0(py)?;
     let (obs_dim, action) = Shape::probe(probe.bind(py))?;
     let context = ContextSpace {
-        low: crate::finite_vec("context_low", &context_low)?,
-        high: crate::finite_vec("context_high", &context_high)?,
+        low: crate::arrays::finite("context_low", context_low)?,
+        high: crate::arrays::finite("context_high", context_high)?,
     };
     let shape = Shape {
         obs_dim,

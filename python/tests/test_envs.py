@@ -68,3 +68,18 @@ def test_bad_input_is_a_python_error_naming_it():
         metastep._native.Env("nav2d").step(np.zeros(2))
     with pytest.raises(ValueError, match="nav2d, minigolf, cartpole"):
         metastep._native.Env("pong")
+
+
+def test_a_context_or_an_action_of_the_wrong_length_is_a_value_error_naming_it():
+    actions = np.zeros((3, 2))
+    with pytest.raises(ValueError, match="context has 3 components, nav2d needs 2"):
+        metastep.rollout("nav2d", [0.1, 0.2, 0.3], 0, actions)
+    with pytest.raises(ValueError, match="action has 3 components"):
+        metastep.rollout("nav2d", [0.1, 0.2], 0, np.zeros((3, 3)))
+    env = gym.make("metastep/Nav2D-v0")
+    with pytest.raises(ValueError, match="context"):
+        env.reset(seed=0, options={"context": [0.1]})
+    # Lists and integer arrays are read as numbers, as numpy reads them.
+    obs, rewards, _ = metastep.rollout("nav2d", [0, 1], 0, [[0, 0], [1, 1]])
+    want = metastep.rollout("nav2d", np.array([0.0, 1.0]), 0, np.array([[0.0, 0.0], [1.0, 1.0]]))
+    assert np.array_equal(obs, want[0]) and np.array_equal(rewards, want[1])

@@ -82,8 +82,39 @@ def test_bad_input_is_a_python_error_naming_it(tmp_path):
         model.greedy_h(np.array([[0.0, 0, 0], [np.nan, 0, 0]]))
     with pytest.raises(ValueError, match="iteration 5"):
         model.greedy_h(x, 5)
-    with pytest.raises(TypeError):
+    with pytest.raises(ValueError, match=r"x must be 2-dimensional, got shape \(3,\)"):
         model.greedy_h(np.zeros(3))
     (tmp_path / "junk.bin").write_bytes(b"not a model")
     with pytest.raises(ValueError, match="junk.bin"):
         metastep.FqiModel.load(tmp_path / "junk.bin")
+
+
+def test_fit_takes_numpys_default_dtypes_and_lists_as_the_same_tuples():
+    x, h, x_next, reward, episode = tuples()
+    settings = dict(iterations=2, n_trees=8, h_max=2.0, seed=3)
+    want = metastep.FqiModel.fit(x, h, x_next, reward, episode, **settings)
+    # Episodes as numpy's default int64 (`np.repeat(np.arange(40), 10)`), as int32, as
+    # whole floats and as a list; every array as nested lists.
+    for keys in [np.repeat(np.arange(40), 10), episode.astype(np.int32),
+                 episode.astype(np.float64), episode.tolist()]:
+        got = metastep.FqiModel.fit(x, h, x_next, reward, keys, **settings)
+        assert np.array_equal(got.values(x), want.values(x))
+    got = metastep.FqiModel.fit(x.tolist(), h.tolist(), x_next.tolist(), reward.tolist(),
+                                episode.tolist(), **settings)
+    assert np.array_equal(got.values(x.tolist()), want.values(x))
+    assert np.array_equal(got.greedy_h(x[:5].tolist()), want.greedy_h(x[:5]))
+
+
+def test_arrays_that_cannot_be_read_are_value_errors_naming_the_argument():
+    x, h, x_next, reward, episode = tuples()
+    fit = metastep.FqiModel.fit
+    with pytest.raises(ValueError, match=r"episode\[0\] is 0.5, not a whole number"):
+        fit(x, h, x_next, reward, episode + 0.5)
+    with pytest.raises(ValueError, match=r"episode\[0\] is -1"):
+        fit(x, h, x_next, reward, episode.astype(np.int64) - 1)
+    with pytest.raises(ValueError, match="x: cannot be read as an array of numbers"):
+        fit([["a", "b", "c"]] * len(h), h, x_next, reward, episode)
+    with pytest.raises(ValueError, match="h must be 1-dimensional"):
+        fit(x, h.reshape(-1, 1), x_next, reward, episode)
+    with pytest.raises(ValueError, match="x_next must be 2-dimensional"):
+        fit(x, h, x_next[:, 0], reward, episode)

@@ -4,6 +4,11 @@ import numpy as np
 import pytest
 
 import metastep
+from metastep.vector import VECTOR_API
+
+# The vector form is written for gymnasium's vector API with autoreset modes (1.1 on); on
+# an older gymnasium `test_gymnasium_range.py` checks that it says so instead.
+pytestmark = pytest.mark.skipif(not VECTOR_API, reason="gymnasium < 1.1 has no autoreset modes")
 
 
 def test_each_environment_of_the_vector_is_the_single_environment():
