@@ -95,7 +95,7 @@ fn main() -> anyhow::Result<()> {
 
 /// Makes `n` Nav2D tuples, then refits once (on at most `bound` of them), measuring.
 fn measure(n: usize, bound: usize) -> anyhow::Result<Point> {
-    let config = Config::for_env(EnvKind::Nav2d);
+    let config = Config::for_env(EnvKind::Nav2d).check()?;
     let started = Instant::now();
     let episodes = n.div_ceil(config.data.meta_horizon) as u64;
     let mut tuples = pipeline::generate(&config, 0, 0..episodes).tuples;

@@ -7,7 +7,7 @@ use anyhow::bail;
 use clap::Args;
 use metastep_common::run::RunDir;
 use metastep_common::Error;
-use metastep_method::config::{self, Config, ConfigFile, Explore};
+use metastep_method::config::{self, Config, ConfigFile, Explore, ValidConfig};
 use metastep_method::env::EnvKind;
 use metastep_method::registry;
 use std::path::PathBuf;
@@ -77,7 +77,7 @@ fn env_values() -> clap::builder::PossibleValuesParser {
 
 /// The defaults of the environment (or a preset, itself laid over them), then the config
 /// file, then the flags.
-pub fn resolve_config(args: &RunArgs) -> anyhow::Result<Config> {
+pub fn resolve_config(args: &RunArgs) -> anyhow::Result<ValidConfig> {
     let file = args.config.as_deref().map(ConfigFile::read).transpose()?;
     let file_env = file.as_ref().map(ConfigFile::env).transpose()?.flatten();
     let base = match &args.preset {
@@ -120,7 +120,7 @@ pub fn resolve_config(args: &RunArgs) -> anyhow::Result<Config> {
         config.run.rounds = n;
     }
     // A field out of range that the file set is named with the file and its line.
-    config.validate().map_err(|e| match &file {
+    let config = config.check().map_err(|e| match &file {
         Some(f) => f.locate(e),
         None => e,
     })?;

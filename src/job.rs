@@ -15,7 +15,7 @@ use metastep_common::run::{
 };
 use metastep_common::wire::{self, Control};
 use metastep_common::Error;
-use metastep_method::config::Config;
+use metastep_method::config::{Config, ValidConfig};
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -68,7 +68,7 @@ pub fn say_how_to_resume(root: &Path) {
 
 /// Makes an interrupted run ready for [`run_job`] with `resume`: its launcher gone, its
 /// processes ended, what they left in shared memory removed. Returns the run's config.
-pub fn prepare_resume(run: &RunDir) -> anyhow::Result<Config> {
+pub fn prepare_resume(run: &RunDir) -> anyhow::Result<ValidConfig> {
     ensure_not_running(run.root())?;
     let config = run.config()?;
     // Its children are told when it dies, but a sampler may be inside a meta-step:

@@ -14,7 +14,7 @@
 //! - [`status`]: what a running (or finished) run or experiment is doing, from its folder;
 //! - [`compare`], [`export`]: experiments or runs side by side; a run's data as plain CSV;
 //! - [`experiment`]: K runs of a preset, every method scored on the same contexts;
-//! - [`report`]: the reports of a run and of an experiment, with their plots;
+//! - [`report`] (`metastep-report`): the reports of a run and of an experiment, with their plots;
 //! - [`main`], [`main_with`]: the binary, on the built-in environments or on a user's
 //!   [`Registry`] (an [`Env`] registered with an [`EnvSpec`]).
 
@@ -38,6 +38,7 @@ pub mod experiment;
 pub mod export;
 pub mod job;
 pub mod progress;
-pub mod report;
+/// The reports of a run and of an experiment (the crate `metastep-report`).
+pub use metastep_report as report;
 pub mod status;
 pub mod summary;

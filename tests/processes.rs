@@ -1,12 +1,13 @@
 //! The process system end to end: the launcher, the learner, the evaluator and samplers as
-//! separate processes over shared memory, on small budgets.
+//! separate processes over shared memory, on small budgets. (One file past 600 lines: each
+//! test is a whole job, and they share one set of helpers.)
 
 mod support;
 
 use metastep_common::run::tfevents::read_event_file;
 use metastep_common::run::{read_metrics, read_scores, read_tuple_log, RunDir, Who};
 use metastep_common::wire;
-use metastep_method::config::{Config, Explore};
+use metastep_method::config::{Config, Explore, ValidConfig};
 use metastep_method::fqi::FqiModel;
 use metastep_method::pipeline::{self, EpisodeStreams};
 use metastep_method::rng::{self, purpose};
@@ -25,7 +26,7 @@ fn models_published(run: &RunDir) -> u64 {
 
 /// Each sampler's logged tuples (in sequence order) are exactly those the in-process
 /// Phase 1 makes for its first `per_sampler` meta-episodes.
-fn assert_tuples_are_phase_one(logged: &wire::DecodedLog, config: &Config, per_sampler: u64) {
+fn assert_tuples_are_phase_one(logged: &wire::DecodedLog, config: &ValidConfig, per_sampler: u64) {
     for id in 0..config.run.samplers as u32 {
         let mut from_log: Vec<_> = logged
             .tuples
@@ -105,7 +106,7 @@ fn end_to_end_accounting_adds_up_and_the_processes_carry_the_method() {
             entry.path().display()
         );
     }
-    let config: Config = run.config().unwrap();
+    let config: ValidConfig = run.config().unwrap();
 
     // Every sampler's tuples are exactly those of the in-process Phase 1 for that sampler.
     let logged = read_tuple_log(&run.tuple_log()).unwrap();
@@ -567,7 +568,7 @@ fn collection_in_rounds_is_a_function_of_the_configuration_alone() {
     let status = launch.wait();
     assert!(status.success(), "launcher failed: {}", launch.log());
     let s = summary(&run);
-    let config: Config = run.config().unwrap();
+    let config: ValidConfig = run.config().unwrap();
     assert_eq!(s.tuples_sent, 300);
     // Two round models, then the final refit.
     assert_eq!(s.learner.model_versions, 3);

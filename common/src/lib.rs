@@ -10,6 +10,7 @@
 
 pub mod delivery;
 mod error;
+pub mod experiment;
 pub mod ipc;
 pub mod process;
 pub mod run;

@@ -1,7 +1,27 @@
-//! What every metastep process binary shares at its edge: logging and the exit code.
+//! What every metastep process binary shares at its edge: its command line's run settings,
+//! logging and the exit code.
 
+use crate::run::RunDir;
 use crate::Error;
+use std::path::PathBuf;
 use std::process::ExitCode;
+
+/// The run a process serves: the command-line arguments every process of a job takes, one
+/// struct flattened into each process's own arguments (`#[command(flatten)]`), so that the
+/// sampler, the learner and the evaluator name and read the run one way.
+#[derive(Debug, Clone, PartialEq, Eq, clap::Args)]
+pub struct RunArgs {
+    /// The run folder (made by `metastep run`).
+    #[arg(long = "run")]
+    pub dir: PathBuf,
+}
+
+impl RunArgs {
+    /// The run folder, opened: an error naming it if it is no run folder.
+    pub fn open(&self) -> crate::Result<RunDir> {
+        RunDir::open(&self.dir)
+    }
+}
 
 /// What every metastep process does first: handle SIGINT and SIGTERM (so that a signal
 /// from here on stops it in order), make its files private, and log.

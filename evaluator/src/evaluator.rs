@@ -8,7 +8,7 @@ use metastep_common::run::{
 };
 use metastep_common::wire::{self, Control, ScoreReport};
 use metastep_common::Result;
-use metastep_method::config::Config;
+use metastep_method::config::ValidConfig;
 use metastep_method::pipeline::{self, Curve};
 use metastep_method::schedule::{Decreasing, Fixed, StepSizeRule};
 use std::time::{Duration, Instant};
@@ -24,7 +24,7 @@ enum Finish {
 
 struct Evaluator<'a> {
     run: &'a RunDir,
-    config: &'a Config,
+    config: &'a ValidConfig,
     bus: Bus,
     models: Receiver,
     control: Receiver,

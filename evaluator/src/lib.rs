@@ -6,8 +6,7 @@
 pub mod evaluator;
 
 use clap::Parser;
-use metastep_common::run::RunDir;
-use std::path::PathBuf;
+use metastep_common::process::RunArgs;
 
 /// Runs the evaluator of a run.
 #[derive(Debug, Clone, Parser)]
@@ -17,13 +16,13 @@ use std::path::PathBuf;
     about = "Score a metastep run's Q-models"
 )]
 pub struct Args {
-    /// The run folder (made by `metastep run`).
-    #[arg(long)]
-    pub run: PathBuf,
+    /// The run this process serves.
+    #[command(flatten)]
+    pub run: RunArgs,
 }
 
 /// Runs the evaluator.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    evaluator::run(&RunDir::open(&args.run)?)?;
+    evaluator::run(&args.run.open()?)?;
     Ok(())
 }

@@ -12,7 +12,7 @@ use metastep_common::run::{
 };
 use metastep_common::wire::{self, AckTable, Control, DecodedLog, ModelBlob, ModelNotice};
 use metastep_common::{Error, Result};
-use metastep_method::config::Config;
+use metastep_method::config::ValidConfig;
 use metastep_method::fqi::{FqiModel, IterationStats};
 use metastep_method::rng;
 use metastep_method::tuple::Dataset;
@@ -47,7 +47,7 @@ impl Fit {
 
 struct Learner<'a> {
     run: &'a RunDir,
-    config: &'a Config,
+    config: &'a ValidConfig,
     bus: Bus,
     tuples: Receiver,
     acks: Sender,

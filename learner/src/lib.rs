@@ -7,8 +7,7 @@
 pub mod learner;
 
 use clap::Parser;
-use metastep_common::run::RunDir;
-use std::path::PathBuf;
+use metastep_common::process::RunArgs;
 
 /// Runs the learner of a run.
 #[derive(Debug, Clone, Parser)]
@@ -18,13 +17,13 @@ use std::path::PathBuf;
     about = "Fit Q-models from a metastep run's tuples"
 )]
 pub struct Args {
-    /// The run folder (made by `metastep run`).
-    #[arg(long)]
-    pub run: PathBuf,
+    /// The run this process serves.
+    #[command(flatten)]
+    pub run: RunArgs,
 }
 
 /// Runs the learner.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    learner::run(&RunDir::open(&args.run)?)?;
+    learner::run(&args.run.open()?)?;
     Ok(())
 }

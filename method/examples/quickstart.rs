@@ -29,7 +29,7 @@ fn main() -> Result<(), metastep_method::Error> {
     config.fqi.iterations = 4;
     config.eval.contexts = 20;
     config.eval.meta_horizon = 20;
-    config.validate()?;
+    let config = config.check()?;
 
     let start = Instant::now();
     eprintln!(

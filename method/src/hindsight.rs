@@ -18,7 +18,7 @@
 //! reference no rule that sees only the past can be expected to reach. It is no rule: it is
 //! reported apart, on test contexts only, with its cost.
 
-use crate::config::Config;
+use crate::config::ValidConfig;
 use crate::npg::{MetaEpisode, StepEffect};
 use crate::pipeline::{score_meta_episode, EpisodeStreams, Split};
 use crate::rng::Rng;
@@ -52,7 +52,7 @@ struct Branch<'c> {
 /// `meta_horizon` meta-steps. A branch that hits a non-finite estimate is dropped; if every
 /// branch does, the error is returned.
 pub fn best_schedule<'c>(
-    config: &'c Config,
+    config: &'c ValidConfig,
     streams: EpisodeStreams,
     grid: &[f64],
     beam: usize,
@@ -119,7 +119,7 @@ impl Candidate<'_> {
 
 /// What a search has spent, and its last failure.
 struct Search<'c> {
-    config: &'c Config,
+    config: &'c ValidConfig,
     /// Trajectories one branch draws: a training batch and a scoring batch.
     per_branch: u64,
     drawn: u64,
@@ -127,7 +127,7 @@ struct Search<'c> {
 }
 
 impl<'c> Search<'c> {
-    fn new(config: &'c Config) -> Self {
+    fn new(config: &'c ValidConfig) -> Self {
         Search {
             config,
             per_branch: (config.npg.batch_size + config.eval.score_batch) as u64,
@@ -248,7 +248,7 @@ impl<'c> Search<'c> {
 
 impl<'c> Branch<'c> {
     /// The start of every schedule: θ₀ and its first batch, J(θ₀) scored.
-    fn root(config: &'c Config, streams: EpisodeStreams) -> Result<Branch<'c>> {
+    fn root(config: &'c ValidConfig, streams: EpisodeStreams) -> Result<Branch<'c>> {
         let (n, m) = (config.npg.batch_size as u64, config.eval.score_batch);
         let mut ep = MetaEpisode::start(config, streams.context, streams.env_rng)?;
         let mut score_rng = streams
@@ -269,7 +269,7 @@ impl<'c> Branch<'c> {
     }
 
     /// A copy of this branch (a fork of its meta-episode).
-    fn fork(&self, config: &'c Config) -> Branch<'c> {
+    fn fork(&self, config: &'c ValidConfig) -> Branch<'c> {
         Branch {
             ep: self.ep.fork(config.task()),
             score_rng: self.score_rng.clone(),
@@ -284,7 +284,7 @@ impl<'c> Branch<'c> {
 /// own scoring batches, each schedule then replayed under the rules' own streams (its
 /// `scores` and `effects` are that replay's); none when the configuration asks for no such
 /// search.
-pub fn on_held_out(config: &Config, split: Split) -> Option<Result<Vec<Hindsight>>> {
+pub fn on_held_out(config: &ValidConfig, split: Split) -> Option<Result<Vec<Hindsight>>> {
     use rayon::prelude::*;
     let search = config.eval.hindsight.as_ref()?;
     let top = config.eval.baseline_h_max(config.meta.h_max);
@@ -331,7 +331,7 @@ impl StepSizeRule for Replay {
 }
 
 /// `child` of `parent` stepped: its training batch drawn and its next direction solved.
-fn stepped<'c>(config: &'c Config, parent: &Branch<'c>, child: Child) -> Result<Branch<'c>> {
+fn stepped<'c>(config: &'c ValidConfig, parent: &Branch<'c>, child: Child) -> Result<Branch<'c>> {
     let mut ep = parent.ep.fork(config.task());
     let step = ep.advance(child.h)?;
     let mut found = parent.found.clone();
@@ -347,7 +347,7 @@ fn stepped<'c>(config: &'c Config, parent: &Branch<'c>, child: Child) -> Result<
 }
 
 /// `b` stepped by `h` and scored.
-fn branch<'c>(config: &'c Config, b: &Branch<'c>, h: f64) -> Result<Branch<'c>> {
+fn branch<'c>(config: &'c ValidConfig, b: &Branch<'c>, h: f64) -> Result<Branch<'c>> {
     let mut ep = b.ep.fork(config.task());
     let mut score_rng = b.score_rng.clone();
     let step = ep.advance(h)?;
@@ -367,15 +367,16 @@ fn branch<'c>(config: &'c Config, b: &Branch<'c>, h: f64) -> Result<Branch<'c>> 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::Config;
     use crate::env::EnvKind;
     use crate::pipeline::run_meta_episode;
     use crate::schedule::Fixed;
 
-    fn config() -> Config {
+    fn config() -> ValidConfig {
         let mut c = Config::for_env(EnvKind::Nav2d);
         c.npg.batch_size = 10;
         c.eval.score_batch = 12;
-        c
+        c.check().unwrap()
     }
 
     #[test]
@@ -415,7 +416,7 @@ mod lazy {
     /// The search as it was, every child stepped before the cut: the slow form the search
     /// is held to.
     fn eager<'c>(
-        config: &'c Config,
+        config: &'c ValidConfig,
         streams: EpisodeStreams,
         grid: &[f64],
         beam: usize,
@@ -465,6 +466,7 @@ mod lazy {
                     s.score_rng = Some(crate::rng::derive(99, &[k as u64]));
                     s
                 };
+                let c = c.clone().check().unwrap();
                 let want = eager(&c, streams(), &grid, 2, 5);
                 let got = best_schedule(&c, streams(), &grid, 2, 5).unwrap();
                 let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
@@ -490,7 +492,7 @@ mod lazy {
 #[cfg(test)]
 mod replayed {
     use super::*;
-    use crate::config::HindsightConfig;
+    use crate::config::{Config, HindsightConfig};
     use crate::env::EnvKind;
     use crate::pipeline::run_meta_episode;
 
@@ -507,6 +509,7 @@ mod replayed {
             beam: 2,
             candidates: 5,
         });
+        let c = c.check().unwrap();
         let found = on_held_out(&c, Split::Test).unwrap().unwrap();
         for (k, f) in found.iter().enumerate() {
             let streams = EpisodeStreams::held_out_in(&c, Split::Test, k);

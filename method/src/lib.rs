@@ -27,7 +27,7 @@
 //! config.fqi.trees.n_trees = 5;
 //! config.eval.contexts = 2;
 //! config.eval.meta_horizon = 3;
-//! config.validate()?;
+//! let config = config.check()?; // the method takes only a checked configuration
 //!
 //! let generated = pipeline::generate(&config, 0, 0..config.data.meta_episodes as u64);
 //! let data = Dataset::from_tuples(&generated.tuples)?;

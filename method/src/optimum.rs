@@ -7,7 +7,7 @@
 //! The returned J is therefore the winner's score on a fresh, larger batch: an unbiased
 //! estimate of a policy that exists, hence a lower bound of the optimum.
 
-use crate::config::{Config, OptimumConfig, OptimumSearch};
+use crate::config::{OptimumConfig, OptimumSearch, ValidConfig};
 use crate::npg::sample_mean_return;
 use crate::rng::{self, purpose};
 use crate::Result;
@@ -43,7 +43,7 @@ fn grid(low: &[f64], high: &[f64], points: usize) -> Vec<Vec<f64>> {
 
 /// J(θ) on `n` trajectories of `context` from the stream `path` of `seed`.
 fn score(
-    config: &Config,
+    config: &ValidConfig,
     context: &[f64],
     theta: &[f64],
     n: usize,
@@ -57,7 +57,7 @@ fn score(
 /// The best linear policy of `config`'s task on `context` by the search `search`; `key`
 /// names the context in the random streams (so that every context searches with its own).
 pub fn best_linear_policy(
-    config: &Config,
+    config: &ValidConfig,
     search: &OptimumConfig,
     context: &[f64],
     key: u64,
@@ -82,7 +82,7 @@ pub fn best_linear_policy(
 /// The best of `points` by their J on `search.batch` trajectories each (round `round`'s
 /// streams), with the J of every point.
 fn score_all(
-    config: &Config,
+    config: &ValidConfig,
     search: &OptimumConfig,
     (context, key, round): (&[f64], u64, usize),
     points: &[Vec<f64>],
@@ -99,7 +99,7 @@ fn score_all(
 
 /// The grid search, refined in rounds: the best θ by its batch J.
 fn grid_search(
-    config: &Config,
+    config: &ValidConfig,
     search: &OptimumConfig,
     context: &[f64],
     key: u64,
@@ -130,7 +130,7 @@ fn grid_search(
 /// thousandth of the first, so that a round never collapses onto one point. The best θ
 /// seen, by its batch J.
 fn cross_entropy(
-    config: &Config,
+    config: &ValidConfig,
     search: &OptimumConfig,
     context: &[f64],
     key: u64,
@@ -181,6 +181,7 @@ fn cross_entropy(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::config::Config;
     use crate::env::EnvKind;
 
     #[test]
@@ -204,6 +205,7 @@ mod tests {
             score_batch: 400,
         };
         let context = [0.85, 0.13];
+        let config = config.check().unwrap();
         let best = best_linear_policy(&config, &search, &context, 0).unwrap();
         // Far better than the policies θ₀ is drawn from, scored the same way.
         for theta in [[-1.0, -2.0], [0.5, 0.75], [2.0, 3.5]] {

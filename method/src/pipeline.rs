@@ -1,12 +1,14 @@
 //! The method end to end in one process: generate tuples (Algorithm 10), fit FQI
-//! (Algorithm 11), evaluate step-size rules on held-out contexts (Algorithm 12).
+//! (Algorithm 11), evaluate step-size rules on held-out contexts (Algorithm 12). (One file
+//! past 600 lines on purpose: the one meta-episode loop and the three phases built on it read
+//! top to bottom, as the thesis's algorithms do.)
 //!
 //! Training and evaluation contexts come from different streams of the root seed
 //! ([`purpose::DATA`] and [`purpose::EVAL`]), so held-out contexts are never trained on. In an
 //! evaluation every rule faces the same contexts, the same initial θ and the same random
 //! numbers for its batches (common random numbers), as the thesis's comparisons do (§5.2).
 
-use crate::config::Config;
+use crate::config::{Config, ValidConfig};
 use crate::npg::MetaEpisode;
 use crate::rng::{self, purpose, Rng};
 use crate::schedule::{self, StepChoice, StepSizeRule, Uniform};
@@ -152,7 +154,7 @@ impl std::str::FromStr for Split {
 /// A non-finite estimate ends the meta-episode early: the steps made before it are kept and
 /// the error is returned with them for the caller to count.
 pub fn run_meta_episode(
-    config: &Config,
+    config: &ValidConfig,
     streams: EpisodeStreams,
     rule: &dyn StepSizeRule,
     meta_horizon: usize,
@@ -162,7 +164,7 @@ pub fn run_meta_episode(
 
 /// As [`run_meta_episode`], on a task of the caller's.
 pub fn run_meta_episode_on(
-    config: &Config,
+    config: &ValidConfig,
     task: Task,
     streams: EpisodeStreams,
     rule: &dyn StepSizeRule,
@@ -175,7 +177,7 @@ pub fn run_meta_episode_on(
 /// `x_next` empty): what an evaluation keeps of a meta-episode. The curve is the same; a
 /// rule that never reads the meta state does not pay for its importance-sampling features.
 pub fn score_meta_episode(
-    config: &Config,
+    config: &ValidConfig,
     streams: EpisodeStreams,
     rule: &dyn StepSizeRule,
     meta_horizon: usize,
@@ -185,7 +187,7 @@ pub fn score_meta_episode(
 
 /// The meta-episode loop with `rule` alone, the steps with their meta states or without.
 fn run_rule(
-    config: &Config,
+    config: &ValidConfig,
     task: Task,
     streams: EpisodeStreams,
     meta_horizon: usize,
@@ -250,7 +252,7 @@ impl MetaStepHook for RuleOnly<'_> {
 /// the rule and each step through `hook`. A non-finite estimate ends the meta-episode early
 /// and is recorded in the trace; an error of the hook ends it and is returned.
 pub fn run_meta_episode_with<H: MetaStepHook + ?Sized>(
-    config: &Config,
+    config: &ValidConfig,
     task: Task,
     streams: EpisodeStreams,
     meta_horizon: usize,
@@ -342,7 +344,11 @@ pub struct Generated {
 /// Phase 1 (thesis Algorithm 10) for sampler `sampler_id`: meta-episodes `episodes`, each on a
 /// fresh context `c ~ U(c_min, c_max)` with h ~ U(h_min, h_max), in parallel. The result does
 /// not depend on the thread count.
-pub fn generate(config: &Config, sampler_id: u32, episodes: std::ops::Range<u64>) -> Generated {
+pub fn generate(
+    config: &ValidConfig,
+    sampler_id: u32,
+    episodes: std::ops::Range<u64>,
+) -> Generated {
     let _span = tracing::info_span!(
         "generate",
         sampler_id,
@@ -470,7 +476,7 @@ pub fn held_out_context_in(config: &Config, split: Split, k: usize) -> Vec<f64> 
 /// `config.eval.meta_horizon` meta-steps, with common random numbers across rules. J(θ_t)
 /// is scored on an independent batch at every meta-step, not on the training batch whose
 /// gradient chose the step (that one is optimistic for the rule that picked h on it).
-pub fn evaluate(config: &Config, rules: &[&dyn StepSizeRule]) -> Evaluation {
+pub fn evaluate(config: &ValidConfig, rules: &[&dyn StepSizeRule]) -> Evaluation {
     evaluate_in(config, Split::Test, rules)
 }
 
@@ -483,7 +489,7 @@ pub fn evaluate(config: &Config, rules: &[&dyn StepSizeRule]) -> Evaluation {
 /// regions clamped to the same largest step are one, and what a step size would do is
 /// estimated once for every rule that tries it). Each rule's trace is bit for bit the one it
 /// makes alone. The other rules (the oracle's lookahead draws from its own stream) run alone.
-pub fn evaluate_in(config: &Config, split: Split, rules: &[&dyn StepSizeRule]) -> Evaluation {
+pub fn evaluate_in(config: &ValidConfig, split: Split, rules: &[&dyn StepSizeRule]) -> Evaluation {
     let n = split.contexts(config);
     let _span = tracing::info_span!(
         "evaluate",
@@ -593,7 +599,7 @@ enum Outcome {
 /// (the scores without meta states, as [`score_meta_episode`] gives them), with one
 /// meta-episode for the rules that chose alike.
 fn run_together(
-    config: &Config,
+    config: &ValidConfig,
     streams: EpisodeStreams,
     rules: &[&dyn StepSizeRule],
     meta_horizon: usize,
@@ -676,7 +682,7 @@ fn run_together(
 /// same step size go on together. Returns, per step size chosen, its rules, what became of
 /// them, and their meta-episode if they go on.
 fn grow<'c>(
-    config: &'c Config,
+    config: &'c ValidConfig,
     mut b: Shared<'c>,
     t: usize,
     rules: &[&dyn StepSizeRule],

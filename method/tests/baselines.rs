@@ -2,7 +2,7 @@
 //! the trust-region step, TRPO's line search, the KL-adaptive step, what a step did (its
 //! exact KL), and the independent scoring of an evaluation.
 
-use metastep_method::config::Config;
+use metastep_method::config::{Config, ValidConfig};
 use metastep_method::env::EnvKind;
 use metastep_method::npg::MetaEpisode;
 use metastep_method::pipeline::{self, EpisodeStreams};
@@ -20,13 +20,13 @@ fn config() -> Config {
     c
 }
 
-fn episode(c: &Config) -> MetaEpisode<'_> {
+fn episode(c: &ValidConfig) -> MetaEpisode<'_> {
     MetaEpisode::start(c, vec![0.3, -0.2], derive(7, &[1])).unwrap()
 }
 
 #[test]
 fn importance_sampling_at_the_same_parameters_is_the_batch_mean() {
-    let c = config();
+    let c = config().check().unwrap();
     let ep = episode(&c);
     let at_zero = ep.importance_estimate(0.0).unwrap();
     assert!((at_zero.j - ep.estimate().j).abs() < 1e-12, "{at_zero:?}");
@@ -48,6 +48,7 @@ fn the_oracle_takes_the_best_lookahead_and_counts_its_samples() {
     let oracle = Oracle {
         grid: candidates.clone(),
     };
+    let c = c.check().unwrap();
     let mut ep = episode(&c);
     let chosen = oracle.choose_at(1, &mut ep, &mut derive(9, &[])).unwrap();
     assert_eq!(
@@ -69,7 +70,7 @@ fn the_oracle_takes_the_best_lookahead_and_counts_its_samples() {
 
 #[test]
 fn hoof_respects_its_kl_bound() {
-    let c = config();
+    let c = config().check().unwrap();
     let mut ep = episode(&c);
     let candidates = grid(0.0, 8.0, 9);
     let tight = Hoof {
@@ -100,6 +101,7 @@ fn hoof_respects_its_kl_bound() {
 fn evaluations_are_scored_on_an_independent_batch() {
     let c = config();
     let fixed = Fixed(2.0);
+    let c = c.check().unwrap();
     let trace = pipeline::run_meta_episode(
         &c,
         EpisodeStreams::held_out(&c, 0),
@@ -140,7 +142,7 @@ fn evaluations_are_scored_on_an_independent_batch() {
 
 #[test]
 fn the_trust_region_step_has_the_kl_it_is_bounded_by() {
-    let c = config();
+    let c = config().check().unwrap();
     let mut ep = episode(&c);
     let q = ep.fisher_norm_sq().expect("a step is taken");
     let rule = |delta| TrustRegion {
@@ -183,6 +185,7 @@ fn the_trust_region_step_has_the_kl_it_is_bounded_by() {
 fn the_meta_state_carries_the_batchs_importance_estimates_when_asked() {
     let mut c = config();
     c.meta.importance_steps = vec![0.5, 2.0];
+    let c = c.check().unwrap();
     let ep = episode(&c);
     let extra = extra_features(&c, &ep);
     for (i, &h) in [0.5, 2.0].iter().enumerate() {
@@ -195,8 +198,9 @@ fn the_meta_state_carries_the_batchs_importance_estimates_when_asked() {
         names[names.len() - 4..],
         ["is_gain(0.5)", "is_kl(0.5)", "is_gain(2)", "is_kl(2)"]
     );
+    let mut c = c.into_inner();
     c.meta.importance_steps = vec![-1.0];
-    let e = c.validate().unwrap_err().to_string();
+    let e = c.check().unwrap_err().to_string();
     assert!(e.contains("meta.importance_steps"), "{e}");
 }
 
@@ -204,6 +208,7 @@ fn the_meta_state_carries_the_batchs_importance_estimates_when_asked() {
 fn the_meta_state_carries_the_learnings_progress_when_asked() {
     let mut c = config();
     c.meta.progress_features = true;
+    let c = c.check().unwrap();
     let ep = episode(&c);
     let [j, slope, curvature] = extra_features(&c, &ep)[..] else {
         panic!("three progress features, got {:?}", extra_features(&c, &ep));
@@ -226,6 +231,7 @@ fn the_meta_state_carries_the_meta_step_last_when_asked() {
     let mut c = config();
     c.meta.progress_features = true;
     c.meta.meta_step_feature = true;
+    let c = c.check().unwrap();
     let mut ep = episode(&c);
     let extra = extra_features(&c, &ep);
     assert_eq!(extra.len(), 4, "{extra:?}");
@@ -240,8 +246,9 @@ fn the_meta_state_carries_the_meta_step_last_when_asked() {
     ep.advance(0.0).unwrap();
     assert_eq!(ep.meta_state()[last], 3.0);
     // t only adds a column: the features before it are those of the same episode without it.
-    let mut without_t = c.clone();
+    let mut without_t = c.as_config().clone();
     without_t.meta.meta_step_feature = false;
+    let without_t = without_t.check().unwrap();
     let plain = episode(&without_t).meta_state().to_vec();
     assert_eq!(episode(&c).meta_state()[..last], plain[..]);
 }
@@ -250,10 +257,10 @@ fn the_meta_state_carries_the_meta_step_last_when_asked() {
 /// thesis's part is what the same episode without them has: computing them draws no random
 /// numbers, so nothing else moves.
 fn extra_features(c: &Config, ep: &MetaEpisode) -> Vec<f64> {
-    c.validate().unwrap();
+    c.clone().check().unwrap();
     let x = ep.meta_state();
     assert_eq!(x.len(), c.meta_state_dim());
-    let plain_config = config();
+    let plain_config = config().check().unwrap();
     let plain = episode(&plain_config).meta_state().to_vec();
     assert_eq!(&x[..plain.len()], &plain[..]);
     x[plain.len()..].to_vec()
@@ -261,7 +268,7 @@ fn extra_features(c: &Config, ep: &MetaEpisode) -> Vec<f64> {
 
 #[test]
 fn a_step_records_its_exact_kl_and_length() {
-    let c = config();
+    let c = config().check().unwrap();
     let mut ep = episode(&c);
     // Nav2D's policy is linear-Gaussian: the exact KL of a step is the mean over the batch's
     // states of ‖Δμ‖² / 2σ², so it grows with h², and the KL estimated from the batch's
@@ -288,7 +295,7 @@ fn a_step_records_its_exact_kl_and_length() {
 
 #[test]
 fn the_line_search_backtracks_to_a_positive_gain_within_its_bound() {
-    let c = config();
+    let c = config().check().unwrap();
     let mut ep = episode(&c);
     let j = ep.estimate().j;
     let full =
@@ -337,6 +344,7 @@ fn the_kl_adaptive_step_follows_the_kl_of_the_last_step() {
         h_min: 0.0,
         h_max: 16.0,
     };
+    let c = c.check().unwrap();
     let mut ep = episode(&c);
     let mut rng = derive(0, &[]);
     // First step: the trust-region step of the target.

@@ -2,7 +2,7 @@
 //! meta-episode steps as the trust region does, while the tuple keeps δ; and as a multiple
 //! of TRPO's line-search step (`meta.line_search_scale`).
 
-use metastep_method::config::{Config, KlAction, LineSearchScale};
+use metastep_method::config::{Config, KlAction, LineSearchScale, ValidConfig};
 use metastep_method::env::EnvKind;
 use metastep_method::npg::MetaEpisode;
 use metastep_method::pipeline::{self, EpisodeStreams};
@@ -19,10 +19,11 @@ fn in_kl_units(env: EnvKind) -> Config {
         low: 0.0,
         high: 0.5,
         line_search: false,
+        log: false,
     });
     c.meta.importance_steps = vec![0.05, 0.2];
     c.eval.baseline_h_max = Some(4.0 * c.meta.h_max);
-    c.validate().unwrap();
+    c.clone().check().unwrap();
     c
 }
 
@@ -56,7 +57,7 @@ fn streams(c: &Config) -> EpisodeStreams {
 
 /// The meta action `delta` makes the same meta-episode as `baseline` (the same steps, bit for
 /// bit), while its steps record the action and the baseline's their length.
-fn assert_steps_as(c: &Config, delta: f64, baseline: &dyn StepSizeRule) {
+fn assert_steps_as(c: &ValidConfig, delta: f64, baseline: &dyn StepSizeRule) {
     let learned = pipeline::run_meta_episode(c, streams(c), &Action(delta), 5);
     let other = pipeline::run_meta_episode(c, streams(c), baseline, 5);
     let name = baseline.name();
@@ -82,6 +83,7 @@ fn a_meta_action_in_kl_units_steps_as_the_trust_region_and_the_tuple_keeps_the_k
                 h_min: c.meta.h_min,
                 h_max: top,
             };
+            let c = c.clone().check().unwrap();
             assert_steps_as(&c, delta, &trust);
             let learned = pipeline::run_meta_episode(&c, streams(&c), &Action(delta), 5);
             assert!(
@@ -99,6 +101,7 @@ fn with_line_search_a_meta_action_steps_as_trpos_line_search_of_that_bound() {
         c.meta.kl_action.as_mut().unwrap().line_search = true;
         let top = c.eval.baseline_h_max(c.meta.h_max);
         for delta in [0.01, 0.3] {
+            let c = c.clone().check().unwrap();
             assert_steps_as(&c, delta, &LineSearch::trpo(delta, top));
         }
     }
@@ -109,6 +112,7 @@ fn the_step_of_a_kl_bound_is_the_second_order_trust_region_step_within_the_cap()
     let c = in_kl_units(EnvKind::Nav2d);
     let top = c.eval.baseline_h_max(c.meta.h_max);
     let context = c.task().env.context_space().sample(&mut derive(1, &[]));
+    let c = c.check().unwrap();
     let ep = MetaEpisode::start(&c, context, derive(2, &[])).unwrap();
     let q = ep.fisher_norm_sq().expect("a step is made");
     for delta in [0.0, 1e-3, 0.1, 0.5] {
@@ -128,13 +132,14 @@ fn the_step_of_a_kl_bound_is_the_second_order_trust_region_step_within_the_cap()
     // In step units the action is the length.
     let plain = Config::for_env(EnvKind::Nav2d);
     let context = plain.task().env.context_space().sample(&mut derive(1, &[]));
+    let plain = plain.check().unwrap();
     let ep = MetaEpisode::start(&plain, context, derive(2, &[])).unwrap();
     assert_eq!(ep.step_length(0.7).unwrap(), 0.7);
 }
 
 #[test]
 fn generation_in_kl_units_explores_the_kl_range_and_the_features_are_at_kl_bounds() {
-    let c = in_kl_units(EnvKind::Minigolf);
+    let c = in_kl_units(EnvKind::Minigolf).check().unwrap();
     let data = pipeline::generate(&c, 0, 0..6);
     assert_eq!(data.tuples.len(), 6 * 5);
     let (low, high) = c.meta.action_range();
@@ -146,7 +151,7 @@ fn generation_in_kl_units_explores_the_kl_range_and_the_features_are_at_kl_bound
 
 /// The importance features of the first meta state `x` (meta-episode 0 of sampler 0) are the
 /// estimates at the step `length(ep, a)` of each of `meta.importance_steps`' actions a.
-fn assert_features_at(c: &Config, x: &[f64], length: impl Fn(&MetaEpisode<'_>, f64) -> f64) {
+fn assert_features_at(c: &ValidConfig, x: &[f64], length: impl Fn(&MetaEpisode<'_>, f64) -> f64) {
     let streams = EpisodeStreams::new(c, 0, 0);
     let ep = MetaEpisode::start(c, streams.context.clone(), streams.env_rng).unwrap();
     let base = c.meta_state_names(c.meta.meta_state).len();
@@ -164,15 +169,17 @@ fn a_kl_action_range_out_of_order_names_its_field() {
         low: 0.5,
         high: 0.5,
         line_search: false,
+        log: false,
     });
-    let e = c.validate().unwrap_err().to_string();
+    let e = c.clone().check().unwrap_err().to_string();
     assert!(e.contains("meta.kl_action.high"), "{e}");
     c.meta.kl_action = Some(KlAction {
         low: -1.0,
         high: 0.5,
         line_search: false,
+        log: false,
     });
-    let e = c.validate().unwrap_err().to_string();
+    let e = c.clone().check().unwrap_err().to_string();
     assert!(e.contains("meta.kl_action.low"), "{e}");
 }
 
@@ -188,7 +195,7 @@ fn in_line_search_units(env: EnvKind, delta: f64) -> Config {
     });
     c.meta.importance_steps = vec![0.5, 1.5];
     c.eval.baseline_h_max = Some(4.0 * c.meta.h_max);
-    c.validate().unwrap();
+    c.clone().check().unwrap();
     c
 }
 
@@ -198,6 +205,7 @@ fn a_multiple_of_one_steps_as_trpos_line_search_and_the_tuple_keeps_the_multiple
         for delta in [0.01, 0.3] {
             let c = in_line_search_units(env, delta);
             let top = c.eval.baseline_h_max(c.meta.h_max);
+            let c = c.check().unwrap();
             assert_steps_as(&c, 1.0, &LineSearch::trpo(delta, top));
         }
     }
@@ -208,6 +216,7 @@ fn a_multiple_scales_the_accepted_step_within_the_cap_and_zero_makes_no_step() {
     let c = in_line_search_units(EnvKind::Nav2d, 0.3);
     let top = c.eval.baseline_h_max(c.meta.h_max);
     let context = c.task().env.context_space().sample(&mut derive(1, &[]));
+    let c = c.check().unwrap();
     let ep = MetaEpisode::start(&c, context, derive(2, &[])).unwrap();
     let unit = ep.line_search_step(0.3, 0.8, 10, top).unwrap();
     assert!(unit > 0.0, "the search accepts a step at θ₀");
@@ -225,7 +234,9 @@ fn a_multiple_scales_the_accepted_step_within_the_cap_and_zero_makes_no_step() {
 
 #[test]
 fn in_line_search_units_the_features_are_at_multiples_of_the_accepted_step() {
-    let c = in_line_search_units(EnvKind::Minigolf, 0.3);
+    let c = in_line_search_units(EnvKind::Minigolf, 0.3)
+        .check()
+        .unwrap();
     let data = pipeline::generate(&c, 0, 0..6);
     assert_eq!(data.tuples.len(), 6 * 5);
     assert!(data.tuples.iter().all(|t| (0.0..=2.0).contains(&t.h)));
@@ -238,19 +249,20 @@ fn in_line_search_units_the_features_are_at_multiples_of_the_accepted_step() {
 fn a_line_search_scale_names_its_field_and_excludes_a_kl_action() {
     let mut c = in_line_search_units(EnvKind::Nav2d, 0.3);
     c.meta.line_search_scale.as_mut().unwrap().delta = 0.0;
-    let e = c.validate().unwrap_err().to_string();
+    let e = c.clone().check().unwrap_err().to_string();
     assert!(e.contains("meta.line_search_scale.delta"), "{e}");
     let mut c = in_line_search_units(EnvKind::Nav2d, 0.3);
     c.meta.line_search_scale.as_mut().unwrap().high = f64::NAN;
-    let e = c.validate().unwrap_err().to_string();
+    let e = c.clone().check().unwrap_err().to_string();
     assert!(e.contains("meta.line_search_scale.high"), "{e}");
     let mut c = in_line_search_units(EnvKind::Nav2d, 0.3);
     c.meta.kl_action = Some(KlAction {
         low: 0.0,
         high: 1.0,
         line_search: false,
+        log: false,
     });
-    let e = c.validate().unwrap_err().to_string();
+    let e = c.clone().check().unwrap_err().to_string();
     assert!(
         e.contains("meta.line_search_scale") && e.contains("meta.kl_action"),
         "{e}"

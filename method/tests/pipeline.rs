@@ -18,14 +18,14 @@ fn small(env: EnvKind) -> Config {
     c.npg.batch_size = 6;
     c.eval.contexts = 3;
     c.eval.meta_horizon = 4;
-    c.validate().unwrap();
+    c.clone().check().unwrap();
     c
 }
 
 #[test]
 fn generation_is_the_same_on_any_thread_count() {
     for env in EnvKind::ALL {
-        let c = small(env);
+        let c = small(env).check().unwrap();
         let a = pipeline::generate(&c, 2, 0..12);
         let pool = rayon::ThreadPoolBuilder::new()
             .num_threads(1)
@@ -57,6 +57,7 @@ fn evaluation_uses_held_out_contexts_and_common_random_numbers() {
     let c = small(EnvKind::Nav2d);
     let fixed = Fixed(2.0);
     let decreasing = Decreasing(2.0);
+    let c = c.check().unwrap();
     let eval = pipeline::evaluate(&c, &[&fixed, &decreasing]);
     // Training contexts come from another stream.
     let train = pipeline::generate(&c, 0, 0..12);
@@ -136,6 +137,7 @@ fn a_non_finite_estimate_is_an_error_and_earlier_steps_are_kept() {
             sigma: 1.0,
         }),
     };
+    let c = c.check().unwrap();
     let mut ep = MetaEpisode::with_task(&c, task(), vec![0.5], derive(1, &[])).unwrap();
     let first = ep.step(0.5).unwrap();
     assert!(first.reward.is_finite());
@@ -148,7 +150,7 @@ fn a_non_finite_estimate_is_an_error_and_earlier_steps_are_kept() {
 
 #[test]
 fn a_non_finite_estimate_ends_the_meta_episode_with_its_steps() {
-    let c = small(EnvKind::Minigolf);
+    let c = small(EnvKind::Minigolf).check().unwrap();
     let trace = pipeline::run_meta_episode_on(
         &c,
         Task {
@@ -183,7 +185,7 @@ fn shifted_contexts_lie_outside_the_training_box_and_inside_theirs() {
         high: high.clone(),
         contexts: 50,
     });
-    c.validate().unwrap();
+    c.clone().check().unwrap();
     let wide = ContextSpace { low, high };
     for k in 0..50 {
         let ctx = pipeline::held_out_context_in(&c, pipeline::Split::Shift, k);
@@ -205,14 +207,14 @@ fn shifted_contexts_lie_outside_the_training_box_and_inside_theirs() {
             high,
             contexts: 5,
         });
-        match c.validate() {
+        match c.clone().check() {
             Err(Error::Config { field, .. }) => assert_eq!(field, "eval.shift"),
             other => panic!("expected a config error, got {other:?}"),
         }
     }
     c.eval.shift = None;
     c.eval.baseline_h_max = Some(0.5);
-    match c.validate() {
+    match c.clone().check() {
         Err(Error::Config { field, .. }) => assert_eq!(field, "eval.baseline_h_max"),
         other => panic!("expected a config error, got {other:?}"),
     }

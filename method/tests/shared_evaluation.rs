@@ -3,7 +3,7 @@
 //! estimators' bookkeeping is the batch's mean return, a step without meta states is the
 //! step with them, and a fit without its statistics is the same model.
 
-use metastep_method::config::Config;
+use metastep_method::config::{Config, ValidConfig};
 use metastep_method::env::EnvKind;
 use metastep_method::fqi::FqiModel;
 use metastep_method::npg::{sample_mean_return, Batch, MetaEpisode};
@@ -21,7 +21,7 @@ fn config(env: EnvKind) -> Config {
     c.eval.meta_horizon = 6;
     c.eval.score_batch = 12;
     c.meta.importance_steps = vec![0.5, 2.0];
-    c.validate().unwrap();
+    c.clone().check().unwrap();
     c
 }
 
@@ -78,6 +78,7 @@ fn rules_evaluated_together_make_the_traces_each_makes_alone() {
         let rules = rules(&c);
         let refs: Vec<&dyn StepSizeRule> = rules.iter().map(|r| r.as_ref()).collect();
         for split in [Split::Test, Split::Validation] {
+            let c = c.clone().check().unwrap();
             let together = pipeline::evaluate_in(&c, split, &refs);
             for (rule, curve) in refs.iter().zip(&together.curves) {
                 assert_eq!(curve.method, rule.name());
@@ -141,7 +142,7 @@ fn a_score_without_the_estimators_is_the_batch_mean_bit_for_bit() {
 
 #[test]
 fn a_step_without_meta_states_is_the_step_with_them() {
-    let c = config(EnvKind::Minigolf);
+    let c = config(EnvKind::Minigolf).check().unwrap();
     let start = || MetaEpisode::start(&c, vec![0.9, 0.1], derive(4, &[1])).unwrap();
     let (mut with, mut without) = (start(), start());
     for h in [0.3, 1.0, 0.0, 2.0] {
@@ -173,6 +174,7 @@ fn a_fit_without_its_statistics_is_the_same_model() {
     c.data.meta_horizon = 4;
     c.fqi.iterations = 3;
     c.fqi.trees.n_trees = 6;
+    let c = c.check().unwrap();
     let data = dataset(&c);
     let range = (c.meta.h_min, c.meta.h_max);
     for target in [
@@ -189,7 +191,7 @@ fn a_fit_without_its_statistics_is_the_same_model() {
 }
 
 /// Tuples of a small generation, as a dataset.
-fn dataset(c: &Config) -> metastep_method::tuple::Dataset {
+fn dataset(c: &ValidConfig) -> metastep_method::tuple::Dataset {
     let generated = pipeline::generate(c, 0, 0..c.data.meta_episodes as u64);
     metastep_method::tuple::Dataset::from_tuples(&generated.tuples).unwrap()
 }

@@ -8,9 +8,8 @@ pub mod sampler;
 pub use sampler::SamplerOptions;
 
 use clap::Parser;
-use metastep_common::run::RunDir;
+use metastep_common::process::RunArgs;
 use metastep_method::config::Explore;
-use std::path::PathBuf;
 
 /// Runs one sampler of a run.
 #[derive(Debug, Clone, Parser)]
@@ -20,9 +19,9 @@ use std::path::PathBuf;
     about = "Collect meta-tuples for a metastep run"
 )]
 pub struct Args {
-    /// The run folder (made by `metastep run`).
-    #[arg(long)]
-    pub run: PathBuf,
+    /// The run this process serves.
+    #[command(flatten)]
+    pub run: RunArgs,
     /// This sampler's id; by default the next free one is claimed in the run folder.
     #[arg(long)]
     pub id: Option<u32>,
@@ -39,7 +38,7 @@ pub struct Args {
 
 /// Runs the sampler.
 pub fn run(args: Args) -> anyhow::Result<()> {
-    let run = RunDir::open(&args.run)?;
+    let run = args.run.open()?;
     let id = match args.id {
         Some(id) => id,
         None => {

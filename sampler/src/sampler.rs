@@ -12,7 +12,7 @@ use metastep_common::ipc::{Bus, Listener, Receiver, Role, Sender};
 use metastep_common::run::{read_json, write_json, Metrics, RateMeter, RunDir, SamplerStats, Who};
 use metastep_common::wire::{self, AckTable, Notice, SamplerAck, MAX_OUTBOX};
 use metastep_common::{Error, Result};
-use metastep_method::config::{Config, Explore};
+use metastep_method::config::{Explore, ValidConfig};
 use metastep_method::npg::MetaStep;
 use metastep_method::pipeline::{self, EpisodeStreams, MetaStepHook};
 use metastep_method::schedule::{EpsilonGreedy, StepChoice, StepSizeRule, Uniform};
@@ -83,7 +83,7 @@ impl Rule {
 
 struct Sampler<'a> {
     run: &'a RunDir,
-    config: &'a Config,
+    config: &'a ValidConfig,
     bus: Bus,
     tuples: Sender,
     acks: Receiver,

@@ -1,68 +1,12 @@
-//! Where an experiment's time goes: per phase (the per-context optimum, generation, refits,
-//! scoring, the hindsight ceiling, reports) its wall seconds, the CPU seconds of this
+//! Measuring where an experiment's time goes: a phase's wall seconds, the CPU seconds of this
 //! process and of the jobs' processes, and the environment steps it made; and the
 //! environment's own speed on the same machine, so that any experiment folder tells how far
-//! it ran from its floor (every step at that speed on every core).
+//! it ran from its floor (every step at that speed on every core). What is measured is
+//! recorded as `metastep_common::experiment::Budget`.
 
+use metastep_common::experiment::PhaseCost;
 use metastep_method::config::Config;
-use serde::{Deserialize, Serialize};
-use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
-
-/// What one phase cost.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
-pub struct PhaseCost {
-    /// Wall seconds.
-    pub seconds: f64,
-    /// CPU seconds of this process and of the job processes it started (user and system).
-    pub cpu_seconds: f64,
-    /// Environment steps made, in this process and in the jobs' samplers and evaluators.
-    pub env_steps: u64,
-}
-
-impl PhaseCost {
-    /// Adds `other` to this cost.
-    pub fn add(&mut self, other: PhaseCost) {
-        self.seconds += other.seconds;
-        self.cpu_seconds += other.cpu_seconds;
-        self.env_steps += other.env_steps;
-    }
-
-    /// CPU seconds per wall second and core: 1 when every core was busy throughout.
-    pub fn utilisation(&self, cores: usize) -> f64 {
-        self.cpu_seconds / (self.seconds * cores.max(1) as f64)
-    }
-}
-
-/// An experiment's budget as `experiment.json` records it, summed over its seeds (and over
-/// the launches of a resumed experiment).
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
-pub struct Budget {
-    /// Environment steps in all.
-    pub env_steps: u64,
-    /// Each phase's cost, by name.
-    pub phases: BTreeMap<String, PhaseCost>,
-    /// The cores the experiment ran on.
-    pub cores: usize,
-    /// The environment's own speed on one core of this machine, in steps per second
-    /// (uniformly random actions through the environment's interface, measured when the
-    /// last seed was scored).
-    pub env_steps_per_s: Option<f64>,
-}
-
-impl Budget {
-    /// Adds `cost` to phase `phase`.
-    pub fn add(&mut self, phase: &str, cost: PhaseCost) {
-        self.env_steps += cost.env_steps;
-        self.phases.entry(phase.to_string()).or_default().add(cost);
-    }
-
-    /// The floor of `env_steps`: each at the environment's own speed, on every core.
-    pub fn floor_seconds(&self, env_steps: u64) -> Option<f64> {
-        let speed = self.env_steps_per_s?;
-        (speed > 0.0).then(|| env_steps as f64 / (speed * self.cores.max(1) as f64))
-    }
-}
 
 /// Measures a phase from its start.
 pub struct Meter {

@@ -10,27 +10,25 @@
 //! CSVs at the end (and by `metastep report --run DIR` at any time, from the seeds scored so
 //! far).
 //!
-//! `dir` is the experiment folder's layout, `score` the scoring of one seed.
+//! The experiment folder's layout is `metastep_common::experiment` (the report reads it
+//! too); `budget` measures the phases, `score` scores one seed.
 
 mod budget;
-mod dir;
 mod score;
 
-pub use budget::{Budget, Meter, PhaseCost};
-
-pub use dir::{
-    csv_bytes, ExperimentDir, ExperimentInfo, SeedRuns, EVALUATIONS_HEADER, EVALUATIONS_HEADER_V1,
-    EVALUATIONS_HEADER_V2, IMPORTANCES_HEADER,
+pub use budget::{cores, env_speed, Meter};
+/// The experiment folder's format, which the report reads too.
+pub use metastep_common::experiment::{
+    csv_bytes, fqi_iteration, Budget, ExperimentDir, ExperimentInfo, PhaseCost, SeedRuns,
+    SeedScores, EVALUATIONS_HEADER, EVALUATIONS_HEADER_V1, EVALUATIONS_HEADER_V2, FQI_IS,
+    FQI_IS_RESIDUAL, FQI_RESIDUAL, FQI_THESIS, HINDSIGHT, IMPORTANCES_HEADER, ORACLE,
 };
-pub use score::{
-    fqi_iteration, load_run, score_seed, ExploreRun, LoadedRun, SeedInputs, SeedScores, FQI_IS,
-    FQI_IS_RESIDUAL, FQI_RESIDUAL, FQI_THESIS, HINDSIGHT, ORACLE,
-};
+pub use score::{load_run, score_seed, ExploreRun, LoadedRun, SeedInputs};
 
 use crate::job;
 use anyhow::Context;
 use metastep_common::run::{read_json, RunDir, Summary};
-use metastep_method::config::{Config, Explore, OptimumConfig};
+use metastep_method::config::{Explore, OptimumConfig, ValidConfig};
 use metastep_method::optimum;
 use metastep_method::pipeline::{self, Split};
 use std::path::Path;
@@ -61,7 +59,7 @@ pub fn create(
     out: &Path,
     name: &str,
     preset: Option<String>,
-    config: Config,
+    config: ValidConfig,
     seeds: usize,
 ) -> anyhow::Result<ExperimentDir> {
     let started = Instant::now();
@@ -111,7 +109,7 @@ pub fn resume(root: &Path) -> anyhow::Result<ExperimentDir> {
 /// to continue.
 fn run_seeds(
     dir: &ExperimentDir,
-    config: &Config,
+    config: &ValidConfig,
     info: ExperimentInfo,
     started: Instant,
 ) -> anyhow::Result<()> {
@@ -124,7 +122,7 @@ fn run_seeds(
 
 fn score_every_seed(
     dir: &ExperimentDir,
-    config: &Config,
+    config: &ValidConfig,
     mut info: ExperimentInfo,
     started: Instant,
 ) -> anyhow::Result<()> {
@@ -143,10 +141,11 @@ fn score_every_seed(
     let todo: Vec<usize> = (0..seeds).filter(|s| !info.scored.contains(s)).collect();
     for s in todo {
         let seed_started = Instant::now();
-        let mut cfg = config.clone();
+        let mut cfg = config.as_config().clone();
         cfg.seed = config.seed + s as u64;
         // Every seed is scored on the same held-out contexts (its batches are its own).
         cfg.eval.context_seed = Some(config.eval.context_seed.unwrap_or(config.seed));
+        let cfg = cfg.check()?;
         eprintln!(
             "metastep: seed {}/{seeds} (root seed {}): run with {} exploration",
             s + 1,
@@ -154,19 +153,20 @@ fn score_every_seed(
             cfg.run.explore
         );
         let meter = Meter::start();
-        let mut alt = cfg.clone();
+        let mut alt = cfg.as_config().clone();
         alt.run.explore = other;
+        let alt = alt.check()?;
         eprintln!(
             "metastep: seed {}/{seeds}: beside it, the exploration ablation run with {other}",
             s + 1
         );
-        let main = seed_run(dir, &mut info, s, Arm::Main, &job_config(&cfg, Arm::Main))?;
+        let main = seed_run(dir, &mut info, s, Arm::Main, &job_config(&cfg, Arm::Main)?)?;
         let alt_run = seed_run(
             dir,
             &mut info,
             s,
             Arm::Explore,
-            &job_config(&alt, Arm::Explore),
+            &job_config(&alt, Arm::Explore)?,
         )?;
         let ([main, alt_run], steps) = complete_side_by_side([main, alt_run])?;
         let generation = meter.stop(steps);
@@ -224,10 +224,15 @@ fn score_every_seed(
 
 /// The best linear policy of every test context (which every seed shares), for the
 /// report's regret to the per-context optimum.
-fn find_optima(dir: &ExperimentDir, config: &Config, search: &OptimumConfig) -> anyhow::Result<()> {
+fn find_optima(
+    dir: &ExperimentDir,
+    config: &ValidConfig,
+    search: &OptimumConfig,
+) -> anyhow::Result<()> {
     let started = Instant::now();
-    let mut cfg = config.clone();
+    let mut cfg = config.as_config().clone();
     cfg.eval.context_seed = Some(config.eval.context_seed.unwrap_or(config.seed));
+    let cfg = cfg.check()?;
     let optima = (0..cfg.eval.contexts)
         .map(|k| {
             let context = pipeline::held_out_context_in(&cfg, Split::Test, k);
@@ -260,15 +265,15 @@ fn find_optima(dir: &ExperimentDir, config: &Config, search: &OptimumConfig) -> 
 /// samplers that wait at each round for a model they do not act with. Under ε-greedy the
 /// rounds' models shape the tuples, and the job runs with them. The exploration arm's final
 /// model is one of the ablation's rules: its learner fits as configured.
-fn job_config(cfg: &Config, arm: Arm) -> Config {
-    let mut job = cfg.clone();
+fn job_config(cfg: &ValidConfig, arm: Arm) -> anyhow::Result<ValidConfig> {
+    let mut job = cfg.as_config().clone();
     job.run.evaluate = false;
     job.run.fit_stats = false;
     if matches!(arm, Arm::Main) && job.run.explore == Explore::Uniform {
         job.run.rounds = 0;
         job.run.fit_models = false;
     }
-    job
+    Ok(job.check()?)
 }
 
 /// The two runs of a seed.
@@ -285,7 +290,7 @@ struct SeedRun {
     /// `seed{s}` or `seed{s}-explore`, what its run folder's name starts with.
     name: String,
     run: RunDir,
-    config: Config,
+    config: ValidConfig,
     state: RunState,
 }
 
@@ -307,7 +312,7 @@ fn seed_run(
     info: &mut ExperimentInfo,
     s: usize,
     arm: Arm,
-    cfg: &Config,
+    cfg: &ValidConfig,
 ) -> anyhow::Result<SeedRun> {
     let name = match arm {
         Arm::Main => format!("seed{s}"),

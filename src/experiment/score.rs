@@ -11,10 +11,13 @@
 //! from an independent scoring batch), and the experiment folder (`ExperimentDir`) appends
 //! the rows, a seed at a time, so that a crash loses at most the seed in progress.
 
-use super::{Meter, PhaseCost};
+use super::Meter;
+use metastep_common::experiment::{
+    fqi_iteration, SeedScores, FQI_IS, FQI_IS_RESIDUAL, FQI_RESIDUAL, FQI_THESIS, HINDSIGHT, ORACLE,
+};
 use metastep_common::run::{read_json, read_tuple_log, RunDir, Summary};
 use metastep_common::Result;
-use metastep_method::config::{Config, FqiTarget, MetaReward, MetaStateKind};
+use metastep_method::config::{Config, FqiTarget, MetaReward, MetaStateKind, ValidConfig};
 use metastep_method::fqi::FqiModel;
 use metastep_method::hindsight;
 use metastep_method::pipeline::{self, Curve, Split};
@@ -22,27 +25,6 @@ use metastep_method::rng::{self, purpose, Rng};
 use metastep_method::schedule::{self, Greedy, MetaStateRule, Oracle, StepChoice, StepSizeRule};
 use metastep_method::tuple::Dataset;
 use std::sync::Arc;
-
-/// The thesis's method: the greedy rule of FQI fit on the run's tuples with the thesis's
-/// meta state and target (its last iteration).
-pub const FQI_THESIS: &str = "fqi-thesis";
-/// The same tuples fit with the residual target ([`FqiTarget::Residual`]), last iteration.
-pub const FQI_RESIDUAL: &str = "fqi-residual";
-/// FQI on the run's whole meta state when it carries more than the thesis's: the
-/// importance-sampling features (`meta.importance_steps`) or the progress features
-/// (`meta.progress_features`), last iteration.
-pub const FQI_IS: &str = "fqi-is";
-/// The same tuples and features fit with the residual target.
-pub const FQI_IS_RESIDUAL: &str = "fqi-is-residual";
-/// The name of the lookahead oracle.
-pub const ORACLE: &str = "oracle";
-/// The name of the best schedule in hindsight (a ceiling row, test contexts only).
-pub const HINDSIGHT: &str = "hindsight";
-
-/// The name of FQI iteration `k` (1-based) of the model named `base` (`fqi-thesis`, …).
-pub fn fqi_iteration(base: &str, k: usize) -> String {
-    format!("{base}-it{k}")
-}
 
 /// The greedy rule of a model fit on some features of the meta state only.
 struct Projected {
@@ -66,30 +48,12 @@ impl MetaStateRule for Projected {
     }
 }
 
-/// One seed's scores: every method's curves on each split and the feature importances of
-/// the models.
-#[derive(Debug, Clone)]
-pub struct SeedScores {
-    /// The seed index.
-    pub seed: usize,
-    /// One curve per method on the test contexts, named as the report expects.
-    pub curves: Vec<Curve>,
-    /// The same methods on the validation contexts (the oracle left out: it is no choice).
-    pub validation: Vec<Curve>,
-    /// The same methods as on validation on the shifted contexts (none without `eval.shift`).
-    pub shift: Vec<Curve>,
-    /// (model, [(feature, importance)]) for the run's model and the meta-state ablations.
-    pub importances: Vec<(String, Vec<(String, f64)>)>,
-    /// What each phase of the scoring cost: `refits`, `scoring`, `hindsight`.
-    pub phases: Vec<(&'static str, PhaseCost)>,
-}
-
 /// What [`score_seed`] gets from the runs of one seed.
 pub struct SeedInputs {
     /// The seed index.
     pub seed: usize,
     /// The configuration of the main run (its root seed included).
-    pub config: Config,
+    pub config: ValidConfig,
     /// The main run's tuples, in canonical order.
     pub data: Dataset,
     /// The run that sampled with the other exploration.
@@ -205,7 +169,12 @@ pub fn score_seed(inputs: SeedInputs) -> Result<SeedScores> {
 
 /// Every rule of `rules` that `keep` names, on the held-out contexts of `split` (none when
 /// the configuration has no such contexts).
-fn evaluate(config: &Config, split: Split, rules: &Rules, keep: fn(&str) -> bool) -> Vec<Curve> {
+fn evaluate(
+    config: &ValidConfig,
+    split: Split,
+    rules: &Rules,
+    keep: fn(&str) -> bool,
+) -> Vec<Curve> {
     let chosen: Vec<&(String, Box<dyn StepSizeRule>)> =
         rules.iter().filter(|(name, _)| keep(name)).collect();
     if split.contexts(config) == 0 || chosen.is_empty() {
@@ -220,7 +189,7 @@ fn evaluate(config: &Config, split: Split, rules: &Rules, keep: fn(&str) -> bool
 }
 
 /// The best schedule in hindsight on every test context, as a curve (when configured).
-fn hindsight_curve(config: &Config) -> Result<Option<Curve>> {
+fn hindsight_curve(config: &ValidConfig) -> Result<Option<Curve>> {
     let Some(found) = hindsight::on_held_out(config, Split::Test) else {
         return Ok(None);
     };
@@ -532,8 +501,8 @@ mod tests {
         config.eval.validation_contexts = 2;
         config.eval.meta_horizon = 3;
         config.eval.fit_both_runs = true;
-        config.validate().unwrap();
         let episodes = 0..config.data.meta_episodes as u64;
+        let config = config.check().unwrap();
         let tuples = |sampler| pipeline::generate(&config, sampler, episodes.clone()).tuples;
         let data = Dataset::from_tuples(&tuples(0)).unwrap().canonical();
         let other = Dataset::from_tuples(&tuples(1)).unwrap().canonical();

@@ -1,4 +1,6 @@
-//! Every inter-process call of metastep, over iceoryx2 shared memory.
+//! Every inter-process call of metastep, over iceoryx2 shared memory. (One file past 600
+//! lines on purpose: the services' names and shapes, the bus that makes and opens them and the
+//! shared-memory budget they add up to are read together; the ports are `ports`.)
 //!
 //! No other module names iceoryx2: moving a run across hosts (iceoryx2's own zenoh tunnel) or
 //! to another transport touches this file only. What travels is bytes made by [`crate::wire`]; what a reader refuses is counted in
@@ -34,13 +36,11 @@ pub mod remote;
 pub use rejects::Rejects;
 
 use crate::error::IpcError;
-use crate::wire::{self, ModelNotice, ServiceMessage};
+use crate::wire;
 use crate::{Error, Result};
-use iceoryx2::port::listener::Listener as IoxListener;
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
-use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::*;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -60,6 +60,9 @@ macro_rules! ipc_try {
         $e.map_err(|e| err($what)(&e))?
     };
 }
+
+mod ports;
+pub use ports::{Listener, NewestModel, Receiver, Sender, Source, Waker};
 
 /// How many processes of each kind a run's services admit.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -642,145 +645,6 @@ impl Bus {
 pub struct Services {
     _pubsub: Vec<PubSub>,
     _events: Vec<iceoryx2::service::port_factory::event::PortFactory<Svc>>,
-}
-
-/// Publishes byte messages and wakes their readers.
-pub struct Sender {
-    publisher: Publisher<Svc, [u8], ()>,
-    notifiers: Vec<Notifier<Svc>>,
-}
-
-impl Sender {
-    fn new(publisher: Publisher<Svc, [u8], ()>, notifier: Notifier<Svc>) -> Result<Self, IpcError> {
-        Self::with_extra(publisher, vec![notifier])
-    }
-    fn with_extra(
-        publisher: Publisher<Svc, [u8], ()>,
-        notifiers: Vec<Notifier<Svc>>,
-    ) -> Result<Self, IpcError> {
-        Ok(Sender {
-            publisher,
-            notifiers,
-        })
-    }
-
-    /// Publishes `bytes`; returns how many subscribers it reached (0 when none is connected
-    /// yet or every buffer is full: the caller's protocol resends). Does not wake anyone.
-    pub fn send(&self, bytes: &[u8]) -> Result<usize, IpcError> {
-        let sample = ipc_try!(self.publisher.loan_slice_uninit(bytes.len()), "loan sample");
-        let sample = sample.write_from_slice(bytes);
-        Ok(ipc_try!(sample.send(), "send sample"))
-    }
-
-    /// Wakes the readers (one event after a burst of sends, not one per message).
-    pub fn wake(&self) {
-        for n in &self.notifiers {
-            let _ = n.notify();
-        }
-    }
-
-    /// Connects to subscribers that appeared since the last send.
-    pub fn update_connections(&self) {
-        let _ = self.publisher.update_connections();
-    }
-}
-
-/// The publisher a message came from: what a rejected payload is counted against.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub struct Source(u128);
-
-impl std::fmt::Display for Source {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        write!(f, "publisher-{:032x}", self.0)
-    }
-}
-
-/// What [`Receiver::newest_model`] found.
-#[derive(Debug, Default)]
-pub struct NewestModel {
-    /// The newest model version above the one asked about, if any was announced (the model
-    /// itself is in the run folder).
-    pub version: Option<u64>,
-    /// Newer models than that version which it overtook.
-    pub skipped: u64,
-}
-
-/// Reads byte messages.
-pub struct Receiver(Subscriber<Svc, [u8], ()>);
-
-impl Receiver {
-    /// Calls `f` on every waiting message with its source (the sending publisher's id);
-    /// returns how many there were.
-    pub fn drain(&self, mut f: impl FnMut(&[u8], Source)) -> Result<usize, IpcError> {
-        let mut n = 0;
-        while let Some(sample) = ipc_try!(self.0.receive(), "receive") {
-            f(
-                sample.payload(),
-                Source(sample.header().publisher_id().value()),
-            );
-            n += 1;
-        }
-        Ok(n)
-    }
-
-    /// Decodes every waiting message of `service` (of the one kind it carries) and hands it
-    /// to `take`; undecodable ones, and those of another service, are counted in `rejects`.
-    pub fn drain_messages<M: ServiceMessage>(
-        &self,
-        service: &str,
-        rejects: &mut Rejects,
-        mut take: impl FnMut(M),
-    ) -> Result<usize, IpcError> {
-        self.drain(|bytes, source| match wire::decode_message::<M>(bytes) {
-            Ok(m) => take(m),
-            Err(e) => rejects.record(service, e.kind(), &source, &e),
-        })
-    }
-
-    /// Takes every waiting model notice and keeps the newest version above `after`; the
-    /// older ones it overtook are counted as skipped, undecodable ones in `rejects`. A reader
-    /// acts only on the newest model, so a slow one never works through a backlog.
-    pub fn newest_model(
-        &self,
-        after: Option<u64>,
-        rejects: &mut Rejects,
-    ) -> Result<NewestModel, IpcError> {
-        let mut out = NewestModel::default();
-        self.drain_messages("models", rejects, |m: ModelNotice| {
-            if Some(m.version) > after {
-                out.skipped += 1;
-                out.version = out.version.max(Some(m.version));
-            }
-        })?;
-        out.skipped = out.skipped.saturating_sub(1);
-        Ok(out)
-    }
-
-    /// Connects to publishers that appeared since the last receive.
-    pub fn update_connections(&self) {
-        let _ = self.0.update_connections();
-    }
-}
-
-/// Wakes the processes of one role (the notifying side, as [`std::task::Waker`] is).
-pub struct Waker(Notifier<Svc>);
-
-impl Waker {
-    /// Sends the wake-up.
-    pub fn wake(&self) {
-        let _ = self.0.notify();
-    }
-}
-
-/// Waits for a wake-up of its role.
-pub struct Listener(IoxListener<Svc>);
-
-impl Listener {
-    /// Blocks until woken or `timeout` passes; returns whether it was woken. Every pending
-    /// wake-up is consumed.
-    pub fn wait(&self, timeout: Duration) -> bool {
-        matches!(self.0.timed_wait(|_| {}, timeout), Ok(n) if n > 0)
-    }
 }
 
 #[cfg(test)]

@@ -1,4 +1,6 @@
-//! A run folder, after the conventions of cleanrl and d3rlpy:
+//! A run folder, after the conventions of cleanrl and d3rlpy (one file past 600 lines on
+//! purpose: every file name of the folder and its one write and read path stand together;
+//! the files' formats are the submodules):
 //! `runs/{env}__{exp}__{seed}__{timestamp}/` with
 //!
 //! - `config.toml` — the fully resolved configuration,
@@ -31,7 +33,7 @@ pub use tuple_log::{read_tuple_log, TupleLog};
 
 use crate::wire::{self, ModelBlob};
 use crate::{Error, Result};
-use metastep_method::config::Config;
+use metastep_method::config::{Config, ValidConfig};
 use metastep_method::schedule::Greedy;
 use serde::{de::DeserializeOwned, Deserialize, Serialize};
 use std::fs::OpenOptions;
@@ -208,8 +210,8 @@ impl RunDir {
         self.root.join("config.toml")
     }
 
-    /// The resolved configuration of the run.
-    pub fn config(&self) -> Result<Config> {
+    /// The resolved configuration of the run, checked.
+    pub fn config(&self) -> Result<ValidConfig> {
         read_config(&self.config_path())
     }
 
@@ -558,16 +560,15 @@ pub enum Who {
     Sampler(u32),
 }
 
-/// Reads and validates a configuration file written by a run or an experiment.
-pub fn read_config(path: &Path) -> Result<Config> {
+/// Reads and checks a configuration file written by a run or an experiment.
+pub fn read_config(path: &Path) -> Result<ValidConfig> {
     let text = std::fs::read_to_string(path).map_err(Error::io(path))?;
     let config: Config = toml::from_str(&text).map_err(|e| Error::Parse {
         path: path.to_path_buf(),
         line: toml_line(&text, &e),
         message: e.message().to_string(),
     })?;
-    config.validate()?;
-    Ok(config)
+    Ok(config.check()?)
 }
 
 /// `{base}/{name}`, or `{base}/{name}_2`, `_3`, … if that is taken: the folder of a run,
@@ -687,7 +688,7 @@ mod tests {
         );
         let again = RunDir::open(run.root()).unwrap();
         assert_eq!(again, run);
-        assert_eq!(again.config().unwrap(), config);
+        assert_eq!(again.config().unwrap().into_inner(), config);
         std::fs::remove_dir_all(&base).unwrap();
     }
 }

@@ -1,5 +1,12 @@
 //! The run configuration: every setting of the method, with defaults per environment and a
-//! validation that names the offending field and its allowed range.
+//! check that names the offending field and its allowed range.
+//!
+//! A file, a preset or flags give a [`Config`], the raw form, which may hold anything serde
+//! accepts. [`Config::check`] is the one way to a [`ValidConfig`]: every section's checks
+//! (beside its fields in `sections` and `run`), then the checks across sections. The method's
+//! entry points (a meta-episode, generation, evaluation, the ceilings) and the processes take
+//! a `ValidConfig`, so a function that receives one knows it was checked, and none checks
+//! again.
 //!
 //! Settings the thesis leaves open (policy σ, batch size, meta discount γ̃, damping, the
 //! zero-gradient guard; see the project's method notes) are fields here, never constants in
@@ -113,6 +120,7 @@ impl Config {
                 line_search_scale: None,
                 progress_features: false,
                 meta_step_feature: false,
+                normalized_reward: false,
             },
             data: DataConfig {
                 meta_episodes: 1000,
@@ -155,6 +163,25 @@ impl Config {
         }
     }
 
+    /// This configuration with the task-free meta-MDP: the task-free meta state, the meta
+    /// action log₁₀ δ of a KL budget δ in [10⁻³, 1] (stepped as the trust region steps) and
+    /// the meta reward in units of the batch's spread of returns, so that its tuples pool
+    /// with those of any other task and its model reads any other task's meta state. Not
+    /// checked yet.
+    pub fn task_free(mut self) -> Config {
+        self.meta.meta_state = MetaStateKind::TaskFree;
+        self.meta.kl_action = Some(KlAction {
+            low: 1e-3,
+            high: 1.0,
+            line_search: false,
+            log: true,
+        });
+        self.meta.importance_steps.clear();
+        self.meta.progress_features = false;
+        self.meta.normalized_reward = true;
+        self
+    }
+
     /// The registered environment this configuration names.
     pub fn env_spec(&self) -> Result<EnvSpec> {
         registry::lookup(&self.env)
@@ -163,8 +190,8 @@ impl Config {
     /// The task of this configuration: its environment with the policy that fits it.
     ///
     /// # Panics
-    /// If the environment is not registered: [`Config::validate`] refuses such a
-    /// configuration, and every configuration a run reads is validated first.
+    /// If the environment is not registered: [`Config::check`] refuses such a
+    /// configuration, and every configuration a run reads is checked first.
     pub fn task(&self) -> Task {
         let spec = self.env_spec().unwrap_or_else(|e| panic!("{e}"));
         Task::new(&spec, &self.env_params, self.policy.sigma)
@@ -237,8 +264,15 @@ impl Config {
             .map_err(|e| file.locate(e))
     }
 
-    /// Checks every section; the error names the first field out of range.
-    pub fn validate(&self) -> Result<()> {
+    /// Checks every section and how they fit together, and gives the checked form; the
+    /// error names the first field out of range.
+    pub fn check(self) -> Result<ValidConfig> {
+        self.validate()?;
+        Ok(ValidConfig(self))
+    }
+
+    /// Every check of [`Config::check`].
+    fn validate(&self) -> Result<()> {
         let n_params = Task::new(&self.env_spec()?, &self.env_params, 1.0)
             .policy
             .n_params();
@@ -266,6 +300,12 @@ impl Config {
                 ));
             }
         }
+        if self.meta.normalized_reward && self.fqi.reward != MetaReward::Gain {
+            return Err(Error::config(
+                "meta.normalized_reward",
+                "normalises the gain L; with fqi.reward = \"level\" FQI fits Ĵ(θ′) instead: set one of them",
+            ));
+        }
         self.run.validate()?;
         let share = self.run.episodes_per_sampler(self.data.meta_episodes);
         if self.run.rounds as u64 > share {
@@ -287,6 +327,35 @@ impl Config {
     }
 }
 
+/// A [`Config`] that [`Config::check`] passed: every field in its range, the environment
+/// registered, the sections consistent with each other.
+///
+/// It reads as a `Config` (`Deref`) but cannot be changed in place: a changed setting goes
+/// back through [`ValidConfig::into_inner`] and [`Config::check`], so that no unchecked
+/// value reaches the method or a process.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(transparent)]
+pub struct ValidConfig(Config);
+
+impl ValidConfig {
+    /// The raw form, to change a setting and check it again.
+    pub fn into_inner(self) -> Config {
+        self.0
+    }
+
+    /// The checked configuration as a plain `&Config`.
+    pub fn as_config(&self) -> &Config {
+        &self.0
+    }
+}
+
+impl std::ops::Deref for ValidConfig {
+    type Target = Config;
+    fn deref(&self) -> &Config {
+        &self.0
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -295,6 +364,21 @@ mod tests {
     fn field_of(c: &Config) -> String {
         match c.validate() {
             Err(Error::Config { field, .. }) => field,
+            other => panic!("expected a config error, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn check_gives_the_same_settings_or_names_the_field() {
+        let mut c = Config::for_env(EnvKind::Minigolf);
+        c.npg.batch_size = 7;
+        let checked = c.clone().check().unwrap();
+        assert_eq!(checked.npg.batch_size, 7);
+        assert_eq!(checked.as_config(), &c);
+        assert_eq!(checked.into_inner(), c);
+        c.npg.batch_size = 0;
+        match c.check() {
+            Err(Error::Config { field, .. }) => assert_eq!(field, "npg.batch_size"),
             other => panic!("expected a config error, got {other:?}"),
         }
     }
@@ -506,9 +590,15 @@ mod tests {
             vec![1.0, 2.0, 5.0]
         );
         for k in MetaStateKind::ALL {
-            assert_eq!(k.dim(2, 1), k.build(&t, &g, &c).len());
+            // The task-free kind's features come from the batch, not from θ, ∇J and c.
+            let built = if k.has_theta() { k.dim(2, 1) } else { 0 };
+            assert_eq!(k.build(&t, &g, &c).len(), built, "{k}");
             assert_eq!(k.feature_names(2, 1).len(), k.dim(2, 1));
             assert_eq!(k.name().parse::<MetaStateKind>().unwrap(), k);
         }
+        assert_eq!(
+            MetaStateKind::TaskFree.dim(2, 1),
+            MetaStateKind::TaskFree.dim(30, 7)
+        );
     }
 }

@@ -1,5 +1,7 @@
 //! The method's sections of the configuration: the policy, NPG, the meta-MDP, the data,
-//! FQI, the evaluation and the optimum search, each with its validation.
+//! FQI, the evaluation and the optimum search, each with its validation. (One file past 600
+//! lines on purpose: each section's fields and their checks stand side by side, and the
+//! cross-section checks are in `Config::check`.)
 
 use crate::check;
 use crate::policy::InitDist;
@@ -19,14 +21,24 @@ pub enum MetaStateKind {
     ThetaGrad,
     /// x = ⟨θ, c⟩.
     ThetaContext,
+    /// Features whose meaning does not depend on the task: what the current batch says of
+    /// a ladder of KL budgets along the natural direction (their importance-sampled gains in
+    /// units of the batch's spread of returns and how far their exact KL departs from the
+    /// budget), the direction's normalised slope and signal-to-noise, the last step's
+    /// realised gain, KL and realised-to-predicted ratio, and the meta-step's share of the
+    /// evaluation's horizon ([`crate::npg::task_free`]). No θ, ∇J or c: the same features,
+    /// in the same units, on every task, so that tuples of many tasks pool and one model
+    /// serves a task it never saw.
+    TaskFree,
 }
 
 impl MetaStateKind {
     /// All kinds, in a fixed order.
-    pub const ALL: [MetaStateKind; 3] = [
+    pub const ALL: [MetaStateKind; 4] = [
         MetaStateKind::ThetaGradContext,
         MetaStateKind::ThetaGrad,
         MetaStateKind::ThetaContext,
+        MetaStateKind::TaskFree,
     ];
 
     /// The name used on the command line and in configs.
@@ -35,30 +47,45 @@ impl MetaStateKind {
             MetaStateKind::ThetaGradContext => "theta-grad-context",
             MetaStateKind::ThetaGrad => "theta-grad",
             MetaStateKind::ThetaContext => "theta-context",
+            MetaStateKind::TaskFree => "task-free",
         }
+    }
+
+    /// Whether θ is part of x: every kind but the task-free one.
+    pub fn has_theta(self) -> bool {
+        !matches!(self, MetaStateKind::TaskFree)
     }
 
     /// Whether the gradient is part of x.
     pub fn has_grad(self) -> bool {
-        !matches!(self, MetaStateKind::ThetaContext)
+        matches!(
+            self,
+            MetaStateKind::ThetaGradContext | MetaStateKind::ThetaGrad
+        )
     }
 
     /// Whether the context is part of x.
     pub fn has_context(self) -> bool {
-        !matches!(self, MetaStateKind::ThetaGrad)
+        matches!(
+            self,
+            MetaStateKind::ThetaGradContext | MetaStateKind::ThetaContext
+        )
     }
 
-    /// Dimension of x for `n_params` policy parameters and a context of `context_dim`.
+    /// Dimension of x for `n_params` policy parameters and a context of `context_dim`:
+    /// the task-free kind's does not depend on either.
     pub fn dim(self, n_params: usize, context_dim: usize) -> usize {
-        n_params
-            + if self.has_grad() { n_params } else { 0 }
-            + if self.has_context() { context_dim } else { 0 }
+        self.feature_names(n_params, context_dim).len()
     }
 
-    /// Builds x = ⟨θ, ∇J, c⟩ (or its selected parts), in that order.
+    /// Builds x = ⟨θ, ∇J, c⟩ (or its selected parts), in that order; empty for the
+    /// task-free kind, whose features the meta-episode computes from its batch
+    /// ([`crate::npg::MetaEpisode::meta_state`]).
     pub fn build(self, theta: &[f64], grad: &[f64], context: &[f64]) -> Vec<f64> {
-        let mut x = Vec::with_capacity(self.dim(theta.len(), context.len()));
-        x.extend_from_slice(theta);
+        let mut x = Vec::with_capacity(theta.len() * 2 + context.len());
+        if self.has_theta() {
+            x.extend_from_slice(theta);
+        }
         if self.has_grad() {
             x.extend_from_slice(grad);
         }
@@ -70,6 +97,9 @@ impl MetaStateKind {
 
     /// Names of the meta-state features, in the order of [`MetaStateKind::build`].
     pub fn feature_names(self, n_params: usize, context_dim: usize) -> Vec<String> {
+        if self == MetaStateKind::TaskFree {
+            return crate::npg::task_free::feature_names();
+        }
         let mut names: Vec<String> = (0..n_params).map(|i| format!("theta{i}")).collect();
         if self.has_grad() {
             names.extend((0..n_params).map(|i| format!("grad{i}")));
@@ -97,7 +127,7 @@ impl FromStr for MetaStateKind {
                 Error::config(
                     "meta.meta_state",
                     format!(
-                        "must be one of theta-grad-context, theta-grad, theta-context, got `{s}`"
+                        "must be one of theta-grad-context, theta-grad, theta-context, task-free, got `{s}`"
                     ),
                 )
             })
@@ -181,6 +211,12 @@ pub struct MetaConfig {
     /// h says which update it is at. False (the thesis): not carried.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub meta_step_feature: bool,
+    /// The meta reward in units of the batch's spread of returns: L = (Ĵ(θ′) − Ĵ(θ)) / s(θ),
+    /// s the standard deviation of the returns of the batch at θ, so that the rewards of
+    /// tasks whose returns differ in scale (or by a constant) are pooled in one unit. The
+    /// tuple's `j_next` stays Ĵ(θ′). False (the thesis): L = Ĵ(θ′) − Ĵ(θ).
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub normalized_reward: bool,
 }
 
 /// The range of the learned rule's meta action in trust-region units (`meta.kl_action`).
@@ -197,6 +233,34 @@ pub struct KlAction {
     /// δ at every meta-step. False: the trust-region step itself.
     #[serde(default, skip_serializing_if = "std::ops::Not::not")]
     pub line_search: bool,
+    /// The meta action is log₁₀ δ, in [log₁₀ `low`, log₁₀ `high`]: KL budgets a decade
+    /// apart are as far apart for the trees wherever they lie, as budgets that mean the same
+    /// on every task span several decades (the task-free rule's unit). False: δ itself.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub log: bool,
+}
+
+impl KlAction {
+    /// The KL bound δ of the meta action `action`.
+    pub fn delta(&self, action: f64) -> f64 {
+        if self.log {
+            10f64.powf(action)
+        } else {
+            action
+        }
+    }
+
+    /// The range of the meta action: [`low`, `high`], or their log₁₀ under `log`.
+    ///
+    /// [`low`]: KlAction::low
+    /// [`high`]: KlAction::high
+    pub fn range(&self) -> (f64, f64) {
+        if self.log {
+            (self.low.log10(), self.high.log10())
+        } else {
+            (self.low, self.high)
+        }
+    }
 }
 
 /// The range of the learned rule's meta action as multiples of TRPO's line-search step
@@ -589,7 +653,7 @@ impl NpgConfig {
 }
 
 impl MetaConfig {
-    /// Checks the step-size range.
+    /// Checks the step-size range, the meta action's unit and the meta state's features.
     pub fn validate(&self) -> Result<()> {
         for &h in &self.importance_steps {
             check::positive("meta.importance_steps", h)?;
@@ -597,6 +661,18 @@ impl MetaConfig {
         check::range_above_zero("meta.h_min", self.h_min, "meta.h_max", self.h_max)?;
         if let Some(kl) = &self.kl_action {
             check::range_above_zero("meta.kl_action.low", kl.low, "meta.kl_action.high", kl.high)?;
+            if kl.log && kl.low <= 0.0 {
+                return Err(Error::config(
+                    "meta.kl_action.low",
+                    format!("must be above 0 with meta.kl_action.log (its log₁₀ is the meta action), got {}", kl.low),
+                ));
+            }
+        }
+        if self.meta_state == MetaStateKind::TaskFree && self.progress_features {
+            return Err(Error::config(
+                "meta.progress_features",
+                "is in the task's units (Ĵ, ∇Jᵀd, dᵀFd); the task-free meta state carries them normalised: leave it false",
+            ));
         }
         if let Some(scale) = &self.line_search_scale {
             check::positive("meta.line_search_scale.delta", scale.delta)?;
@@ -624,7 +700,7 @@ impl MetaConfig {
     /// [`h_max`]: MetaConfig::h_max
     pub fn action_range(&self) -> (f64, f64) {
         match (&self.kl_action, &self.line_search_scale) {
-            (Some(kl), _) => (kl.low, kl.high),
+            (Some(kl), _) => kl.range(),
             (None, Some(scale)) => (scale.low, scale.high),
             (None, None) => (self.h_min, self.h_max),
         }
@@ -641,7 +717,7 @@ impl DataConfig {
 
 impl FqiConfig {
     /// Checks every field's range: the one check of FQI's settings, made by
-    /// [`Config::validate`] and again by `FqiModel::fit`.
+    /// [`Config::check`] and again by `FqiModel::fit`, which takes the section alone.
     pub fn validate(&self) -> Result<()> {
         check::at_least("fqi.iterations", self.iterations, 1)?;
         check::within(

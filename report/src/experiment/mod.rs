@@ -25,7 +25,7 @@ use super::read::{read_evaluations, read_importances, read_optimum, Evaluations}
 use super::stats::Estimate;
 use super::Result;
 
-use crate::experiment::{csv_bytes, ExperimentDir, ExperimentInfo, FQI_THESIS, ORACLE};
+use metastep_common::experiment::{csv_bytes, ExperimentDir, ExperimentInfo, FQI_THESIS, ORACLE};
 use metastep_common::run::write_atomic;
 use metastep_common::Error;
 use metastep_method::config::Config;

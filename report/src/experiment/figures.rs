@@ -5,8 +5,8 @@ use super::super::plot::{self, Series};
 use super::super::stats::Estimate;
 use super::super::Result;
 use super::{Plot, Report};
-use crate::experiment::fqi_iteration;
-use crate::experiment::{FQI_RESIDUAL, FQI_THESIS, HINDSIGHT, ORACLE};
+use metastep_common::experiment::fqi_iteration;
+use metastep_common::experiment::{FQI_RESIDUAL, FQI_THESIS, HINDSIGHT, ORACLE};
 use std::path::Path;
 
 impl<'a> Report<'a> {

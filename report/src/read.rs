@@ -3,7 +3,9 @@
 
 use super::stats::Estimate;
 use super::Result;
-use crate::experiment::{EVALUATIONS_HEADER, EVALUATIONS_HEADER_V1, EVALUATIONS_HEADER_V2};
+use metastep_common::experiment::{
+    EVALUATIONS_HEADER, EVALUATIONS_HEADER_V1, EVALUATIONS_HEADER_V2,
+};
 use metastep_common::Error;
 use metastep_method::pipeline::Split;
 use std::collections::BTreeMap;

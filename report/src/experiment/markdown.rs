@@ -5,7 +5,7 @@ use super::super::choice::{spearman, Choice};
 use super::super::method_stats::{at, MethodStats};
 use super::super::stats::Estimate;
 use super::{Plot, Report};
-use crate::experiment::{PhaseCost, HINDSIGHT};
+use metastep_common::experiment::{PhaseCost, HINDSIGHT};
 use metastep_method::pipeline::mean_after_start;
 use std::fmt::Write as _;
 

@@ -1,3 +1,5 @@
+//! # metastep-report
+//!
 //! The reports, each rebuilt from its folder's CSVs alone (so that `metastep report --run
 //! DIR` gives the same files long after the run): a single run's ([`write_run_report`]) and
 //! an experiment's ([`write_experiment_report`]) with its plots and statistics.
@@ -5,6 +7,9 @@
 //! An experiment's report is read (`read`: the raw CSVs), summarized over seeds
 //! (`method_stats`, `stats`), chosen on validation (`choice`), then drawn and written
 //! (`experiment`: its CSVs, `figures`, `markdown`); each step depends only on those before.
+//!
+//! It reads the folders' formats (`metastep_common::run`, `metastep_common::experiment`)
+//! and nothing of the launcher, which writes them.
 
 mod choice;
 mod experiment;

@@ -1,16 +1,15 @@
-//! An experiment folder: `config.toml` (the base configuration), `experiment.json`, one run
-//! folder per seed and exploration, the raw CSVs (`evaluations.csv`, `importances.csv`), and
-//! what the report derives from them.
+//! The experiment folder's format: `config.toml` (the base configuration), `experiment.json`,
+//! one run folder per seed and exploration, the raw CSVs (`evaluations.csv`,
+//! `importances.csv`) and the names of the methods in them. The launcher writes it, the
+//! report reads it; neither reaches into the other.
 
-use super::score::SeedScores;
-use metastep_common::run::{
-    private_dir, read_config, read_json, write_atomic, write_config, write_json,
-};
-use metastep_common::{Error, Result};
-use metastep_method::config::Config;
+use crate::run::{private_dir, read_config, read_json, write_atomic, write_config, write_json};
+use crate::{Error, Result};
+use metastep_method::config::{Config, ValidConfig};
 use metastep_method::optimum::Optimum;
 use metastep_method::pipeline::{Curve, Split};
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -37,7 +36,7 @@ pub struct ExperimentInfo {
     /// Where the time went: each phase's wall and CPU seconds and environment steps, and
     /// the environment's own speed (empty in folders written before it was recorded).
     #[serde(default)]
-    pub budget: super::Budget,
+    pub budget: Budget,
 }
 
 impl ExperimentInfo {
@@ -125,7 +124,7 @@ impl ExperimentDir {
     }
 
     /// The base configuration.
-    pub fn config(&self) -> Result<Config> {
+    pub fn config(&self) -> Result<ValidConfig> {
         read_config(&self.config_path())
     }
 
@@ -143,7 +142,7 @@ impl ExperimentDir {
     pub fn is_complete(&self) -> Result<bool> {
         let info = self.info()?;
         let all = (0..info.seeds).all(|s| info.scored.contains(&s));
-        Ok(all && self.root.join(metastep_common::run::REPORT_FILE).is_file())
+        Ok(all && self.root.join(crate::run::REPORT_FILE).is_file())
     }
 
     /// `evaluations.csv`.
@@ -271,4 +270,98 @@ fn append(path: &Path, bytes: &[u8]) -> Result<()> {
         .map_err(Error::io(path))?;
     f.write_all(bytes).map_err(Error::io(path))?;
     f.sync_data().map_err(Error::io(path))
+}
+
+/// The thesis's method: the greedy rule of FQI fit on the run's tuples with the thesis's
+/// meta state and target (its last iteration).
+pub const FQI_THESIS: &str = "fqi-thesis";
+/// The same tuples fit with the residual target ([`metastep_method::config::FqiTarget::Residual`]), last iteration.
+pub const FQI_RESIDUAL: &str = "fqi-residual";
+/// FQI on the run's whole meta state when it carries more than the thesis's: the
+/// importance-sampling features (`meta.importance_steps`) or the progress features
+/// (`meta.progress_features`), last iteration.
+pub const FQI_IS: &str = "fqi-is";
+/// The same tuples and features fit with the residual target.
+pub const FQI_IS_RESIDUAL: &str = "fqi-is-residual";
+/// The name of the lookahead oracle.
+pub const ORACLE: &str = "oracle";
+/// The name of the best schedule in hindsight (a ceiling row, test contexts only).
+pub const HINDSIGHT: &str = "hindsight";
+
+/// The name of FQI iteration `k` (1-based) of the model named `base` (`fqi-thesis`, …).
+pub fn fqi_iteration(base: &str, k: usize) -> String {
+    format!("{base}-it{k}")
+}
+
+/// One seed's scores: every method's curves on each split and the feature importances of
+/// the models.
+#[derive(Debug, Clone)]
+pub struct SeedScores {
+    /// The seed index.
+    pub seed: usize,
+    /// One curve per method on the test contexts, named as the report expects.
+    pub curves: Vec<Curve>,
+    /// The same methods on the validation contexts (the oracle left out: it is no choice).
+    pub validation: Vec<Curve>,
+    /// The same methods as on validation on the shifted contexts (none without `eval.shift`).
+    pub shift: Vec<Curve>,
+    /// (model, [(feature, importance)]) for the run's model and the meta-state ablations.
+    pub importances: Vec<(String, Vec<(String, f64)>)>,
+    /// What each phase of the scoring cost: `refits`, `scoring`, `hindsight`.
+    pub phases: Vec<(&'static str, PhaseCost)>,
+}
+
+/// What one phase cost.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct PhaseCost {
+    /// Wall seconds.
+    pub seconds: f64,
+    /// CPU seconds of this process and of the job processes it started (user and system).
+    pub cpu_seconds: f64,
+    /// Environment steps made, in this process and in the jobs' samplers and evaluators.
+    pub env_steps: u64,
+}
+
+impl PhaseCost {
+    /// Adds `other` to this cost.
+    pub fn add(&mut self, other: PhaseCost) {
+        self.seconds += other.seconds;
+        self.cpu_seconds += other.cpu_seconds;
+        self.env_steps += other.env_steps;
+    }
+
+    /// CPU seconds per wall second and core: 1 when every core was busy throughout.
+    pub fn utilisation(&self, cores: usize) -> f64 {
+        self.cpu_seconds / (self.seconds * cores.max(1) as f64)
+    }
+}
+
+/// An experiment's budget as `experiment.json` records it, summed over its seeds (and over
+/// the launches of a resumed experiment).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Budget {
+    /// Environment steps in all.
+    pub env_steps: u64,
+    /// Each phase's cost, by name.
+    pub phases: BTreeMap<String, PhaseCost>,
+    /// The cores the experiment ran on.
+    pub cores: usize,
+    /// The environment's own speed on one core of this machine, in steps per second
+    /// (uniformly random actions through the environment's interface, measured when the
+    /// last seed was scored).
+    pub env_steps_per_s: Option<f64>,
+}
+
+impl Budget {
+    /// Adds `cost` to phase `phase`.
+    pub fn add(&mut self, phase: &str, cost: PhaseCost) {
+        self.env_steps += cost.env_steps;
+        self.phases.entry(phase.to_string()).or_default().add(cost);
+    }
+
+    /// The floor of `env_steps`: each at the environment's own speed, on every core.
+    pub fn floor_seconds(&self, env_steps: u64) -> Option<f64> {
+        let speed = self.env_steps_per_s?;
+        (speed > 0.0).then(|| env_steps as f64 / (speed * self.cores.max(1) as f64))
+    }
 }
