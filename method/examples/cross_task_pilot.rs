@@ -66,7 +66,7 @@ fn per_context(curve: &pipeline::Curve) -> Vec<f64> {
     curve
         .returns
         .iter()
-        .map(|r| r[1..].iter().sum::<f64>() / (r.len() - 1).max(1) as f64)
+        .map(|r| pipeline::mean_after_start(r))
         .collect()
 }
 

@@ -120,6 +120,25 @@ impl DoubleQ {
         clip(lambda, self.q1.predict(&row), self.q2.predict(&row))
     }
 
+    /// Q at `row` = `[x, h]` (as [`DoubleQ::q`]) and the standard deviation of the two
+    /// ensembles' trees' predictions there, pooled: how much the trees disagree, which is
+    /// large where few tuples lie near `row` and their targets differ.
+    pub fn q_and_spread(&self, lambda: f64, row: &[f64]) -> (f64, f64) {
+        let (mut sums, mut squares, mut n) = ([0.0; 2], 0.0, 0.0);
+        for (k, e) in [&self.q1, &self.q2].into_iter().enumerate() {
+            for t in e.trees() {
+                let p = t.predict(row);
+                sums[k] += p;
+                squares += p * p;
+                n += 1.0;
+            }
+        }
+        let (n1, n2) = (self.q1.trees().len() as f64, self.q2.trees().len() as f64);
+        let mean = (sums[0] + sums[1]) / n;
+        let var = (squares / n - mean * mean).max(0.0);
+        (clip(lambda, sums[0] / n1, sums[1] / n2), var.sqrt())
+    }
+
     /// This pair compiled for exact maxima of Q(x, ·) over `[lo, hi]`.
     pub fn exact_max(&self, lambda: f64, lo: f64, hi: f64) -> ExactMax {
         ExactMax::new(self, lambda, lo, hi)

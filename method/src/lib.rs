@@ -56,6 +56,7 @@ pub mod policy;
 pub mod registry;
 pub mod rng;
 pub mod schedule;
+pub mod suite;
 pub mod task;
 pub mod trees;
 pub mod tuple;

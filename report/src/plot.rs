@@ -288,3 +288,137 @@ pub fn bars(
         .map_err(|e| err(e.to_string()))?;
     root.present().map_err(|e| err(e.to_string()))
 }
+
+/// One row of an interval chart: a label and, per series, an estimate to draw as a dot
+/// with its 95% whiskers.
+pub type IntervalRow = (String, Vec<crate::Estimate>);
+
+/// Dots with 95% whiskers, one row per label and one colour per series (named by
+/// `series`), beside a vertical line at zero: paired differences at a glance, where a
+/// whisker that does not cross the line is a lead or a loss.
+pub fn intervals(
+    path: &Path,
+    title: &str,
+    series: &[String],
+    rows: &[IntervalRow],
+    x_desc: &str,
+) -> Result<()> {
+    register_font();
+    let err = plot_err(path);
+    let ends = rows.iter().flat_map(|(_, e)| e).flat_map(|e| {
+        let half = if e.half.is_finite() { e.half } else { 0.0 };
+        [e.mean - half, e.mean + half]
+    });
+    let (lo, hi) = ends
+        .filter(|x| x.is_finite())
+        .fold((0.0f64, 0.0f64), |(lo, hi), x| (lo.min(x), hi.max(x)));
+    let pad = ((hi - lo) * 0.05).max(1e-9);
+    let height = 40 * rows.len() as u32 + 60 + LEGEND_ROW * series.len() as u32 + 80;
+    let root = BitMapBackend::new(path, (900, height)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| err(e.to_string()))?;
+    let (plot, legend) = root.split_vertically(height - LEGEND_ROW * series.len() as u32 - 12);
+    let n = rows.len() as f64;
+    let mut chart = ChartBuilder::on(&plot)
+        .caption(title, ("sans-serif", 20))
+        .margin(12)
+        .x_label_area_size(40)
+        .y_label_area_size(130)
+        .build_cartesian_2d((lo - pad)..(hi + pad), -0.5..(n - 0.5))
+        .map_err(|e| err(e.to_string()))?;
+    chart
+        .configure_mesh()
+        .disable_y_mesh()
+        .light_line_style(WHITE)
+        .y_labels(rows.len())
+        .y_label_formatter(&|y| {
+            let i = y.round();
+            if (y - i).abs() > 1e-6 || i < 0.0 {
+                return String::new();
+            }
+            rows.get(rows.len().wrapping_sub(1 + i as usize))
+                .map(|r| r.0.clone())
+                .unwrap_or_default()
+        })
+        .x_desc(x_desc)
+        .label_style(("sans-serif", 14))
+        .draw()
+        .map_err(|e| err(e.to_string()))?;
+    chart
+        .draw_series(std::iter::once(PathElement::new(
+            vec![(0.0, -0.5), (0.0, n - 0.5)],
+            BLACK.stroke_width(1),
+        )))
+        .map_err(|e| err(e.to_string()))?;
+    let k = series.len().max(1) as f64;
+    for (r, (_, estimates)) in rows.iter().enumerate() {
+        let y0 = n - 1.0 - r as f64;
+        for (s, e) in estimates
+            .iter()
+            .enumerate()
+            .filter(|(_, e)| e.mean.is_finite())
+        {
+            let y = y0 + 0.3 - 0.6 * (s as f64 + 0.5) / k;
+            let c = colour(Some(s));
+            if e.half.is_finite() {
+                let whisker =
+                    PathElement::new(vec![(e.low(), y), (e.high(), y)], c.stroke_width(2));
+                chart
+                    .draw_series(std::iter::once(whisker))
+                    .map_err(|e| err(e.to_string()))?;
+            }
+            let dot = Circle::new((e.mean, y), 5, c.filled());
+            chart
+                .draw_series(std::iter::once(dot))
+                .map_err(|e| err(e.to_string()))?;
+        }
+    }
+    dot_legend(&legend, series).map_err(&err)?;
+    root.present().map_err(|e| err(e.to_string()))
+}
+
+/// One legend row per series below a chart: a dot in the series' colour and its name.
+fn dot_legend<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    series: &[String],
+) -> std::result::Result<(), String> {
+    for (s, name) in series.iter().enumerate() {
+        let y = 6 + s as i32 * LEGEND_ROW as i32 + LEGEND_ROW as i32 / 2;
+        area.draw(&Circle::new((150, y), 5, colour(Some(s)).filled()))
+            .map_err(|e| e.to_string())?;
+        let text = Text::new(name.clone(), (162, y - 8), ("sans-serif", 14));
+        area.draw(&text).map_err(|e| e.to_string())?;
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Estimate;
+
+    /// Width and height from a PNG's IHDR chunk.
+    fn png_size(bytes: &[u8]) -> (u32, u32) {
+        assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+        let be = |at: usize| u32::from_be_bytes(bytes[at..at + 4].try_into().unwrap());
+        (be(16), be(20))
+    }
+
+    #[test]
+    fn an_interval_chart_has_a_row_per_label_and_takes_estimates_without_intervals() {
+        let dir = std::env::temp_dir().join(format!("metastep-intervals-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let e = |mean, half| Estimate { mean, half };
+        let rows: Vec<IntervalRow> = vec![
+            ("a".into(), vec![e(0.5, 0.1), e(-1.0, 0.4)]),
+            ("b".into(), vec![e(0.2, f64::NAN), e(f64::NAN, f64::NAN)]),
+            ("c".into(), vec![e(-0.3, 0.2), e(0.0, 0.0)]),
+        ];
+        let series = ["first".to_string(), "second".to_string()];
+        let path = dir.join("leads.png");
+        intervals(&path, "leads", &series, &rows, "lead").unwrap();
+        let (w, h) = png_size(&std::fs::read(&path).unwrap());
+        assert_eq!(w, 900);
+        assert_eq!(h, 40 * 3 + 60 + LEGEND_ROW * 2 + 80);
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}

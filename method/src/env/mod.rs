@@ -1,18 +1,27 @@
-//! Contextual MDPs (thesis §4.1, §5.3–5.5): one [`Env`] trait and the three tasks.
+//! Contextual MDPs (thesis §4.1, §5.3–5.5): one [`Env`] trait, the thesis's three tasks and
+//! the cross-task suite's generated families ([`crate::suite`]).
 //!
 //! A context `c` is a small vector of task parameters drawn uniformly in a box
 //! ([`ContextSpace`], thesis eq. 5.1). [`Env::reset`] takes the context and a generator, so a
 //! task instance is fully determined by `(c, rng)`: that is what lets every method in an
 //! evaluation face the same tasks and the same trajectories (common random numbers).
 
+mod bang_bang;
 pub mod cartpole;
 pub mod conformance;
+mod linear_quadratic;
 mod minigolf;
 mod nav2d;
+mod pendulum;
+mod sparse_reach;
 
+pub use bang_bang::BangBang;
 pub use cartpole::CartPole;
+pub use linear_quadratic::LinearQuadratic;
 pub use minigolf::Minigolf;
 pub use nav2d::Navigation2D;
+pub use pendulum::Pendulum;
+pub use sparse_reach::SparseReach;
 
 use crate::rng::Rng;
 use crate::{Error, Result};

@@ -13,6 +13,7 @@
 //! action (the step of a KL bound, TRPO's line search) lives with the meta-episode
 //! ([`crate::npg`]), which both call.
 
+mod cautious;
 mod decreasing;
 mod epsilon_greedy;
 mod fixed;
@@ -24,6 +25,7 @@ mod oracle;
 mod trust_region;
 mod uniform;
 
+pub use cautious::Cautious;
 pub use decreasing::Decreasing;
 pub use epsilon_greedy::EpsilonGreedy;
 pub use fixed::Fixed;
