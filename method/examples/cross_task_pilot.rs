@@ -61,15 +61,6 @@ fn defaults(c: &ValidConfig) -> Vec<Box<dyn StepSizeRule>> {
     ]
 }
 
-/// The mean of J over meta-steps 1..T on each context.
-fn per_context(curve: &pipeline::Curve) -> Vec<f64> {
-    curve
-        .returns
-        .iter()
-        .map(|r| pipeline::mean_after_start(r))
-        .collect()
-}
-
 /// Mean and 95% half-width (Student t, n − 1 degrees of freedom) of `v`.
 fn interval(v: &[f64]) -> (f64, f64) {
     use statrs::distribution::{ContinuousCDF, StudentsT};
@@ -107,7 +98,7 @@ fn one_seed(episodes: usize, seed: u64) -> Result<SeedScores, Box<dyn std::error
         let mut rows: Vec<(String, Vec<f64>)> = eval
             .curves
             .iter()
-            .map(|curve| (curve.method.clone(), per_context(curve)))
+            .map(|curve| (curve.method.clone(), curve.scores()))
             .collect();
         rows[0].0 = "task-free learned".into();
         scores.push((held_out, steps, rows));

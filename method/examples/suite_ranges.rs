@@ -26,12 +26,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let refs: Vec<&dyn StepSizeRule> = rules.iter().map(|r| r as &dyn StepSizeRule).collect();
         let eval = pipeline::evaluate_in(&c, Split::Validation, &refs);
         for (h, curve) in steps.iter().zip(&eval.curves) {
-            let j: f64 = curve
-                .returns
-                .iter()
-                .map(|r| pipeline::mean_after_start(r))
-                .sum::<f64>()
-                / curve.returns.len() as f64;
+            let scores = curve.scores();
+            let j = scores.iter().sum::<f64>() / scores.len() as f64;
             println!("{},{h},{j:.4}", spec.name());
         }
     }

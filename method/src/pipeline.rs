@@ -409,6 +409,12 @@ pub struct Curve {
 }
 
 impl Curve {
+    /// The rule's one-number score on each context: the mean of J over meta-steps 1..T
+    /// ([`mean_after_start`]).
+    pub fn scores(&self) -> Vec<f64> {
+        self.returns.iter().map(|r| mean_after_start(r)).collect()
+    }
+
     /// Mean Ĵ over the contexts at each meta-step, over the contexts that reached it.
     pub fn mean_returns(&self) -> Vec<f64> {
         let len = self.returns.iter().map(Vec::len).max().unwrap_or(0);

@@ -194,15 +194,6 @@ pub struct Fold {
     pub start: Vec<f64>,
 }
 
-/// The mean of J over meta-steps 1..T on each context of `curve`.
-fn per_context(curve: &pipeline::Curve) -> Vec<f64> {
-    curve
-        .returns
-        .iter()
-        .map(|r| pipeline::mean_after_start(r))
-        .collect()
-}
-
 fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len().max(1) as f64
 }
@@ -227,7 +218,7 @@ fn tune(c: &ValidConfig, grid: Vec<Candidate>) -> Tuning {
     let rules: Vec<&dyn StepSizeRule> = grid.iter().map(|g| g.rule.as_ref()).collect();
     let eval = pipeline::evaluate_in(c, Split::Validation, &rules);
     let cost = env_steps() - before;
-    let scores: Vec<f64> = eval.curves.iter().map(|c| mean(&per_context(c))).collect();
+    let scores: Vec<f64> = eval.curves.iter().map(|c| mean(&c.scores())).collect();
     let mut best: Vec<(usize, f64)> = Vec::new();
     for (i, g) in grid.iter().enumerate() {
         match best.iter_mut().find(|(j, _)| grid[*j].family == g.family) {
@@ -331,7 +322,7 @@ pub fn prepare(trained: &[Training], held_out: &Family, seed: u64) -> Result<Pre
     let caution = eval
         .curves
         .iter()
-        .map(|c| (mean(&per_context(c)) - tuning.best_j) / progress)
+        .map(|c| (mean(&c.scores()) - tuning.best_j) / progress)
         .collect();
     Ok(Prepared {
         family: held_out.clone(),
@@ -397,7 +388,7 @@ pub fn score(p: &Prepared, kappa: f64, choice_cost: u64) -> Fold {
             },
             family,
             origin,
-            per_context: per_context(curve),
+            per_context: curve.scores(),
             cost,
         })
         .collect();
