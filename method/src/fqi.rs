@@ -376,6 +376,18 @@ impl FqiModel {
         Ok(())
     }
 
+    /// The model of the last iteration alone: the same greedy choice, Q and spread at that
+    /// iteration, at a fifth of the size for five iterations (what a shipped rule keeps).
+    /// Only a model of the thesis's target is whole without the iterations before; a
+    /// residual model needs them to add up its V, so it is returned as it is.
+    pub fn last_iteration_only(mut self) -> Self {
+        if self.target == FqiTarget::Thesis && self.iterations.len() > 1 {
+            self.iterations.drain(..self.iterations.len() - 1);
+            self.exact = OnceLock::new();
+        }
+        self
+    }
+
     /// The iterations' models, first to last.
     pub fn iterations(&self) -> &[DoubleQ] {
         &self.iterations

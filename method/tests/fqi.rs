@@ -325,3 +325,26 @@ fn fitting_several_targets_at_once_gives_each_targets_own_fit() {
         assert_ne!(together[0].iterations()[1], together[1].iterations()[1]);
     }
 }
+
+#[test]
+fn the_last_iteration_alone_chooses_and_values_as_the_whole_model_does() {
+    let data = stationary_meta_mdp(60, 6);
+    let whole = FqiModel::fit(&data, &config(3, 0.75, 0.9), (0.0, 1.0), 7).unwrap();
+    let last = whole.clone().last_iteration_only();
+    assert_eq!(last.iterations(), &whole.iterations()[2..]);
+    assert!(last.check().is_ok());
+    for x in [0.1, 0.4, 0.8] {
+        let (a, b) = (whole.greedy(2, &[x]), last.greedy(0, &[x]));
+        assert_eq!(
+            (a.h.to_bits(), a.value.to_bits()),
+            (b.h.to_bits(), b.value.to_bits())
+        );
+    }
+    // A residual model needs its earlier iterations for V: it keeps them.
+    let residual = FqiConfig {
+        target: FqiTarget::Residual,
+        ..config(3, 0.75, 0.9)
+    };
+    let whole = FqiModel::fit(&data, &residual, (0.0, 1.0), 7).unwrap();
+    assert_eq!(whole.clone().last_iteration_only(), whole);
+}

@@ -107,12 +107,19 @@ pub fn defaults(c: &ValidConfig) -> Vec<Candidate> {
     ]
 }
 
+/// The KL bounds tuning chooses the trust region's, the line search's and the KL-adaptive
+/// step's from: four decades.
+pub const KL_GRID: [f64; 8] = [1e-4, 1e-3, 3e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0];
+
+/// HOOF's KL bounds tuning chooses from.
+pub const HOOF_GRID: [f64; 6] = [0.01, 0.1, 0.5, 1.0, 10.0, 100.0];
+
 /// The grids tuning chooses from, the same on every family relative to its h_max: fixed α
 /// and α/t over a factor of 32 below h_max, the KL bounds of the trust region, the line
 /// search and the KL-adaptive step over four decades, HOOF's bound over four.
 pub fn tuning_grid(c: &ValidConfig) -> Vec<Candidate> {
     let (h_min, h_max) = (c.meta.h_min, c.meta.h_max);
-    let kl = [1e-4, 1e-3, 3e-3, 1e-2, 3e-2, 0.1, 0.3, 1.0];
+    let kl = KL_GRID;
     let mut out = Vec::new();
     for share in [
         1.0 / 32.0,
@@ -147,7 +154,7 @@ pub fn tuning_grid(c: &ValidConfig) -> Vec<Candidate> {
         out.push(candidate("kl-adaptive", adaptive));
     }
     let hoof_grid = grid(h_min, h_max, c.eval.candidates);
-    for kl_bound in [0.01, 0.1, 0.5, 1.0, 10.0, 100.0] {
+    for kl_bound in HOOF_GRID {
         out.push(candidate(
             "hoof",
             Hoof {
@@ -275,7 +282,7 @@ pub fn train(family: &Family, tag: u32, episodes: usize, seed: u64) -> Result<Tr
 pub const CAUTION: [f64; 4] = [0.0, 0.5, 1.0, 2.0];
 
 /// The learned rule of `model` with caution κ: the exact greedy rule for κ = 0.
-fn learned(model: &Arc<FqiModel>, kappa: f64) -> Box<dyn StepSizeRule> {
+pub fn learned(model: &Arc<FqiModel>, kappa: f64) -> Box<dyn StepSizeRule> {
     if kappa == 0.0 {
         Box::new(Greedy::last(Arc::clone(model)))
     } else {
@@ -297,6 +304,20 @@ pub struct Prepared {
     caution: Vec<f64>,
     /// The environment steps scoring the κs on validation spent.
     caution_cost: u64,
+}
+
+impl Prepared {
+    /// The environment steps tuning the baselines on the held-out family's validation
+    /// contexts spent (the yardstick of the κ scores).
+    pub fn tuning_cost(&self) -> u64 {
+        self.tuning.cost
+    }
+
+    /// Per κ of [`CAUTION`]: the lead over the best tuned rule on the held-out family's
+    /// validation contexts, in shares of that rule's progress from the initial policy.
+    pub fn caution(&self) -> &[f64] {
+        &self.caution
+    }
 }
 
 /// Fits the model on every family of `trained` but `held_out`, tunes the baselines on the
@@ -339,14 +360,20 @@ pub fn prepare(trained: &[Training], held_out: &Family, seed: u64) -> Result<Pre
 /// other folds (the smaller on a tie), and the environment steps those scores cost.
 pub fn choose_caution(prepared: &[Prepared], held_out: &Family) -> (f64, u64) {
     let others: Vec<&Prepared> = prepared.iter().filter(|p| p.family != *held_out).collect();
-    let score = |k: usize| mean(&others.iter().map(|p| p.caution[k]).collect::<Vec<_>>());
+    best_caution(&others)
+}
+
+/// The κ of [`CAUTION`] with the best mean validation lead over `folds` (the smaller on a
+/// tie), and the environment steps those scores cost.
+pub fn best_caution(folds: &[&Prepared]) -> (f64, u64) {
+    let score = |k: usize| mean(&folds.iter().map(|p| p.caution[k]).collect::<Vec<_>>());
     let mut best = 0;
     for k in 1..CAUTION.len() {
         if score(k) > score(best) {
             best = k;
         }
     }
-    (CAUTION[best], others.iter().map(|p| p.caution_cost).sum())
+    (CAUTION[best], folds.iter().map(|p| p.caution_cost).sum())
 }
 
 /// The test of a prepared fold: the learned rule with caution `kappa` (whose choice cost

@@ -22,6 +22,7 @@
 //! way), chosen once before any test context was scored.
 
 pub mod leave_one_out;
+pub mod pretrain;
 
 use crate::config::{Config, ValidConfig};
 use crate::env::{BangBang, EnvKind, LinearQuadratic, Pendulum, SparseReach};
