@@ -5,6 +5,7 @@ use crate::experiment::{self, ExperimentDir};
 use crate::{job, report};
 use anyhow::bail;
 use clap::Args;
+use metastep_common::pretrained::Shipped;
 use metastep_common::run::RunDir;
 use metastep_common::Error;
 use metastep_method::config::{self, Config, ConfigFile, Explore, ValidConfig};
@@ -55,7 +56,7 @@ pub struct RunArgs {
     /// log, unfinished samplers continue their sequences. Other settings come from the run.
     /// An experiment's folder continues the experiment: scored seeds are kept, complete
     /// runs reused, the interrupted one resumed.
-    #[arg(long, conflicts_with_all = ["env", "samplers", "seed", "config", "explore", "meta_episodes", "refit_every", "rounds", "preset", "seeds"])]
+    #[arg(long, conflicts_with_all = ["env", "samplers", "seed", "config", "explore", "meta_episodes", "refit_every", "rounds", "preset", "seeds", "rule"])]
     pub resume: Option<PathBuf>,
     /// Run an experiment from a built-in preset: thesis-nav2d, thesis-minigolf or
     /// thesis-cartpole (the config file and flags are laid over it).
@@ -65,8 +66,23 @@ pub struct RunArgs {
     /// report means with 95% confidence intervals; 10 with a preset, else a single run.
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=100))]
     pub seeds: Option<u32>,
+    /// The learned rule of an experiment: `learned` meta-trains one on this task (each seed
+    /// runs the job), `pretrained` scores the rule shipped with metastep, meta-trained once
+    /// on the cross-task suite, with no meta-training here (an experiment of `--seeds`,
+    /// 10 by default).
+    #[arg(long, value_enum, default_value_t = Rule::Learned)]
+    pub rule: Rule,
     #[command(flatten)]
     pub listen: crate::bridge::ListenArgs,
+}
+
+/// Where an experiment's learned rule comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Rule {
+    /// Meta-trained on the experiment's own task, a job per seed.
+    Learned,
+    /// The rule shipped with metastep (`metastep_common::pretrained`), no meta-training.
+    Pretrained,
 }
 
 /// `--env` as the registered environments (the built-in ones and any the binary's `main`
@@ -138,13 +154,24 @@ fn check_listen(args: &RunArgs, config: &Config) -> anyhow::Result<()> {
 /// `metastep run`: a single run, an experiment, or the resume of either.
 pub fn run(args: RunArgs) -> anyhow::Result<()> {
     let started = Instant::now();
+    let pretrained = args.rule == Rule::Pretrained;
     args.listen
-        .check(args.preset.is_some() || args.seeds.is_some())?;
-    if args.preset.is_some() || args.seeds.is_some() {
+        .check(args.preset.is_some() || args.seeds.is_some() || pretrained)?;
+    if args.preset.is_some() || args.seeds.is_some() || pretrained {
         let config = resolve_config(&args)?;
         let seeds = args.seeds.unwrap_or(DEFAULT_SEEDS) as usize;
         let name = args.preset.as_deref().unwrap_or(&args.exp);
-        let dir = experiment::create(&args.out, name, args.preset.clone(), config, seeds)?;
+        let shipped = pretrained
+            .then(|| Shipped::load(metastep_common::pretrained::NAMES[0]))
+            .transpose()?;
+        let dir = experiment::create(
+            &args.out,
+            name,
+            args.preset.clone(),
+            config,
+            seeds,
+            shipped.as_ref(),
+        )?;
         return finish_experiment(&dir, started);
     }
     let (run, config, resume) = match &args.resume {

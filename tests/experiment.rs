@@ -22,12 +22,7 @@ fn an_experiment_scores_every_method_on_every_seed_and_its_report_rebuilds() {
     let mut launch = Launch::with_config(&base, &config, 24, &["--seeds", "2", "--seed", "3"]);
     let status = launch.wait();
     assert!(status.success(), "launcher failed: {}", launch.log());
-    let root = std::fs::read_dir(base.join("runs"))
-        .unwrap()
-        .flatten()
-        .next()
-        .unwrap()
-        .path();
+    let root = made_folder(&base);
     let dir = ExperimentDir::open(&root).unwrap();
     let info = dir.info().unwrap();
     assert_eq!((info.seeds, info.base_seed, info.runs.len()), (2, 3, 2));
@@ -273,4 +268,96 @@ fn an_interrupted_experiment_resumes_keeping_what_it_scored() {
     assert_eq!(rows_by_seed["0"], rows_by_seed["1"]);
     let report = std::fs::read_to_string(root.join("report.md")).unwrap();
     assert!(report.contains("2 of 2 seeds scored"), "{report}");
+}
+
+#[test]
+fn a_pretrained_experiment_meta_trains_nothing_and_scores_the_shipped_rule_beside_the_defaults() {
+    use metastep_common::pretrained::Shipped;
+    let base = scratch("experiment-pretrained");
+    let config = write_config(
+        &base,
+        8,
+        "validation_contexts = 2\ntrust_region_deltas = [0.01]\nhoof_kl_bounds = [1.0]\n\
+         line_search_deltas = [0.01]\nkl_targets = [0.01]\nfixed_alphas = [2.0, 8.0]",
+    );
+    let mut launch =
+        Launch::with_config(&base, &config, 1, &["--rule", "pretrained", "--seeds", "2"]);
+    let status = launch.wait();
+    assert!(status.success(), "launcher failed: {}", launch.log());
+    let root = made_folder(&base);
+    let dir = ExperimentDir::open(&root).unwrap();
+    let info = dir.info().unwrap();
+    // No seed ran a job: no run folder, no generation, and the shipped rule's card recorded.
+    assert!(info.runs.is_empty());
+    assert_eq!(info.scored, vec![0, 1]);
+    assert!(!info.budget.phases.contains_key("generation"));
+    let shipped = Shipped::load("suite").unwrap();
+    let used = info.pretrained.as_ref().expect("the shipped rule recorded");
+    assert_eq!((used.name.as_str(), &used.card), ("suite", &shipped.card));
+    let dirs = std::fs::read_dir(&root)
+        .unwrap()
+        .flatten()
+        .filter(|e| e.path().is_dir() && e.file_name() != "plots")
+        .count();
+    assert_eq!(
+        dirs, 0,
+        "an experiment of the shipped rule makes no run folder"
+    );
+    // Scored in the rule's meta-MDP; the user's step-size range and grids stay.
+    let cfg = dir.config().unwrap();
+    assert_eq!(cfg.meta.meta_state.to_string(), "task-free");
+    assert!(cfg.meta.kl_action.is_some());
+    assert_eq!(cfg.meta.h_max, 8.0);
+
+    let csv = std::fs::read_to_string(dir.evaluations_csv()).unwrap();
+    let mut test: Vec<String> = Vec::new();
+    let mut pretrained_h = Vec::new();
+    for line in csv.lines().skip(1) {
+        let f: Vec<&str> = line.split(',').collect();
+        if f[1] == "test" && !test.iter().any(|m| m == f[2]) {
+            test.push(f[2].to_string());
+        }
+        if f[2] == "pretrained" && f[4] != "0" {
+            pretrained_h.push(f[6].parse::<f64>().unwrap());
+        }
+    }
+    let expected = [
+        "pretrained",
+        "fixed(2)",
+        "fixed(8)",
+        "8/t",
+        "kl(0.01)",
+        "ls(0.01)",
+        "kl-adaptive(0.01)",
+        "hoof(1)",
+        "oracle",
+        "default:kl(0.01)",
+        "default:ls(0.01)",
+        "default:kl-adaptive(0.008)",
+        "default:hoof(0.5)",
+        "default:fixed(8)",
+        "default:fixed(2)",
+    ];
+    assert_eq!(test, expected);
+    // The rule's steps are the meta-episode's steps of its KL budgets: finite, in range.
+    assert_eq!(pretrained_h.len(), 2 * (4 + 2) * 5);
+    assert!(
+        pretrained_h
+            .iter()
+            .all(|h| h.is_finite() && (0.0..=8.0).contains(h)),
+        "{pretrained_h:?}"
+    );
+    let report = std::fs::read_to_string(root.join("report.md")).unwrap();
+    assert!(report.contains("shipped rule `suite`"), "{report}");
+    assert!(report.contains("beat the best fixed α"), "{report}");
+    assert!(
+        report.contains("kl(0.01) at its library's default"),
+        "{report}"
+    );
+    // The rule against the defaults is plotted; the shipped model has one iteration and no
+    // ablation was scored, so no plot shows the rule alone.
+    assert!(root.join("plots/defaults.png").is_file());
+    for alone in ["fqi_iterations", "meta_states", "ablations"] {
+        assert!(!root.join(format!("plots/{alone}.png")).exists(), "{alone}");
+    }
 }

@@ -57,6 +57,7 @@ fn nav2d_experiment(name: &str, seeds: usize) -> (PathBuf, ExperimentDir) {
         scored: Vec::new(),
         seed_seconds: Vec::new(),
         budget: Default::default(),
+        pretrained: None,
     };
     let dir = ExperimentDir::create(&root, &Config::for_env(EnvKind::Nav2d), &info).unwrap();
     (root, dir)
@@ -91,6 +92,7 @@ fn report_numbers_are_the_csv_numbers_and_rebuild_identically() {
         scored: Vec::new(),
         seed_seconds: Vec::new(),
         budget: Default::default(),
+        pretrained: None,
     };
     let dir = ExperimentDir::create(&root, &config, &info).unwrap();
     for seed in 0..2 {
@@ -257,13 +259,15 @@ fn report_numbers_are_the_csv_numbers_and_rebuild_identically() {
         "fqi_iterations",
         "baselines",
         "fixed_alphas",
-        "meta_states",
         "ablations",
         "importances",
     ] {
         let png = std::fs::read(root.join("plots").join(format!("{plot}.png"))).unwrap();
         assert_eq!(&png[..4], b"\x89PNG", "{plot}");
     }
+    // No meta-state ablation was scored: no plot of the learned rule alone, none named.
+    assert!(!root.join("plots/meta_states.png").exists());
+    assert!(!report.contains("meta_states.png"), "{report}");
     let importances = std::fs::read_to_string(root.join("importances_summary.csv")).unwrap();
     assert!(importances.contains("fqi-thesis,h,0.7"), "{importances}");
 

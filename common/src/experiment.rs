@@ -37,6 +37,19 @@ pub struct ExperimentInfo {
     /// the environment's own speed (empty in folders written before it was recorded).
     #[serde(default)]
     pub budget: Budget,
+    /// The shipped rule an experiment of `--rule pretrained` scores in place of meta-training
+    /// a rule of its own (none for an experiment that meta-trains).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub pretrained: Option<PretrainedUse>,
+}
+
+/// The shipped rule an experiment scored: its name and its card.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct PretrainedUse {
+    /// The shipped rule's name (`suite`).
+    pub name: String,
+    /// What it was trained on, its κ and what building it cost.
+    pub card: metastep_method::suite::pretrain::Card,
 }
 
 impl ExperimentInfo {
@@ -283,6 +296,10 @@ pub const FQI_RESIDUAL: &str = "fqi-residual";
 pub const FQI_IS: &str = "fqi-is";
 /// The same tuples and features fit with the residual target.
 pub const FQI_IS_RESIDUAL: &str = "fqi-is-residual";
+/// What the names of the baselines at their libraries' defaults start with, in an
+/// experiment of a shipped rule (`default:kl(0.01)`): apart from the grids the report
+/// chooses from on validation.
+pub const DEFAULT_PREFIX: &str = "default:";
 /// The name of the lookahead oracle.
 pub const ORACLE: &str = "oracle";
 /// The name of the best schedule in hindsight (a ceiling row, test contexts only).

@@ -12,6 +12,7 @@ pub mod delivery;
 mod error;
 pub mod experiment;
 pub mod ipc;
+pub mod pretrained;
 pub mod process;
 pub mod run;
 pub mod wire;

@@ -77,15 +77,18 @@ def _binary(binary):
 
 
 def run(*, env=None, preset=None, config=None, samplers=None, seed=None, meta_episodes=None,
-        seeds=None, out="runs", binary=None, args=()):
+        seeds=None, rule=None, out="runs", binary=None, args=()):
     """Runs ``metastep run`` with these settings (``None``: the binary's default) and waits
-    for it; returns the :class:`Run` of its folder (for an experiment, ``--seeds`` or a
-    preset, the experiment folder's path as a :class:`Run`). A failed job raises
-    ``RuntimeError`` with what it printed."""
+    for it; returns the :class:`Run` of its folder (for an experiment, ``--seeds``, a
+    preset or ``rule="pretrained"``, the experiment folder's path as a :class:`Run`).
+    ``rule="pretrained"`` scores the rule shipped with metastep, meta-trained once on the
+    cross-task suite, beside every baseline with no meta-training on the task. A failed
+    job raises ``RuntimeError`` with what it printed."""
     cmd = [_binary(binary), "run", "--out", str(out)]
     for flag, value in [("--env", env), ("--preset", preset), ("--config", config),
                         ("--samplers", samplers), ("--seed", seed),
-                        ("--meta-episodes", meta_episodes), ("--seeds", seeds)]:
+                        ("--meta-episodes", meta_episodes), ("--seeds", seeds),
+                        ("--rule", rule)]:
         if value is not None:
             cmd += [flag, str(value)]
     cmd += [str(a) for a in args]

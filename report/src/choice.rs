@@ -21,7 +21,7 @@ pub const FAMILIES: [Family; 6] = [
     Family {
         label: "the learned rule (FQI variant and iteration)",
         key: "fqi",
-        member: |n| n.starts_with("fqi"),
+        member: |n| n.starts_with("fqi") || n == metastep_common::pretrained::METHOD,
     },
     Family {
         label: "fixed α",

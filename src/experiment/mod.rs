@@ -27,10 +27,13 @@ pub use score::{load_run, score_seed, ExploreRun, LoadedRun, SeedInputs};
 
 use crate::job;
 use anyhow::Context;
+use metastep_common::experiment::PretrainedUse;
+use metastep_common::pretrained::Shipped;
 use metastep_common::run::{read_json, RunDir, Summary};
-use metastep_method::config::{Explore, OptimumConfig, ValidConfig};
+use metastep_method::config::{EvalConfig, Explore, OptimumConfig, ValidConfig};
 use metastep_method::optimum;
 use metastep_method::pipeline::{self, Split};
+use metastep_method::suite::leave_one_out;
 use std::path::Path;
 use std::time::Instant;
 
@@ -54,15 +57,31 @@ fn relative(root: &Path, run: &RunDir) -> String {
 }
 
 /// Runs an experiment of `seeds` seeds in a new folder under `out` named after `name`, and
-/// returns the folder once every seed is scored (the report is the caller's).
+/// returns the folder once every seed is scored (the report is the caller's). With a
+/// shipped rule (`--rule pretrained`) no seed meta-trains: each scores that rule beside
+/// every baseline, on `config` in the rule's meta-MDP ([`Shipped::configure`]) and with
+/// validation contexts to tune the baselines on.
 pub fn create(
     out: &Path,
     name: &str,
     preset: Option<String>,
     config: ValidConfig,
     seeds: usize,
+    shipped: Option<&Shipped>,
 ) -> anyhow::Result<ExperimentDir> {
     let started = Instant::now();
+    let config = match shipped {
+        Some(rule) => {
+            let mut c = config.as_config().clone();
+            tune_every_family(&mut c.eval);
+            rule.configure(c)?
+        }
+        None => config,
+    };
+    let pretrained = shipped.map(|rule| PretrainedUse {
+        name: rule.name.to_string(),
+        card: rule.card.clone(),
+    });
     let stamp = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .unwrap_or_default()
@@ -76,6 +95,7 @@ pub fn create(
         scored: Vec::new(),
         seed_seconds: Vec::new(),
         budget: Budget::default(),
+        pretrained,
     };
     let dir = ExperimentDir::create(&root, &config, &info)?;
     eprintln!(
@@ -137,7 +157,11 @@ fn score_every_seed(
         }
     }
     let seeds = info.seeds;
-    let other = other_exploration(config.run.explore);
+    let shipped = info
+        .pretrained
+        .as_ref()
+        .map(shipped_rule)
+        .transpose()?;
     let todo: Vec<usize> = (0..seeds).filter(|s| !info.scored.contains(s)).collect();
     for s in todo {
         let seed_started = Instant::now();
@@ -146,57 +170,21 @@ fn score_every_seed(
         // Every seed is scored on the same held-out contexts (its batches are its own).
         cfg.eval.context_seed = Some(config.eval.context_seed.unwrap_or(config.seed));
         let cfg = cfg.check()?;
-        eprintln!(
-            "metastep: seed {}/{seeds} (root seed {}): run with {} exploration",
-            s + 1,
-            cfg.seed,
-            cfg.run.explore
-        );
-        let meter = Meter::start();
-        let mut alt = cfg.as_config().clone();
-        alt.run.explore = other;
-        let alt = alt.check()?;
-        eprintln!(
-            "metastep: seed {}/{seeds}: beside it, the exploration ablation run with {other}",
-            s + 1
-        );
-        let main = seed_run(dir, &mut info, s, Arm::Main, &job_config(&cfg, Arm::Main)?)?;
-        let alt_run = seed_run(
-            dir,
-            &mut info,
-            s,
-            Arm::Explore,
-            &job_config(&alt, Arm::Explore)?,
-        )?;
-        let ([main, alt_run], steps) = complete_side_by_side([main, alt_run])?;
-        let generation = meter.stop(steps);
-        eprintln!(
-            "metastep: seed {}/{seeds}: fitting the ablations and scoring every method",
-            s + 1
-        );
-        let main = load_run(&main).with_context(|| format!("loading {}", main.root().display()))?;
-        let alt =
-            load_run(&alt_run).with_context(|| format!("loading {}", alt_run.root().display()))?;
-        let (alt_model, _) = alt.model.with_context(|| {
-            format!(
-                "{}: the exploration run fit no model",
-                alt_run.root().display()
-            )
-        })?;
-        let scored = score_seed(SeedInputs {
-            seed: s,
-            config: cfg,
-            data: main.data,
-            explore: Some(ExploreRun {
-                name: other.to_string(),
-                data: alt.data,
-                model: alt_model,
-            }),
-        })?;
+        let scored = match &shipped {
+            Some(rule) => {
+                eprintln!(
+                    "metastep: seed {}/{seeds} (root seed {}): scoring the shipped rule `{}` and every baseline",
+                    s + 1,
+                    cfg.seed,
+                    rule.name
+                );
+                score::score_pretrained(s, &cfg, rule)?
+            }
+            None => meta_train_and_score(dir, &mut info, s, cfg)?,
+        };
         dir.append(&scored)?;
         info.scored.push(s);
         info.seed_seconds.push(seed_started.elapsed().as_secs_f64());
-        info.budget.add("generation", generation);
         for (phase, cost) in &scored.phases {
             info.budget.add(phase, *cost);
         }
@@ -220,6 +208,98 @@ fn score_every_seed(
         started.elapsed().as_secs_f64()
     );
     Ok(())
+}
+
+/// Seed `s`'s two jobs (the configuration's exploration and the other), then every method
+/// and ablation scored on their tuples; the jobs' cost is the `generation` phase.
+fn meta_train_and_score(
+    dir: &ExperimentDir,
+    info: &mut ExperimentInfo,
+    s: usize,
+    cfg: ValidConfig,
+) -> anyhow::Result<SeedScores> {
+    let seeds = info.seeds;
+    let other = other_exploration(cfg.run.explore);
+    eprintln!(
+        "metastep: seed {}/{seeds} (root seed {}): run with {} exploration",
+        s + 1,
+        cfg.seed,
+        cfg.run.explore
+    );
+    let meter = Meter::start();
+    let mut alt = cfg.as_config().clone();
+    alt.run.explore = other;
+    let alt = alt.check()?;
+    eprintln!(
+        "metastep: seed {}/{seeds}: beside it, the exploration ablation run with {other}",
+        s + 1
+    );
+    let main = seed_run(dir, info, s, Arm::Main, &job_config(&cfg, Arm::Main)?)?;
+    let alt_run = seed_run(dir, info, s, Arm::Explore, &job_config(&alt, Arm::Explore)?)?;
+    let ([main, alt_run], steps) = complete_side_by_side([main, alt_run])?;
+    info.budget.add("generation", meter.stop(steps));
+    eprintln!(
+        "metastep: seed {}/{seeds}: fitting the ablations and scoring every method",
+        s + 1
+    );
+    let main = load_run(&main).with_context(|| format!("loading {}", main.root().display()))?;
+    let alt =
+        load_run(&alt_run).with_context(|| format!("loading {}", alt_run.root().display()))?;
+    let (alt_model, _) = alt.model.with_context(|| {
+        format!(
+            "{}: the exploration run fit no model",
+            alt_run.root().display()
+        )
+    })?;
+    Ok(score_seed(SeedInputs {
+        seed: s,
+        config: cfg,
+        data: main.data,
+        explore: Some(ExploreRun {
+            name: other.to_string(),
+            data: alt.data,
+            model: alt_model,
+        }),
+    })?)
+}
+
+/// An experiment of the shipped rule sets it against every baseline family tuned, as
+/// leave one family out does: on validation contexts (as many as the test's where the
+/// configuration has none), over leave one family out's KL bounds for each KL family and
+/// HOOF's bounds where the configuration gives no grid of its own.
+fn tune_every_family(eval: &mut EvalConfig) {
+    if eval.validation_contexts == 0 {
+        eval.validation_contexts = eval.contexts;
+    }
+    for grid in [
+        &mut eval.trust_region_deltas,
+        &mut eval.line_search_deltas,
+        &mut eval.kl_targets,
+    ] {
+        if grid.is_empty() {
+            *grid = leave_one_out::KL_GRID.to_vec();
+        }
+    }
+    if eval.hoof_kl_bounds.is_empty() {
+        eval.hoof_kl_bounds = leave_one_out::HOOF_GRID.to_vec();
+    }
+}
+
+/// The shipped rule an experiment names, refused when this binary ships another rule by
+/// that name than the one the experiment began with (a resume must score the same rule).
+fn shipped_rule(used: &PretrainedUse) -> anyhow::Result<Shipped> {
+    let rule = Shipped::load(&used.name)?;
+    anyhow::ensure!(
+        rule.card == used.card,
+        "the experiment scored the shipped rule `{}` as experiment.json records it; this \
+         metastep ships a different `{}` (trained on {:?}, κ = {}): resume it with the \
+         metastep that began it",
+        used.name,
+        used.name,
+        rule.card.families,
+        rule.card.kappa
+    );
+    Ok(rule)
 }
 
 /// The best linear policy of every test context (which every seed shares), for the

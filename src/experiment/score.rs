@@ -12,9 +12,11 @@
 //! the rows, a seed at a time, so that a crash loses at most the seed in progress.
 
 use super::Meter;
+use metastep_common::experiment::DEFAULT_PREFIX;
 use metastep_common::experiment::{
     fqi_iteration, SeedScores, FQI_IS, FQI_IS_RESIDUAL, FQI_RESIDUAL, FQI_THESIS, HINDSIGHT, ORACLE,
 };
+use metastep_common::pretrained::{Shipped, METHOD};
 use metastep_common::run::{read_json, read_tuple_log, RunDir, Summary};
 use metastep_common::Result;
 use metastep_method::config::{Config, FqiTarget, MetaReward, MetaStateKind, ValidConfig};
@@ -23,6 +25,7 @@ use metastep_method::hindsight;
 use metastep_method::pipeline::{self, Curve, Split};
 use metastep_method::rng::{self, purpose, Rng};
 use metastep_method::schedule::{self, Greedy, MetaStateRule, Oracle, StepChoice, StepSizeRule};
+use metastep_method::suite::leave_one_out;
 use metastep_method::tuple::Dataset;
 use std::sync::Arc;
 
@@ -146,15 +149,25 @@ pub fn score_seed(inputs: SeedInputs) -> Result<SeedScores> {
         data: &data,
     };
     let (rules, importances) = ablations.rules(explore)?;
-    let mut phases = vec![("refits", meter.stop(0))];
+    let refits = meter.stop(0);
+    let mut scores = score_rules(seed, &config, &rules)?;
+    scores.importances = importances;
+    scores.phases.insert(0, ("refits", refits));
+    Ok(scores)
+}
+
+/// `rules` on the validation and shift contexts (but the oracle: it is no choice) and on
+/// the test contexts, with the best schedule in hindsight where configured; the phases
+/// `scoring` and `hindsight`, and no importances.
+fn score_rules(seed: usize, config: &ValidConfig, rules: &Rules) -> Result<SeedScores> {
     let meter = Meter::start();
-    let validation = evaluate(&config, Split::Validation, &rules, |name| name != ORACLE);
-    let shift = evaluate(&config, Split::Shift, &rules, |name| name != ORACLE);
-    let mut curves = evaluate(&config, Split::Test, &rules, |_| true);
-    phases.push(("scoring", meter.stop(0)));
+    let validation = evaluate(config, Split::Validation, rules, |name| name != ORACLE);
+    let shift = evaluate(config, Split::Shift, rules, |name| name != ORACLE);
+    let mut curves = evaluate(config, Split::Test, rules, |_| true);
+    let mut phases = vec![("scoring", meter.stop(0))];
     if config.eval.hindsight.is_some() {
         let meter = Meter::start();
-        curves.extend(hindsight_curve(&config)?);
+        curves.extend(hindsight_curve(config)?);
         phases.push(("hindsight", meter.stop(0)));
     }
     Ok(SeedScores {
@@ -162,9 +175,27 @@ pub fn score_seed(inputs: SeedInputs) -> Result<SeedScores> {
         curves,
         validation,
         shift,
-        importances,
+        importances: Vec::new(),
         phases,
     })
+}
+
+/// Scores a seed of an experiment of the shipped rule `rule` (`--rule pretrained`): the
+/// rule as [`METHOD`], every baseline over the configuration's grids and the oracle (the
+/// report chooses each family's member on validation, as it does for an experiment that
+/// meta-trains), and the baselines at the defaults their libraries ship
+/// ([`leave_one_out::defaults`], each named `default:` and its rule), on the validation,
+/// shift and test contexts. Nothing is meta-trained: the rule's cost is its card's.
+pub fn score_pretrained(seed: usize, config: &ValidConfig, rule: &Shipped) -> Result<SeedScores> {
+    let _span = tracing::info_span!("score_pretrained", seed, rule = rule.name).entered();
+    let mut rules: Rules = vec![(METHOD.to_string(), rule.rule())];
+    rules.extend(baseline_rules(config));
+    rules.extend(
+        leave_one_out::defaults(config)
+            .into_iter()
+            .map(|d| (format!("{DEFAULT_PREFIX}{}", d.rule.name()), d.rule)),
+    );
+    score_rules(seed, config, &rules)
 }
 
 /// Every rule of `rules` that `keep` names, on the held-out contexts of `split` (none when

@@ -69,6 +69,16 @@ pub fn snapshot(root: &Path) -> std::collections::BTreeMap<PathBuf, Vec<u8>> {
     files
 }
 
+/// The folder a launcher made under `base/runs` (a test's launcher makes one).
+pub fn made_folder(base: &Path) -> PathBuf {
+    std::fs::read_dir(base.join("runs"))
+        .unwrap()
+        .flatten()
+        .next()
+        .expect("the launcher made a folder")
+        .path()
+}
+
 /// A folder of its own for one test: removed when the test that made it passes, kept (and
 /// named on stderr) when it fails, so that its run folders can be read.
 pub fn scratch(name: &str) -> Scratch {

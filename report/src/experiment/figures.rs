@@ -6,7 +6,7 @@ use super::super::stats::Estimate;
 use super::super::Result;
 use super::{Plot, Report};
 use metastep_common::experiment::fqi_iteration;
-use metastep_common::experiment::{FQI_RESIDUAL, FQI_THESIS, HINDSIGHT, ORACLE};
+use metastep_common::experiment::{DEFAULT_PREFIX, FQI_RESIDUAL, FQI_THESIS, HINDSIGHT, ORACLE};
 use std::path::Path;
 
 impl<'a> Report<'a> {
@@ -16,7 +16,8 @@ impl<'a> Report<'a> {
         metastep_common::run::private_dir(&plots)?;
         let mut written = vec![self.returns_per_context(&plots)?, self.step_sizes(&plots)?];
         written.extend(self.step_kl(&plots)?);
-        written.extend([self.fqi_iterations(&plots)?, self.baselines(&plots)?]);
+        written.extend(self.fqi_iterations(&plots)?);
+        written.push(self.baselines(&plots)?);
         written.extend(self.against_fqi(&plots)?);
         written.extend(self.importances_plot(&plots)?);
         Ok(written)
@@ -132,8 +133,9 @@ impl<'a> Report<'a> {
         )))
     }
 
-    /// FQI's iterations against each other, for the thesis's target and the residual one.
-    fn fqi_iterations(&self, plots: &Path) -> Result<Plot> {
+    /// FQI's iterations against each other, for the thesis's target and the residual one
+    /// (none for a learned rule of one iteration, such as the shipped rule).
+    fn fqi_iterations(&self, plots: &Path) -> Result<Option<Plot>> {
         let thesis = self.thesis.map_or(FQI_THESIS, |s| s.name.as_str());
         let panels: Vec<(String, Vec<Series>)> = [thesis, FQI_RESIDUAL]
             .into_iter()
@@ -152,9 +154,16 @@ impl<'a> Report<'a> {
                     self.group(&names),
                 )
             })
+            .filter(|(_, series)| series.len() > 1)
             .collect();
+        if panels.is_empty() {
+            return Ok(None);
+        }
         plot::line_panels(&plots.join("fqi_iterations.png"), &panels, "meta-step", Y)?;
-        Ok(("fqi_iterations.png", "FQI iterations compared".into()))
+        Ok(Some((
+            "fqi_iterations.png",
+            "FQI iterations compared".into(),
+        )))
     }
 
     /// The chosen row of family `key`, by name.
@@ -200,7 +209,7 @@ impl<'a> Report<'a> {
     fn against_fqi(&self, plots: &Path) -> Result<Vec<Plot>> {
         // (file, title, caption, which methods beside FQI)
         type AgainstFqi = (&'static str, &'static str, &'static str, fn(&str) -> bool);
-        let against_fqi: [AgainstFqi; 3] = [
+        let against_fqi: [AgainstFqi; 4] = [
             (
                 "fixed_alphas.png",
                 "every fixed α",
@@ -219,6 +228,12 @@ impl<'a> Report<'a> {
                 "γ̃, meta reward and exploration ablations",
                 |n| n.starts_with("fqi[") && !n.starts_with("fqi[theta") || n == FQI_RESIDUAL,
             ),
+            (
+                "defaults.png",
+                "the baselines at their libraries' defaults",
+                "the baselines at their libraries' defaults against the learned rule",
+                |n| n.starts_with(DEFAULT_PREFIX),
+            ),
         ];
         let mut written = Vec::new();
         for (file, title, caption, keep) in against_fqi {
@@ -230,6 +245,10 @@ impl<'a> Report<'a> {
                         .filter(|n| keep(n)),
                 )
                 .collect();
+            if names.len() < 2 {
+                // Nothing beside the learned rule: an experiment without these rows.
+                continue;
+            }
             plot::line_panels(
                 &plots.join(file),
                 &[(title.into(), self.group(&names))],

@@ -5,7 +5,7 @@ use super::super::choice::{spearman, Choice};
 use super::super::method_stats::{at, MethodStats};
 use super::super::stats::Estimate;
 use super::{Plot, Report};
-use metastep_common::experiment::{PhaseCost, HINDSIGHT};
+use metastep_common::experiment::{PhaseCost, DEFAULT_PREFIX, HINDSIGHT};
 use metastep_method::pipeline::mean_after_start;
 use std::fmt::Write as _;
 
@@ -345,6 +345,27 @@ impl<'a> Report<'a> {
                 )
             }
         );
+        if let Some(used) = &info.pretrained {
+            let card = &used.card;
+            let _ = writeln!(
+                md,
+                "The learned rule is the shipped rule `{}` (`pretrained`): meta-trained once on \
+                 the {} families {} ({} meta-episodes each, {} tuples; {:.2e} environment steps), \
+                 its caution κ = {} chosen on those families' validation contexts ({:.2e} \
+                 environment steps). This experiment meta-trained nothing: every row's cost \
+                 here is its scoring, and tuning a baseline is choosing its member on \
+                 validation. The rows named `{DEFAULT_PREFIX}…` are baselines at the defaults \
+                 their libraries ship, chosen by nobody.\n",
+                used.name,
+                card.families.len(),
+                card.families.join(", "),
+                card.meta_episodes,
+                card.tuples,
+                card.meta_training_steps as f64,
+                card.kappa,
+                card.choice_steps as f64,
+            );
+        }
         if let Some(j) = self.optimum_j {
             let _ = writeln!(
                 md,
@@ -471,6 +492,11 @@ impl<'a> Report<'a> {
         }
         let alpha_t = format!("{}/t", self.config.eval.decreasing_alpha);
         others.extend(self.find(&alpha_t).map(|s| (alpha_t.clone(), s)));
+        for s in self.stats {
+            if let Some(rule) = s.name.strip_prefix(DEFAULT_PREFIX) {
+                others.push((format!("{rule} at its library's default"), s));
+            }
+        }
         for (label, o) in others {
             let paired = fqi.paired(o, mean_after_start);
             let _ = writeln!(

@@ -204,12 +204,7 @@ pub fn chosen_curves(root: &Path) -> Result<Vec<ChosenCurves>> {
     let drop = dir.config()?.eval.drop;
     let stats = method_stats(&splits.test, drop, &BTreeMap::new());
     let validation = method_stats(&splits.validation, drop, &BTreeMap::new());
-    let thesis = if stats.iter().any(|s| s.name == FQI_THESIS) {
-        FQI_THESIS
-    } else {
-        "fqi"
-    };
-    Ok(choice::choose(&stats, &validation, thesis)
+    Ok(choice::choose(&stats, &validation, thesis_name(&stats))
         .into_iter()
         .map(|c| ChosenCurves {
             family: c.family.key,
@@ -218,6 +213,16 @@ pub fn chosen_curves(root: &Path) -> Result<Vec<ChosenCurves>> {
             seed_curves: c.method.seed_curves.clone(),
         })
         .collect())
+}
+
+/// The learned rule's row an experiment reports without a validation split to choose it:
+/// the thesis's method, the shipped rule in an experiment of `--rule pretrained`, and `fqi`
+/// in experiments from before the thesis's row was named.
+fn thesis_name(stats: &[MethodStats]) -> &'static str {
+    [FQI_THESIS, metastep_common::pretrained::METHOD]
+        .into_iter()
+        .find(|name| stats.iter().any(|s| s.name == *name))
+        .unwrap_or("fqi")
 }
 
 /// A plot written, with its caption.
@@ -258,12 +263,7 @@ impl<'a> Report<'a> {
         (stats, validation): (&'a [MethodStats], &'a [MethodStats]),
         importances: &'a [(String, String, Estimate)],
     ) -> Self {
-        // Experiments from before the thesis row was named call it `fqi`.
-        let thesis_name = if stats.iter().any(|s| s.name == FQI_THESIS) {
-            FQI_THESIS
-        } else {
-            "fqi"
-        };
+        let thesis_name = thesis_name(stats);
         let choices = choice::choose(stats, validation, thesis_name);
         let chosen = |key: &str| {
             choices
