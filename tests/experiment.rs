@@ -321,23 +321,34 @@ fn a_pretrained_experiment_meta_trains_nothing_and_scores_the_shipped_rule_besid
             pretrained_h.push(f[6].parse::<f64>().unwrap());
         }
     }
-    let expected = [
-        "pretrained",
-        "fixed(2)",
-        "fixed(8)",
-        "8/t",
-        "kl(0.01)",
-        "ls(0.01)",
-        "kl-adaptive(0.01)",
-        "hoof(1)",
-        "oracle",
-        "default:kl(0.01)",
-        "default:ls(0.01)",
-        "default:kl-adaptive(0.008)",
-        "default:hoof(0.5)",
-        "default:fixed(8)",
-        "default:fixed(2)",
-    ];
+    // The card's κ, then the other κs validation may choose instead, then the baselines.
+    let mut expected: Vec<String> = vec!["pretrained".into()];
+    expected.extend(
+        metastep_method::suite::leave_one_out::CAUTION
+            .iter()
+            .filter(|&&k| k != shipped.card.kappa)
+            .map(|&k| metastep_common::pretrained::variant(k)),
+    );
+    assert_eq!(expected.len(), 4);
+    expected.extend(
+        [
+            "fixed(2)",
+            "fixed(8)",
+            "8/t",
+            "kl(0.01)",
+            "ls(0.01)",
+            "kl-adaptive(0.01)",
+            "hoof(1)",
+            "oracle",
+            "default:kl(0.01)",
+            "default:ls(0.01)",
+            "default:kl-adaptive(0.008)",
+            "default:hoof(0.5)",
+            "default:fixed(8)",
+            "default:fixed(2)",
+        ]
+        .map(String::from),
+    );
     assert_eq!(test, expected);
     // The rule's steps are the meta-episode's steps of its KL budgets: finite, in range.
     assert_eq!(pretrained_h.len(), 2 * (4 + 2) * 5);

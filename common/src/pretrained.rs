@@ -22,6 +22,16 @@ use std::sync::Arc;
 /// The method name of the shipped rule in evaluations and reports.
 pub const METHOD: &str = "pretrained";
 
+/// The name of the shipped rule at caution κ other than its card's, in evaluations.
+pub fn variant(kappa: f64) -> String {
+    format!("{METHOD}[kappa={kappa}]")
+}
+
+/// Whether an evaluation's method is the shipped rule at some κ.
+pub fn is_shipped(method: &str) -> bool {
+    method == METHOD || method.starts_with(&format!("{METHOD}["))
+}
+
 /// The shipped rules' names, the default first.
 pub const NAMES: [&str; 1] = ["suite"];
 
@@ -80,7 +90,13 @@ impl Shipped {
     /// greedy rule when κ = 0). It reads the task-free meta state and chooses a KL budget,
     /// so it runs on a configuration of [`Shipped::configure`].
     pub fn rule(&self) -> Box<dyn StepSizeRule> {
-        learned(&self.model, self.card.kappa)
+        self.rule_with(self.card.kappa)
+    }
+
+    /// The rule at caution `kappa` instead of the card's: what an experiment scores beside
+    /// it, so that validation contexts of the user's own task may choose another κ.
+    pub fn rule_with(&self, kappa: f64) -> Box<dyn StepSizeRule> {
+        learned(&self.model, kappa)
     }
 
     /// `config` with the meta-MDP the rule was trained in (the task-free meta state, the

@@ -21,7 +21,7 @@ pub const FAMILIES: [Family; 6] = [
     Family {
         label: "the learned rule (FQI variant and iteration)",
         key: "fqi",
-        member: |n| n.starts_with("fqi") || n == metastep_common::pretrained::METHOD,
+        member: |n| n.starts_with("fqi") || metastep_common::pretrained::is_shipped(n),
     },
     Family {
         label: "fixed α",

@@ -157,11 +157,7 @@ fn score_every_seed(
         }
     }
     let seeds = info.seeds;
-    let shipped = info
-        .pretrained
-        .as_ref()
-        .map(shipped_rule)
-        .transpose()?;
+    let shipped = info.pretrained.as_ref().map(shipped_rule).transpose()?;
     let todo: Vec<usize> = (0..seeds).filter(|s| !info.scored.contains(s)).collect();
     for s in todo {
         let seed_started = Instant::now();

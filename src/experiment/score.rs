@@ -16,7 +16,7 @@ use metastep_common::experiment::DEFAULT_PREFIX;
 use metastep_common::experiment::{
     fqi_iteration, SeedScores, FQI_IS, FQI_IS_RESIDUAL, FQI_RESIDUAL, FQI_THESIS, HINDSIGHT, ORACLE,
 };
-use metastep_common::pretrained::{Shipped, METHOD};
+use metastep_common::pretrained::{variant, Shipped, METHOD};
 use metastep_common::run::{read_json, read_tuple_log, RunDir, Summary};
 use metastep_common::Result;
 use metastep_method::config::{Config, FqiTarget, MetaReward, MetaStateKind, ValidConfig};
@@ -25,7 +25,7 @@ use metastep_method::hindsight;
 use metastep_method::pipeline::{self, Curve, Split};
 use metastep_method::rng::{self, purpose, Rng};
 use metastep_method::schedule::{self, Greedy, MetaStateRule, Oracle, StepChoice, StepSizeRule};
-use metastep_method::suite::leave_one_out;
+use metastep_method::suite::leave_one_out::{self, CAUTION};
 use metastep_method::tuple::Dataset;
 use std::sync::Arc;
 
@@ -181,7 +181,9 @@ fn score_rules(seed: usize, config: &ValidConfig, rules: &Rules) -> Result<SeedS
 }
 
 /// Scores a seed of an experiment of the shipped rule `rule` (`--rule pretrained`): the
-/// rule as [`METHOD`], every baseline over the configuration's grids and the oracle (the
+/// rule as [`METHOD`], the same model at every other caution κ of [`CAUTION`]
+/// ([`variant`]: the report chooses among them on validation, as it chooses a meta-trained
+/// rule's variant), every baseline over the configuration's grids and the oracle (the
 /// report chooses each family's member on validation, as it does for an experiment that
 /// meta-trains), and the baselines at the defaults their libraries ship
 /// ([`leave_one_out::defaults`], each named `default:` and its rule), on the validation,
@@ -189,6 +191,9 @@ fn score_rules(seed: usize, config: &ValidConfig, rules: &Rules) -> Result<SeedS
 pub fn score_pretrained(seed: usize, config: &ValidConfig, rule: &Shipped) -> Result<SeedScores> {
     let _span = tracing::info_span!("score_pretrained", seed, rule = rule.name).entered();
     let mut rules: Rules = vec![(METHOD.to_string(), rule.rule())];
+    for &kappa in CAUTION.iter().filter(|&&k| k != rule.card.kappa) {
+        rules.push((variant(kappa), rule.rule_with(kappa)));
+    }
     rules.extend(baseline_rules(config));
     rules.extend(
         leave_one_out::defaults(config)

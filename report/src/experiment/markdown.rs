@@ -482,7 +482,12 @@ impl<'a> Report<'a> {
         let t_max = self.t_max;
         let mut others: Vec<(String, &MethodStats)> = Vec::new();
         if let Some(t) = self.thesis.filter(|t| t.name != fqi.name) {
-            others.push((format!("the thesis's method, {}", t.name), t));
+            let what = if t.name == metastep_common::pretrained::METHOD {
+                "the shipped rule at its own κ"
+            } else {
+                "the thesis's method"
+            };
+            others.push((format!("{what}, {}", t.name), t));
         }
         for c in self.choices.iter().filter(|c| c.family.key != "fqi") {
             others.push((
