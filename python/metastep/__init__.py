@@ -12,7 +12,15 @@ learning, with the Rust core of the ``metastep`` project.
 - :func:`run`: a multi-process job of the ``metastep`` binary, its folder read into tables.
 """
 
-from ._native import FqiModel, env_names, load_model, meta_state, read_tuples, rollout
+from ._native import (
+    FqiModel,
+    env_names,
+    load_model,
+    load_pretrained,
+    meta_state,
+    read_tuples,
+    rollout,
+)
 from .controller import StepSizeController
 from .envs import ContextualEnv, register_envs
 from .jobs import Run, run
@@ -28,6 +36,7 @@ __all__ = [
     "env_names",
     "learn_step_size",
     "load_model",
+    "load_pretrained",
     "meta_state",
     "read_tuples",
     "rollout",

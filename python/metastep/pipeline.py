@@ -35,6 +35,7 @@ def learn_step_size(
     progress_features=False,
     meta_step_feature=False,
     seed=0,
+    rule="learned",
 ):
     """Learns a step-size rule on your task and scores it on held-out contexts.
 
@@ -67,6 +68,11 @@ def learn_step_size(
     curvature dᵀFd (no extra trajectories either); with ``meta_step_feature``, last, t, the
     index of the update about to be made (1 at the first), so that the rule can act on how
     far the meta-episode has come (a :class:`~metastep.StepSizeController` then takes ``t``).
+
+    With ``rule="pretrained"`` nothing is meta-trained: the rule shipped with metastep
+    (meta-trained once on the cross-task suite) is scored as ``pretrained`` beside the
+    baselines, in its task-free meta-MDP with your ``h_max``; ``model`` is the shipped model
+    and ``tuples`` is 0.
     """
     settings = dict(
         h_max=float(h_max),
@@ -89,6 +95,7 @@ def learn_step_size(
         progress_features=bool(progress_features),
         meta_step_feature=bool(meta_step_feature),
         seed=int(seed),
+        rule=str(rule),
     )
     low = np.asarray(context_low, dtype=np.float64).reshape(-1)
     high = np.asarray(context_high, dtype=np.float64).reshape(-1)

@@ -578,6 +578,19 @@ fn load_model(run_dir: PathBuf, version: Option<u64>) -> PyResult<FqiModel> {
     Ok(FqiModel::from_blob(blob))
 }
 
+/// The model of the rule shipped with metastep (`name`: `suite`, meta-trained once on the
+/// cross-task suite): it reads the task-free meta state and chooses a log-KL budget.
+#[pyfunction]
+#[pyo3(signature = (name="suite"))]
+fn load_pretrained(name: &str) -> PyResult<FqiModel> {
+    let shipped = metastep_common::pretrained::Shipped::load(name).map_err(value_error)?;
+    Ok(FqiModel {
+        model: shipped.model,
+        version: 1,
+        dataset_size: shipped.card.tuples,
+    })
+}
+
 /// The tuples a job's learner logged, as columns: `x` and `x_next` (2-D), `h`, `reward`,
 /// and their provenance `sampler`, `seq`, `episode`, `step`, `model_version` (−1 where h
 /// was drawn at random).
@@ -635,6 +648,7 @@ fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(rollout, m)?)?;
     m.add_function(wrap_pyfunction!(meta_state, m)?)?;
     m.add_function(wrap_pyfunction!(load_model, m)?)?;
+    m.add_function(wrap_pyfunction!(load_pretrained, m)?)?;
     m.add_function(wrap_pyfunction!(env_names, m)?)?;
     m.add_function(wrap_pyfunction!(read_tuples, m)?)?;
     m.add_function(wrap_pyfunction!(pipeline::learn_step_size, m)?)?;

@@ -6,6 +6,7 @@
 
 use crate::user_env::{Raised, Shape, UserEnv};
 use crate::{value_error, FqiModel};
+use metastep_common::pretrained::{Shipped, METHOD, NAMES};
 use metastep_method::config::{Config, ValidConfig};
 use metastep_method::env::ContextSpace;
 use metastep_method::fqi::FqiModel as Model;
@@ -44,6 +45,9 @@ pub struct Settings {
     pub progress_features: bool,
     pub meta_step_feature: bool,
     pub seed: u64,
+    /// `learned` (meta-train on the task) or `pretrained` (the shipped rule, no
+    /// meta-training).
+    pub rule: String,
 }
 
 /// Registers the user's environment under a fresh name in this process's registry.
@@ -134,10 +138,32 @@ pub fn learn_step_size<'py>(
         discount,
         context,
     };
+    let shipped = match settings.rule.as_str() {
+        "learned" => None,
+        "pretrained" => Some(Shipped::load(NAMES[0]).map_err(value_error)?),
+        other => {
+            return Err(value_error(format!(
+                "rule must be \"learned\" or \"pretrained\", got {other:?}"
+            )))
+        }
+    };
     let raised: Raised = Arc::new(Mutex::new(None));
     let name = register(make_env, configure, shape, &raised)?;
-    let c = config(name, &settings)?;
+    let mut c = config(name, &settings)?;
+    if let Some(rule) = &shipped {
+        c = rule.configure(c.into_inner()).map_err(value_error)?;
+    }
     let outcome = py.detach(|| -> metastep_method::Result<_> {
+        if let Some(rule) = &shipped {
+            let mut rules = schedule::baselines(&c);
+            rules.push(rule.rule());
+            let refs: Vec<&dyn StepSizeRule> = rules.iter().map(|r| r.as_ref()).collect();
+            let mut eval = pipeline::evaluate(&c, &refs);
+            if let Some(last) = eval.curves.last_mut() {
+                last.method = METHOD.to_string();
+            }
+            return Ok((Arc::clone(&rule.model), 0, 0, eval));
+        }
         let generated = pipeline::generate(&c, 0, 0..c.data.meta_episodes as u64);
         let data = Dataset::from_tuples(&generated.tuples)?;
         let model = Arc::new(Model::fit(

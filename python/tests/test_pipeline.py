@@ -61,6 +61,21 @@ def test_the_learned_rule_beats_the_worst_fixed_step_on_held_out_contexts():
     assert np.array_equal(np.asarray(again["table"]["mean_j"]), np.asarray(table["mean_j"]))
 
 
+def test_the_shipped_rule_is_scored_on_a_users_task_with_no_meta_training():
+    out = learn(rule="pretrained")
+    method = list(out["table"]["method"])
+    assert method[-1] == "pretrained" and out["tuples"] == 0, method
+    assert any(m.startswith("kl(") for m in method), method
+    mean_j = np.asarray(out["table"]["mean_j"])
+    assert np.all(np.isfinite(mean_j))
+    curve = out["curves"]["pretrained"]
+    assert curve.shape == (7,) and np.all(np.isfinite(curve))
+    # The shipped model reads the task-free meta state, whatever the task's dimensions.
+    assert out["model"].meta_state_dim == metastep.load_pretrained().meta_state_dim
+    with pytest.raises(ValueError, match="rule"):
+        learn(rule="tuned")
+
+
 def test_an_environment_whose_step_raises_is_a_python_exception():
     with pytest.raises(RuntimeError, match="fell over"):
         metastep.learn_step_size(
