@@ -162,7 +162,7 @@ pub fn run(args: RunArgs) -> anyhow::Result<()> {
         let seeds = args.seeds.unwrap_or(DEFAULT_SEEDS) as usize;
         let name = args.preset.as_deref().unwrap_or(&args.exp);
         let shipped = pretrained
-            .then(|| Shipped::load(metastep_common::pretrained::NAMES[0]))
+            .then(|| Shipped::load(metastep_common::pretrained::DEFAULT))
             .transpose()?;
         let dir = experiment::create(
             &args.out,

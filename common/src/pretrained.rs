@@ -29,19 +29,30 @@ pub fn variant(kappa: f64) -> String {
 
 /// Whether an evaluation's method is the shipped rule at some κ.
 pub fn is_shipped(method: &str) -> bool {
-    method == METHOD || method.starts_with(&format!("{METHOD}["))
+    method
+        .strip_prefix(METHOD)
+        .is_some_and(|rest| rest.is_empty() || rest.starts_with('['))
 }
 
-/// The shipped rules' names, the default first.
-pub const NAMES: [&str; 1] = ["suite"];
+/// The shipped rules, the default first: name, model file, card.
+const SHIPPED: [(&str, &[u8], &str); 1] = [(
+    "suite",
+    include_bytes!("../pretrained/suite.bin"),
+    include_str!("../pretrained/suite.json"),
+)];
 
-const SUITE_MODEL: &[u8] = include_bytes!("../pretrained/suite.bin");
-const SUITE_CARD: &str = include_str!("../pretrained/suite.json");
+/// The shipped rule `metastep run --rule pretrained` and Python's `rule="pretrained"` use.
+pub const DEFAULT: &str = SHIPPED[0].0;
+
+/// The shipped rules' names, the default first.
+pub fn names() -> impl Iterator<Item = &'static str> {
+    SHIPPED.iter().map(|s| s.0)
+}
 
 /// A shipped rule: its model and its card.
 #[derive(Debug, Clone)]
 pub struct Shipped {
-    /// The rule's name (one of [`NAMES`]).
+    /// The rule's name (one of [`names`]).
     pub name: &'static str,
     /// The model, checked as every model file is.
     pub model: Arc<FqiModel>,
@@ -52,18 +63,15 @@ pub struct Shipped {
 impl Shipped {
     /// The shipped rule named `name`.
     pub fn load(name: &str) -> Result<Shipped> {
-        let (name, bytes, card) = match name {
-            "suite" => ("suite", SUITE_MODEL, SUITE_CARD),
-            other => {
-                return Err(metastep_method::Error::config(
-                    "rule",
-                    format!(
-                        "names no shipped rule: `{other}` (there are: {})",
-                        NAMES.join(", ")
-                    ),
-                )
-                .into())
-            }
+        let Some(&(name, bytes, card)) = SHIPPED.iter().find(|s| s.0 == name) else {
+            return Err(metastep_method::Error::config(
+                "rule",
+                format!(
+                    "names no shipped rule: `{name}` (there are: {})",
+                    names().collect::<Vec<_>>().join(", ")
+                ),
+            )
+            .into());
         };
         Self::from_parts(name, bytes, card)
     }
@@ -188,12 +196,12 @@ mod tests {
 
     #[test]
     fn a_damaged_model_or_card_names_its_file() {
-        let mut bytes = SUITE_MODEL.to_vec();
+        let mut bytes = SHIPPED[0].1.to_vec();
         let last = bytes.len() - 1;
         bytes[last] ^= 0xff;
-        let e = Shipped::from_parts("suite", &bytes, SUITE_CARD).unwrap_err();
+        let e = Shipped::from_parts("suite", &bytes, SHIPPED[0].2).unwrap_err();
         assert!(e.to_string().contains("pretrained/suite.bin"), "{e}");
-        let e = Shipped::from_parts("suite", SUITE_MODEL, "{").unwrap_err();
+        let e = Shipped::from_parts("suite", SHIPPED[0].1, "{").unwrap_err();
         assert!(e.to_string().contains("pretrained/suite.json"), "{e}");
     }
 
@@ -210,7 +218,7 @@ mod tests {
         let bytes = std::fs::read(dir.join("suite.bin")).unwrap();
         let card = std::fs::read_to_string(dir.join("suite.json")).unwrap();
         std::fs::remove_dir_all(&dir).unwrap();
-        assert_eq!(bytes, SUITE_MODEL);
+        assert_eq!(bytes, SHIPPED[0].1);
         let back = Shipped::from_parts("suite", &bytes, &card).unwrap();
         assert_eq!(
             (*back.model == *shipped.model, back.card),

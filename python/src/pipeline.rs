@@ -6,13 +6,13 @@
 
 use crate::user_env::{Raised, Shape, UserEnv};
 use crate::{value_error, FqiModel};
-use metastep_common::pretrained::{Shipped, METHOD, NAMES};
+use metastep_common::pretrained::{Shipped, DEFAULT, METHOD};
 use metastep_method::config::{Config, ValidConfig};
 use metastep_method::env::ContextSpace;
 use metastep_method::fqi::FqiModel as Model;
-use metastep_method::pipeline;
+use metastep_method::pipeline::{self, Evaluation};
 use metastep_method::registry::{self, EnvSpec, MethodDefaults};
-use metastep_method::schedule::{self, Greedy, StepSizeRule};
+use metastep_method::schedule::{self, Greedy, MetaStateRule, StepSizeRule};
 use metastep_method::tuple::Dataset;
 use numpy::IntoPyArray;
 use pyo3::prelude::*;
@@ -104,11 +104,16 @@ fn config(name: &str, s: &Settings) -> PyResult<ValidConfig> {
 }
 
 /// The rules the learned one is compared with (the method's baselines for `c`), then the
-/// learned one.
-fn rules(c: &Config, model: Arc<Model>) -> Vec<Box<dyn StepSizeRule>> {
+/// learned one, named `name`.
+fn evaluate(c: &ValidConfig, learned: Box<dyn StepSizeRule>, name: String) -> Evaluation {
     let mut rules = schedule::baselines(c);
-    rules.push(Box::new(Greedy::last(model)));
-    rules
+    rules.push(learned);
+    let refs: Vec<&dyn StepSizeRule> = rules.iter().map(|r| r.as_ref()).collect();
+    let mut eval = pipeline::evaluate(c, &refs);
+    if let Some(last) = eval.curves.last_mut() {
+        last.method = name;
+    }
+    eval
 }
 
 /// The three phases on the user's task; see the Python wrapper `metastep.learn_step_size`.
@@ -140,7 +145,7 @@ pub fn learn_step_size<'py>(
     };
     let shipped = match settings.rule.as_str() {
         "learned" => None,
-        "pretrained" => Some(Shipped::load(NAMES[0]).map_err(value_error)?),
+        "pretrained" => Some(Shipped::load(DEFAULT).map_err(value_error)?),
         other => {
             return Err(value_error(format!(
                 "rule must be \"learned\" or \"pretrained\", got {other:?}"
@@ -155,13 +160,7 @@ pub fn learn_step_size<'py>(
     }
     let outcome = py.detach(|| -> metastep_method::Result<_> {
         if let Some(rule) = &shipped {
-            let mut rules = schedule::baselines(&c);
-            rules.push(rule.rule());
-            let refs: Vec<&dyn StepSizeRule> = rules.iter().map(|r| r.as_ref()).collect();
-            let mut eval = pipeline::evaluate(&c, &refs);
-            if let Some(last) = eval.curves.last_mut() {
-                last.method = METHOD.to_string();
-            }
+            let eval = evaluate(&c, rule.rule(), METHOD.to_string());
             return Ok((Arc::clone(&rule.model), 0, 0, eval));
         }
         let generated = pipeline::generate(&c, 0, 0..c.data.meta_episodes as u64);
@@ -172,14 +171,10 @@ pub fn learn_step_size<'py>(
             (c.meta.h_min, c.meta.h_max),
             c.seed,
         )?);
-        let rules = rules(&c, Arc::clone(&model));
-        let refs: Vec<&dyn StepSizeRule> = rules.iter().map(|r| r.as_ref()).collect();
-        Ok((
-            model,
-            data.len(),
-            generated.failed_episodes,
-            pipeline::evaluate(&c, &refs),
-        ))
+        let greedy = Greedy::last(Arc::clone(&model));
+        let name = MetaStateRule::name(&greedy);
+        let eval = evaluate(&c, Box::new(greedy), name);
+        Ok((model, data.len(), generated.failed_episodes, eval))
     });
     if let Some(e) = raised.lock().unwrap_or_else(|p| p.into_inner()).take() {
         return Err(e);
